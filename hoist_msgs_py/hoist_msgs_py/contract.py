@@ -1,0 +1,269 @@
+"""The topic contract of the hoist tension-control graph.
+
+This module is the single owner of every topic name, message type, channel order, unit and QoS
+of the graph. Every node, the recorder, the replay tool and the bag analysis import it; nothing
+else spells a topic name or a channel index.
+
+It is pure Python (no rclpy import), so that the science cores and the offline bag analysis can
+use it on a machine without ROS.
+
+Sample encoding
+---------------
+Every stream of numbers is a ``sensor_msgs/msg/JointState`` used as a *stamped record of named
+channels*: ``name[j]`` is the channel name, ``position[j]`` its value in the SI unit the contract
+gives, ``velocity`` and ``effort`` are empty. ``header.stamp`` is the sample time ``k * dt_s``
+(simulation or rig time, which is also what ``/clock`` carries), and ``header.frame_id`` is
+empty. JointState is the one type of common_interfaces with a header and named float64 arrays;
+it keeps each sample of the rig in one message (atomic, one transport hop per sample) and
+PlotJuggler and Foxglove plot its channels by name. See ``docs/topics.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Dict, Tuple
+
+#: Namespace the graph runs in unless remapped with ``--ros-args -r __ns:=/other``.
+DEFAULT_NAMESPACE = '/hoist'
+
+#: Sample period of the rig and the control loop, seconds (the paper's 1 ms).
+SAMPLE_PERIOD_S = 1e-3
+
+#: Message type of every channel record.
+RECORD_TYPE = 'sensor_msgs/msg/JointState'
+
+
+class HoistPhase(IntEnum):
+    """Phase of the six-stage hoisting profile, as carried by the ``hoist_phase`` channel."""
+
+    IDLE = 0
+    HOIST = 1
+    STOP = 2
+    LOWER = 3
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One named value of a channel record.
+
+    Parameters
+    ----------
+    name : str
+        The entry of ``JointState.name``.
+    unit : str
+        SI unit of the value (``1`` for dimensionless, ``enum`` for an integer code).
+    description : str
+        What the value is, in the paper's symbols where it has one.
+    """
+
+    name: str
+    unit: str
+    description: str
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile, spelled without rclpy so that the contract stays importable offline.
+
+    Parameters
+    ----------
+    reliability : str
+        ``'reliable'`` or ``'best_effort'``.
+    durability : str
+        ``'volatile'`` or ``'transient_local'``.
+    depth : int
+        History depth (keep-last).
+    """
+
+    reliability: str = 'reliable'
+    durability: str = 'volatile'
+    depth: int = 100
+
+
+#: Sample streams: reliable, so that a lock-stepped graph loses nothing.
+SAMPLE_QOS = QosSpec('reliable', 'volatile', 100)
+#: ``/clock``: as rclpy's clock subscription expects it (best-effort subscribers accept it).
+CLOCK_QOS = QosSpec('best_effort', 'volatile', 1)
+#: ``/diagnostics``: the diagnostic_aggregator default.
+DIAGNOSTICS_QOS = QosSpec('reliable', 'volatile', 10)
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A topic of the contract.
+
+    Parameters
+    ----------
+    name : str
+        Topic name, relative (resolved in the node's namespace) unless it starts with ``/``.
+    msg_type : str
+        ROS 2 type name, ``pkg/msg/Type``.
+    publisher : str
+        The node (or kind of node) that publishes it.
+    description : str
+        What it carries.
+    channels : tuple of Channel
+        For channel records: the names, in order. Empty for other types.
+    qos : QosSpec
+        The offered QoS.
+    """
+
+    name: str
+    msg_type: str
+    publisher: str
+    description: str
+    channels: Tuple[Channel, ...] = ()
+    qos: QosSpec = SAMPLE_QOS
+
+    @property
+    def channel_names(self) -> Tuple[str, ...]:
+        """Return the channel names in contract order."""
+        return tuple(c.name for c in self.channels)
+
+    def index(self, channel: str) -> int:
+        """Return the position of ``channel`` in the record.
+
+        Raises
+        ------
+        KeyError
+            If the topic has no such channel.
+        """
+        try:
+            return self.channel_names.index(channel)
+        except ValueError:
+            raise KeyError(f'topic {self.name!r} has no channel {channel!r}; '
+                           f'channels are {", ".join(self.channel_names)}') from None
+
+
+def _ch(name: str, unit: str, description: str) -> Channel:
+    return Channel(name, unit, description)
+
+
+RIG_MEASUREMENT = Topic(
+    name='rig/measurement',
+    msg_type=RECORD_TYPE,
+    publisher='rig_sim or rig_driver',
+    description='Everything the rig measured at sample k, as the DAQ delivered it.',
+    channels=(
+        _ch('tension_1', 'N', 'F_z1, rope 1 tension, vertical side (load cell)'),
+        _ch('tension_2', 'N', 'F_z2, rope 2 tension, vertical side (load cell)'),
+        _ch('cylinder_position_1', 'm', 'x_p1, cylinder 1 rod, up positive, 0 at mid-stroke'),
+        _ch('cylinder_position_2', 'm', 'x_p2, cylinder 2 rod, up positive, 0 at mid-stroke'),
+        _ch('cylinder_velocity_1', 'm/s', 'dx_p1/dt, derived on the rig from x_p1'),
+        _ch('cylinder_velocity_2', 'm/s', 'dx_p2/dt, derived on the rig from x_p2'),
+        _ch('chamber_pressure_1a', 'Pa', 'p_11, cylinder 1 cap-side (lifting) chamber'),
+        _ch('chamber_pressure_1b', 'Pa', 'p_12, cylinder 1 rod-side chamber'),
+        _ch('chamber_pressure_2a', 'Pa', 'p_21, cylinder 2 cap-side (lifting) chamber'),
+        _ch('chamber_pressure_2b', 'Pa', 'p_22, cylinder 2 rod-side chamber'),
+        _ch('load_pressure_1', 'Pa', 'P_L1 = p_11 - p_12'),
+        _ch('load_pressure_2', 'Pa', 'P_L2 = p_21 - p_22'),
+        _ch('drum_rope_position_1', 'm', 'rope wound in by drum 1 since the start '
+            '(encoder angle times nominal drum radius)'),
+        _ch('drum_rope_position_2', 'm', 'rope wound in by drum 2 since the start'),
+        _ch('drum_rope_velocity_1', 'm/s', 'winding speed of drum 1 (encoder), up positive'),
+        _ch('drum_rope_velocity_2', 'm/s', 'winding speed of drum 2 (encoder), up positive'),
+        _ch('hoist_velocity_reference', 'm/s', 'six-stage hoisting velocity reference, up '
+            'positive'),
+        _ch('hoist_phase', 'enum', 'HoistPhase: 0 idle, 1 hoist, 2 stop, 3 lower'),
+        _ch('sample_index', '1', 'k, the rig step counter (sample time = k * dt_s)'),
+    ),
+)
+
+RIG_APPLIED = Topic(
+    name='rig/applied_voltage',
+    msg_type=RECORD_TYPE,
+    publisher='rig_sim or rig_driver',
+    description='What the rig applied to the servo valves over sample k, and how fresh it was.',
+    channels=(
+        _ch('valve_voltage_1', 'V', 'u_L1 applied (after clamping and safety)'),
+        _ch('valve_voltage_2', 'V', 'u_L2 applied'),
+        _ch('command_age_samples', '1', 'k minus the stamp sample of the applied command '
+            '(0 in lock-step; -1 if no command has arrived yet)'),
+        _ch('command_latency_s', 's', 'wall time from publishing measurement k to receiving '
+            'the command stamped k (NaN when not received for this k)'),
+        _ch('safe_state', '1', '1 while the rig holds the valves at 0 V for a fault, else 0'),
+    ),
+)
+
+TDO_ESTIMATE = Topic(
+    name='tdo/estimate',
+    msg_type=RECORD_TYPE,
+    publisher='tdo',
+    description='Traditional disturbance observer (9)-(12): estimates of Delta_i from sample k.',
+    channels=(
+        _ch('delta_hat_1', 'N/s', 'Delta^_1, disturbance in the tension equation of rope 1'),
+        _ch('delta_hat_2', 'N/s', 'Delta^_2, disturbance in the tension equation of rope 2'),
+    ),
+)
+
+CDO_ESTIMATE = Topic(
+    name='cdo/estimate',
+    msg_type=RECORD_TYPE,
+    publisher='cdo',
+    description='Coupled disturbance observer (13)-(15): estimates of d_hi from sample k.',
+    channels=(
+        _ch('d_hat_h1', 'm/s^2', 'd^_h1, disturbance in the velocity equation of cylinder 1'),
+        _ch('d_hat_h2', 'm/s^2', 'd^_h2, disturbance in the velocity equation of cylinder 2'),
+    ),
+)
+
+VALVE_COMMAND = Topic(
+    name='controller/valve_command',
+    msg_type=RECORD_TYPE,
+    publisher='controller',
+    description='Servo-valve voltage command computed from measurement k (stamped k).',
+    channels=(
+        _ch('valve_voltage_1', 'V', 'u_L1 commanded, within +-10 V'),
+        _ch('valve_voltage_2', 'V', 'u_L2 commanded, within +-10 V'),
+    ),
+)
+
+CLOCK = Topic(
+    name='/clock',
+    msg_type='rosgraph_msgs/msg/Clock',
+    publisher='rig_sim (lock-step) or hoist-replay',
+    description='Sample time k * dt_s; every node runs on it with use_sim_time.',
+    qos=CLOCK_QOS,
+)
+
+DIAGNOSTICS = Topic(
+    name='/diagnostics',
+    msg_type='diagnostic_msgs/msg/DiagnosticArray',
+    publisher='every node',
+    description='Status, faults and timing statistics.',
+    qos=DIAGNOSTICS_QOS,
+)
+
+#: The sample streams, in the order the recorder and the analysis list them.
+RECORD_TOPICS: Tuple[Topic, ...] = (RIG_MEASUREMENT, RIG_APPLIED, TDO_ESTIMATE, CDO_ESTIMATE,
+                                    VALVE_COMMAND)
+
+#: Everything a graph run records.
+ALL_TOPICS: Tuple[Topic, ...] = RECORD_TOPICS + (CLOCK, DIAGNOSTICS)
+
+#: Services of the rig (std_srvs/srv/Trigger), relative names.
+RESET_FAULT_SERVICE = 'rig/reset_fault'
+ESTOP_SERVICE = 'rig/estop'
+
+
+def topics_by_name(namespace: str = DEFAULT_NAMESPACE) -> Dict[str, Topic]:
+    """Return every contract topic keyed by its fully resolved name in ``namespace``.
+
+    Parameters
+    ----------
+    namespace : str
+        The graph namespace, for example ``'/hoist'`` or ``'/rig2'``.
+    """
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    return {(t.name if t.name.startswith('/') else f'{ns}/{t.name}'): t for t in ALL_TOPICS}
+
+
+def stamp_to_ns(k: int, dt_s: float = SAMPLE_PERIOD_S) -> int:
+    """Return the header stamp of sample ``k`` in integer nanoseconds (exact for 1 ms)."""
+    return int(round(k * dt_s * 1e9))
+
+
+def ns_to_sample(stamp_ns: int, dt_s: float = SAMPLE_PERIOD_S) -> int:
+    """Return the sample index of a header stamp given in integer nanoseconds."""
+    return int(round(stamp_ns / (dt_s * 1e9)))

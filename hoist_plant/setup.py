@@ -1,0 +1,32 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'hoist_plant'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    package_data={package_name: ['py.typed', 'scenarios/*.yaml']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/scenarios', glob(package_name + '/scenarios/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='hoist-tension maintainers',
+    maintainer_email='maintainers@hoist-tension.invalid',
+    description='Simulated double-rope winding hoist with electro-hydraulic tension cylinders, and the real-rig driver.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'rig_sim = hoist_plant.rig_sim_node:main',
+            'rig_driver = hoist_plant.rig_driver_node:main',
+            'fake_rig_target = hoist_plant.fake_target:main',
+        ],
+    },
+)
