@@ -18,7 +18,8 @@ setup(
     zip_safe=True,
     maintainer='hoist-tension maintainers',
     maintainer_email='maintainers@hoist-tension.invalid',
-    description='Tension controllers (none, PI, BC, TDO-BC, CDO-BC, MDOBC), the offline and graph experiments and bag analysis.',
+    description=('Tension controllers (none, PI, BC, TDO-BC, CDO-BC, MDOBC), the '
+                 'offline and graph experiments and bag analysis.'),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

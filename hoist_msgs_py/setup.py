@@ -18,7 +18,8 @@ setup(
     zip_safe=True,
     maintainer='hoist-tension maintainers',
     maintainer_email='maintainers@hoist-tension.invalid',
-    description='Topic contract (names, types, channel order, units, QoS), bag recorder and replay for the hoist tension-control graph.',
+    description=('Topic contract (names, types, channel order, units, QoS), bag '
+                 'recorder and replay for the hoist tension-control graph.'),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

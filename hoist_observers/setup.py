@@ -18,7 +18,8 @@ setup(
     zip_safe=True,
     maintainer='hoist-tension maintainers',
     maintainer_email='maintainers@hoist-tension.invalid',
-    description='Traditional (TDO) and coupled (CDO) disturbance observers of Zang, Chen and Zhao (2022).',
+    description=('Traditional (TDO) and coupled (CDO) disturbance observers of Zang, '
+                 'Chen and Zhao (2022).'),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

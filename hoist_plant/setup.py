@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='hoist-tension maintainers',
     maintainer_email='maintainers@hoist-tension.invalid',
-    description='Simulated double-rope winding hoist with electro-hydraulic tension cylinders, and the real-rig driver.',
+    description=('Simulated double-rope winding hoist with electro-hydraulic tension '
+                 'cylinders, and the real-rig driver.'),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

@@ -1,1 +1,4 @@
-"""Tension controllers (none, PI, BC, TDO-BC, CDO-BC, MDOBC), the offline and graph experiments and bag analysis."""
+"""Tension controllers, the offline and graph experiments, and bag analysis.
+
+Controllers: none, PI, BC, TDO-BC, CDO-BC and MDOBC of Zang, Chen and Zhao (2022).
+"""

@@ -1,1 +1,4 @@
-"""Topic contract (names, types, channel order, units, QoS), bag recorder and replay for the hoist tension-control graph."""
+"""Topic contract, channel records, bag recorder and replay of the hoist graph.
+
+The contract fixes topic names, types, channel order, units and QoS for every node.
+"""

@@ -1,1 +1,4 @@
-"""Simulated double-rope winding hoist with electro-hydraulic tension cylinders, and the real-rig driver."""
+"""Simulated double-rope winding hoist and the real-rig driver.
+
+Two electro-hydraulic cylinders move the head sheaves to equalise the two rope tensions.
+"""

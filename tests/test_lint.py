@@ -1,0 +1,25 @@
+"""Linters as tests: flake8 (99 columns, single quotes, numpy docstrings) over the project."""
+
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TARGETS = ['hoist_msgs_py', 'hoist_plant', 'hoist_observers', 'hoist_control', 'tests', 'bench']
+
+
+def test_flake8_clean():
+    result = subprocess.run([sys.executable, '-m', 'flake8', *TARGETS], cwd=ROOT,
+                            capture_output=True, text=True)
+    assert result.returncode == 0, 'flake8 found problems:\n' + result.stdout + result.stderr
+
+
+def test_every_package_is_ament_python():
+    for pkg in TARGETS[:4]:
+        root = ROOT / pkg
+        xml = (root / 'package.xml').read_text()
+        assert '<package format="3">' in xml, pkg
+        assert '<build_type>ament_python</build_type>' in xml, pkg
+        assert (root / 'resource' / pkg).is_file(), pkg
+        assert f'install_scripts=$base/lib/{pkg}' in (root / 'setup.cfg').read_text(), pkg
+        assert (root / 'test').is_dir(), pkg
