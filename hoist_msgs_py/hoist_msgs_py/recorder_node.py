@@ -1,0 +1,209 @@
+"""The ``recorder`` node: every contract topic into a rosbag2 MCAP bag (script ``recorder``).
+
+Subscribes to each topic of :data:`hoist_msgs_py.contract.ALL_TOPICS` (relative names in the
+node's namespace, ``/clock`` and ``/diagnostics`` absolute) with ``raw=True`` and hands the
+serialized bytes to :class:`hoist_msgs_py.bag_writer.BagWriter`, which writes them unchanged.
+SIGINT and SIGTERM close the bag cleanly (summary, index, ``metadata.yaml``); the message counts
+per topic are logged then and published on ``/diagnostics`` while recording.
+
+Example::
+
+    recorder --ros-args -r __ns:=/hoist -p output:=bags/run1 -p label:=mdobc
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from hoist_msgs_py.bag_writer import BagWriteError, BagWriter, WriterParams
+from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, QosSpec, Topic
+
+#: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
+RECORDER_DEPTH = 1000
+
+
+def message_class(msg_type: str) -> type:
+    """Return the rclpy message class of ``pkg/msg/Type``."""
+    pkg, _, name = msg_type.split('/')
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
+def qos_of(spec: QosSpec, depth: Optional[int] = None) -> QoSProfile:
+    """Return the rclpy QoS profile of a contract :class:`QosSpec`."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth or spec.depth,
+        reliability=(ReliabilityPolicy.RELIABLE if spec.reliability == 'reliable'
+                     else ReliabilityPolicy.BEST_EFFORT),
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == 'transient_local'
+                    else DurabilityPolicy.VOLATILE))
+
+
+def default_output(label: str = '') -> Path:
+    """Return ``bags/<label_>YYYYmmdd-HHMMSS`` (relative to the working directory)."""
+    stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
+    return Path('bags') / (f'{label}_{stamp}' if label else stamp)
+
+
+class Recorder(Node):
+    """Record the contract topics of one graph namespace into a bag."""
+
+    def __init__(self) -> None:
+        super().__init__('recorder', namespace=DEFAULT_NAMESPACE)
+        desc = ParameterDescriptor
+        p_out = self.declare_parameter('output', '', desc(
+            description='Bag directory to create; empty: bags/<label_>YYYYmmdd-HHMMSS. An '
+            'existing non-empty directory is refused.')).value
+        p_label = self.declare_parameter('label', '', desc(
+            description='Run label (e.g. the controller name) in metadata custom_data; '
+            'empty: the bag directory name.')).value
+        p_topics = self.declare_parameter('topics', [t.name for t in ALL_TOPICS], desc(
+            description='Contract topics to record (names as in contract.py).')).value
+        p_span = self.declare_parameter('chunk_span_s', 0.1, desc(
+            description='Close and flush an MCAP chunk every this much sample time, s (> 0): '
+            'bounds what kill -9 loses.')).value
+        p_bytes = self.declare_parameter('chunk_bytes', 512 * 1024, desc(
+            description='Close an MCAP chunk once it holds this many bytes (>= 4096).')).value
+        p_horizon = self.declare_parameter('reorder_horizon_s', 0.5, desc(
+            description='Until every sample topic has been seen, release buffered messages '
+            'this much sample time behind the newest, s (>= 0).')).value
+        p_stall = self.declare_parameter('stall_timeout_s', 1.0, desc(
+            description='Wall seconds after which a silent sample topic stops holding the '
+            'reorder buffer back (> 0).')).value
+        p_diag = self.declare_parameter('diagnostics_period_s', 1.0, desc(
+            description='Publish the message counts on /diagnostics every this many wall '
+            'seconds (0: never). The recorder does not record its own status.')).value
+        p_meta = self.declare_parameter('metadata', [''], desc(
+            description='Extra custom_data entries, "key=value" strings.')).value
+
+        known = {t.name: t for t in ALL_TOPICS}
+        bad = [n for n in p_topics if n not in known]
+        if bad or not p_topics:
+            raise ValueError(f'parameter topics: unknown {bad or "(empty list)"}; the contract '
+                             f'topics are {", ".join(known)}')
+        if not isinstance(p_diag, (int, float)) or p_diag < 0:
+            raise ValueError(f'parameter diagnostics_period_s must be >= 0, got {p_diag!r}')
+        custom: Dict[str, str] = {}
+        for item in p_meta:
+            if not item:
+                continue
+            key, sep, value = item.partition('=')
+            if not sep or not key:
+                raise ValueError(f'parameter metadata: {item!r} is not "key=value"')
+            custom[key] = value
+        try:
+            params = WriterParams(chunk_span_s=float(p_span), chunk_bytes=int(p_bytes),
+                                  reorder_horizon_s=float(p_horizon),
+                                  stall_timeout_s=float(p_stall))
+        except BagWriteError as err:
+            raise ValueError(f'parameter {err}') from None
+        output = Path(p_out) if p_out else default_output(p_label)
+        self._topics: List[Topic] = [known[n] for n in p_topics]
+        self.writer = BagWriter(output, namespace=self.get_namespace(), topics=self._topics,
+                                label=p_label or None, custom_data=custom, params=params)
+        self.writer.open()
+        self._fqn = self.get_fully_qualified_name()
+        self._t0 = time.monotonic()
+        for topic in self._topics:
+            self.create_subscription(
+                message_class(topic.msg_type), self.writer.resolved[topic],
+                self._make_callback(topic), qos_of(topic.qos, RECORDER_DEPTH), raw=True)
+        self._diag_pub = None
+        if p_diag > 0:
+            from diagnostic_msgs.msg import DiagnosticArray
+            self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
+                                                   qos_of(DIAGNOSTICS.qos))
+            self.create_timer(float(p_diag), self._publish_status)
+        self.get_logger().info(f'recording {len(self._topics)} topics of '
+                               f'{self.get_namespace()} to {self.writer.path}')
+
+    def _make_callback(self, topic: Topic):
+        write = self.writer.write
+        if topic is DIAGNOSTICS:
+            def on_diagnostics(data: bytes) -> None:
+                if not self._is_own_status(data):
+                    write(topic, data)
+            return on_diagnostics
+
+        def on_message(data: bytes) -> None:
+            write(topic, data)
+        return on_message
+
+    def _is_own_status(self, data: bytes) -> bool:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.serialization import deserialize_message
+        try:
+            msg = deserialize_message(data, DiagnosticArray)
+        except Exception:  # noqa: BLE001 - a malformed message is recorded as received
+            return False
+        return bool(msg.status) and all(s.name.startswith(self._fqn) for s in msg.status)
+
+    def status_values(self) -> Dict[str, str]:
+        """Return the counts (received, written per topic) and the writer's state."""
+        values = {f'received {self.writer.resolved[t]}': str(self.writer.received[t.name])
+                  for t in self._topics}
+        values.update({f'written {self.writer.resolved[t]}': str(self.writer.written[t.name])
+                       for t in self._topics})
+        values['buffered'] = str(self.writer.buffered)
+        values['chunks'] = str(self.writer.chunks_closed)
+        values['bag'] = str(self.writer.path)
+        return values
+
+    def _publish_status(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self._fqn}: bag',
+                                  hardware_id='recorder',
+                                  message=f'recording to {self.writer.path}')
+        status.values = [KeyValue(key=k, value=v) for k, v in self.status_values().items()]
+        msg.status = [status]
+        self._diag_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        """Close the bag (summary, index, metadata.yaml) and log the counts."""
+        if self.writer.is_open:
+            self.writer.close()
+            # The context may already be shut down (SIGINT/SIGTERM): log without rosout.
+            rclpy.logging.get_logger(self.get_name()).info(
+                f'closed {self.writer.path} after {time.monotonic() - self._t0:.1f} s:\n'
+                f'{self.writer.summary()}')
+        super().destroy_node()
+
+
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the recorder until SIGINT or SIGTERM, then close the bag."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = Recorder()
+        except (ValueError, BagWriteError) as err:
+            print(f'recorder: {err}', file=sys.stderr)
+            return 2
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
