@@ -1,0 +1,84 @@
+"""The ``cdo`` node: the coupled disturbance observer (13)-(15) on the rig's measurements.
+
+On every ``RIG_MEASUREMENT`` sample y[k] it calls :meth:`hoist_observers.cdo.Cdo.update` and
+publishes ``CDO_ESTIMATE`` (d_hat_h1, d_hat_h2) stamped with the measurement's stamp. The
+intake, publication and diagnostics are those of :class:`hoist_observers.tdo_node.ObserverNode`.
+See ``docs/nodes.md``.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any, Optional, Sequence
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+from hoist_msgs_py.contract import CDO_ESTIMATE
+from hoist_observers.design_params import (EXIT_BAD_PARAMETER, ParameterRuleError, array_rule,
+                                           declare, spin)
+from hoist_observers.tdo_node import ObserverNode
+
+
+def hurwitz_rule(values: Any) -> Optional[str]:
+    """Rule of ``gain_matrix``: 4 finite values whose matrix A makes -A Hurwitz.
+
+    The estimation error of (13)-(15) obeys d(d~)/dt = -A d~ + d(d_h)/dt (NOTES.md), so every
+    eigenvalue of A needs a positive real part.
+    """
+    broken = array_rule(4, None)(values)
+    if broken:
+        return broken
+    eig = np.linalg.eigvals(np.asarray(values, dtype=float).reshape(2, 2))
+    if not np.all(eig.real > 0.0):
+        return (f'must make -A Hurwitz (every eigenvalue of A with a positive real part); '
+                f'eigenvalues are {", ".join(f"{e:.4g}" for e in eig)}')
+    return None
+
+
+class CdoNode(ObserverNode):
+    """The ``cdo`` node (see the module docstring and ``docs/nodes.md``)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('cdo', CDO_ESTIMATE, **kwargs)
+
+    def build_core(self) -> Any:
+        """Declare ``gain_matrix`` and return the CDO core."""
+        from hoist_observers.cdo import Cdo, CdoParams
+
+        default = [float(v) for row in CdoParams().gain_matrix for v in row]
+        a = declare(self, 'gain_matrix', default,
+                    'CDO gain matrix A = [k_d11, k_d12, k_d21, k_d22] of (13)-(15), row-major, '
+                    '1/s', rule=hurwitz_rule,
+                    constraints='4 values; every eigenvalue of A has a positive real part',
+                    read_only=True)
+        try:
+            params = CdoParams(gain_matrix=((a[0], a[1]), (a[2], a[3])))
+            return Cdo(self.design, params, self.dt_s)
+        except ValueError as exc:
+            raise ParameterRuleError(f"parameter 'gain_matrix' refused by the CDO: {exc}") \
+                from None
+
+
+def main(args: Optional[Sequence[str]] = None) -> int:
+    """Entry point of the ``cdo`` console script (the Jazzy talker idiom); the exit status."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = CdoNode()
+        spin(node, node.executor_name)
+    except ParameterRuleError as exc:
+        print(f'cdo: {exc}', file=sys.stderr)
+        return EXIT_BAD_PARAMETER
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

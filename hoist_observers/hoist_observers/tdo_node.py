@@ -1,0 +1,222 @@
+"""The ``tdo`` node: the traditional disturbance observer (9)-(12) on the rig's measurements.
+
+On every ``RIG_MEASUREMENT`` sample y[k] it calls :meth:`hoist_observers.tdo.Tdo.update` and
+publishes ``TDO_ESTIMATE`` (delta_hat_1, delta_hat_2) stamped with the measurement's stamp.
+This module also holds :class:`ObserverNode`, the wrapper the ``cdo`` node shares: the
+measurement intake (contract check, stamp order, gaps), the publication and the diagnostics.
+See ``docs/nodes.md``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any, Optional, Sequence
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from hoist_msgs_py.contract import (DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE,
+                                    Topic)
+from hoist_msgs_py.records import RecordError, to_msg
+from hoist_observers.design_params import (EXIT_BAD_PARAMETER, ParameterRuleError, SampleOrder,
+                                           array_rule, declare, declare_design, declare_dt,
+                                           declare_executor, qos_profile, read_record, spin,
+                                           status,
+                                           warn_unknown_overrides)
+
+#: Seconds between two throttled warnings of the same kind.
+WARN_THROTTLE_S = 1.0
+#: Period of the node's own /diagnostics status, wall-clock seconds.
+DIAGNOSTICS_PERIOD_S = 1.0
+
+
+class ObserverNode(Node):
+    """A node that runs one observer core on the rig's measurement stream.
+
+    Subclasses implement :meth:`build_core` (declare their own parameters, return an object
+    with ``update(y) -> (2,)`` and ``reset()``).
+
+    Parameters
+    ----------
+    node_name : str
+        ``'tdo'`` or ``'cdo'``.
+    out_topic : Topic
+        The estimate topic of the contract.
+    **kwargs
+        Passed to ``rclpy.node.Node`` (for example ``parameter_overrides``, ``context``).
+
+    Raises
+    ------
+    ParameterRuleError
+        If a parameter breaks its rule (the node is destroyed first).
+    """
+
+    def __init__(self, node_name: str, out_topic: Topic, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', DEFAULT_NAMESPACE)
+        super().__init__(node_name, **kwargs)
+        try:
+            self.dt_s = declare_dt(self)
+            self.design = declare_design(self)
+            self.executor_name = declare_executor(self)
+            self.core = self.build_core()
+            warn_unknown_overrides(self)
+            # Load the compiled kernel now, not at the first sample (about 0.8 s here).
+            self.core.update(np.zeros(len(RIG_MEASUREMENT.channels)))
+            self.core.reset()
+        except ParameterRuleError:
+            self.destroy_node()
+            raise
+        self._out_topic = out_topic
+        self._order = SampleOrder()
+        self._malformed = 0
+        self._last_error = ''
+        self._cost_ns_sum = 0
+        self._cost_ns_max = 0
+        self._cost_n = 0
+        self._stamp_scale = 1.0 / (self.dt_s * 1e9)
+        # One outgoing message, filled in place every sample (no per-sample JointState).
+        self._out = to_msg(out_topic, 0, np.zeros(len(out_topic.channels)))
+        self._pub = self.create_publisher(JointState, out_topic.name, qos_profile(out_topic.qos))
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
+                                               qos_profile(DIAGNOSTICS.qos))
+        self._sub = self.create_subscription(JointState, RIG_MEASUREMENT.name,
+                                             self._on_measurement,
+                                             qos_profile(RIG_MEASUREMENT.qos))
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f'{node_name} up: {RIG_MEASUREMENT.name} -> {out_topic.name}, '
+                               f'dt_s={self.dt_s}, executor={self.executor_name}')
+
+    def build_core(self) -> Any:  # pragma: no cover - abstract
+        """Declare the observer's own parameters and return its core."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ per sample
+    def _on_measurement(self, msg: JointState) -> None:
+        t0 = time.perf_counter_ns()
+        try:
+            stamp_ns, y = read_record(RIG_MEASUREMENT, msg)
+        except RecordError as exc:
+            self._malformed += 1
+            self._last_error = str(exc)
+            self.get_logger().warning(f'rejected measurement ({self._malformed} so far): {exc}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        k = int(round(stamp_ns * self._stamp_scale))
+        verdict = self._order.accept(k)
+        if verdict != 'ok' and not self._book(verdict, k):
+            return
+        estimate = self.core.update(y)
+        out = self._out
+        out.header.stamp = msg.header.stamp
+        out.position = estimate.tolist()
+        self._pub.publish(out)
+        cost = time.perf_counter_ns() - t0
+        self._cost_ns_sum += cost
+        self._cost_n += 1
+        if cost > self._cost_ns_max:
+            self._cost_ns_max = cost
+
+    def _book(self, verdict: str, k: int) -> bool:
+        """Handle a sample that is not the successor of the last; return True to feed it."""
+        log = self.get_logger()
+        if verdict == 'old':
+            log.warning(f'refused sample {k}: not after the last sample {self._order.last} '
+                        f'({self._order.out_of_order} refused so far)',
+                        throttle_duration_sec=WARN_THROTTLE_S)
+            return False
+        if verdict == 'gap':
+            log.warning(f'gap before sample {k}: {self._order.missed} samples missed in '
+                        f'{self._order.gaps} gaps so far', throttle_duration_sec=WARN_THROTTLE_S)
+        elif verdict == 'restart':
+            log.info('sample 0 after later samples: new run, observer state reset')
+            self.core.reset()
+        elif verdict == 'first' and k != 0:
+            log.info(f'first sample is {k}: joining a run in progress')
+        return True
+
+    # ------------------------------------------------------------------ diagnostics
+    def diagnostic_values(self) -> dict:
+        """Return the counters and timing figures the node reports."""
+        n = self._cost_n
+        values = dict(self._order.as_dict())
+        values.update({
+            'malformed_rejected': self._malformed,
+            'last_error': self._last_error,
+            'callback_mean_us': f'{self._cost_ns_sum / n / 1e3:.1f}' if n else 'nan',
+            'callback_max_us': f'{self._cost_ns_max / 1e3:.1f}' if n else 'nan',
+            'executor': self.executor_name,
+            'measurement.publishers': self.count_publishers(RIG_MEASUREMENT.name),
+            'estimate.subscribers': self.count_subscribers(self._out_topic.name),
+        })
+        return values
+
+    def _publish_diagnostics(self) -> None:
+        values = self.diagnostic_values()
+        o = self._order
+        problems = []
+        if self._malformed:
+            problems.append(f'{self._malformed} malformed')
+        if o.missed:
+            problems.append(f'{o.missed} missed')
+        if o.out_of_order:
+            problems.append(f'{o.out_of_order} out of order')
+        level = 'warn' if problems else 'ok'
+        message = ('samples ' + ', '.join(problems)) if problems else \
+            f'{o.accepted} samples processed'
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [status(self.get_fully_qualified_name(), level, message, values)]
+        self._diag_pub.publish(arr)
+
+
+class TdoNode(ObserverNode):
+    """The ``tdo`` node (see the module docstring and ``docs/nodes.md``)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('tdo', TDO_ESTIMATE, **kwargs)
+
+    def build_core(self) -> Any:
+        """Declare ``lambda_s`` and return the TDO core."""
+        from hoist_observers.tdo import Tdo, TdoParams
+
+        default = TdoParams()
+        lam = declare(self, 'lambda_s', [float(v) for v in default.lambda_s],
+                      'TDO time constants lambda_1, lambda_2 of (9)-(12), s',
+                      rule=array_rule(2, 'positive'), constraints='2 values, each > 0',
+                      read_only=True)
+        try:
+            params = TdoParams(lambda_s=tuple(lam))
+            return Tdo(self.design, params, self.dt_s)
+        except ValueError as exc:
+            raise ParameterRuleError(f"parameter 'lambda_s' refused by the TDO: {exc}") \
+                from None
+
+
+def main(args: Optional[Sequence[str]] = None) -> int:
+    """Entry point of the ``tdo`` console script (the Jazzy talker idiom); the exit status."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TdoNode()
+        spin(node, node.executor_name)
+    except ParameterRuleError as exc:
+        print(f'tdo: {exc}', file=sys.stderr)
+        return EXIT_BAD_PARAMETER
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
