@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from functools import cached_property
 from typing import Dict, Tuple
 
 #: Namespace the graph runs in unless remapped with ``--ros-args -r __ns:=/other``.
@@ -81,8 +82,9 @@ class QosSpec:
     depth: int = 100
 
 
-#: Sample streams: reliable, so that a lock-stepped graph loses nothing.
-SAMPLE_QOS = QosSpec('reliable', 'volatile', 100)
+#: Sample streams: reliable with a deep history (1 s at 1 kHz), so that a lock-stepped graph
+#: and a recorder that falls briefly behind lose nothing.
+SAMPLE_QOS = QosSpec('reliable', 'volatile', 1000)
 #: ``/clock``: as rclpy's clock subscription expects it (best-effort subscribers accept it).
 CLOCK_QOS = QosSpec('best_effort', 'volatile', 1)
 #: ``/diagnostics``: the diagnostic_aggregator default.
@@ -116,9 +118,9 @@ class Topic:
     channels: Tuple[Channel, ...] = ()
     qos: QosSpec = SAMPLE_QOS
 
-    @property
+    @cached_property
     def channel_names(self) -> Tuple[str, ...]:
-        """Return the channel names in contract order."""
+        """Return the channel names in contract order (computed once: nodes read it per sample)."""
         return tuple(c.name for c in self.channels)
 
     def index(self, channel: str) -> int:
