@@ -1,0 +1,137 @@
+"""``hoist-experiment``: run the controllers of Table 3 on one scenario and write the results.
+
+.. code-block:: text
+
+    hoist-experiment --mode offline|graph --controllers all|none,pi,... --out DIR
+                     [--scenario FILE] [--seed N] [--timing lockstep|realtime]
+
+``--mode offline`` runs the closed loop in-process (:func:`hoist_control.offline.run_offline`);
+``--mode graph`` starts the ROS node graph (:func:`hoist_control.graph.run_graph`). Both write
+``DIR/metrics.json``, ``DIR/table3.md`` and ``DIR/figures/`` (:mod:`hoist_control.results`)
+and print the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Dict, List, Optional, Sequence
+
+from hoist_control.controllers import CONTROLLERS
+
+MODES = ('offline', 'graph')
+
+
+def parse_controllers(text: str) -> List[str]:
+    """Return the controller names of ``--controllers`` (``all`` or a comma list).
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        Naming the unknown names, or if the list is empty.
+    """
+    text = text.strip()
+    if text == 'all':
+        return list(CONTROLLERS)
+    names: List[str] = []
+    for part in text.split(','):
+        name = part.strip()
+        if name and name not in names:
+            names.append(name)
+    unknown = [n for n in names if n not in CONTROLLERS]
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f'unknown controller(s) {", ".join(repr(n) for n in unknown)}; choose from '
+            f'all or a comma list of {", ".join(CONTROLLERS)}')
+    if not names:
+        raise argparse.ArgumentTypeError('no controller given')
+    return names
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'seed must be a non-negative integer (got {text!r})') \
+            from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f'seed must be a non-negative integer (got {value})')
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser of ``hoist-experiment``."""
+    parser = argparse.ArgumentParser(
+        prog='hoist-experiment',
+        description="Run the tension controllers of the paper's Table 3 on one scenario and "
+                    'write metrics.json, table3.md and figures.')
+    parser.add_argument('--mode', choices=MODES, default='offline',
+                        help='offline: in-process closed loop; graph: the ROS node graph')
+    parser.add_argument('--controllers', type=parse_controllers, default=list(CONTROLLERS),
+                        help=f'all, or a comma list of {", ".join(CONTROLLERS)} (default all)')
+    parser.add_argument('--out', required=True, help='output directory')
+    parser.add_argument('--scenario', default=None,
+                        help="scenario YAML file (default: the paper's rig)")
+    parser.add_argument('--seed', type=_seed, default=None,
+                        help="seed of the rig's randomness (default: the scenario's)")
+    parser.add_argument('--timing', choices=('lockstep', 'realtime'), default='lockstep',
+                        help='graph mode only: lock-step (default) or real time')
+    return parser
+
+
+def run_offline_all(scenario, names: Sequence[str], seed: Optional[int] = None,
+                    show_progress: bool = True):
+    """Run ``names`` offline one after the other; return ``(records, wall_s)``."""
+    from tqdm import tqdm
+
+    from hoist_control.offline import run_offline
+    from hoist_plant.rig import RigModel
+
+    n = RigModel(scenario, seed=seed).n_steps
+    records: Dict[str, object] = {}
+    wall: Dict[str, float] = {}
+    with tqdm(total=n * len(names), unit='step', unit_scale=True, disable=not show_progress,
+              desc='offline') as bar:
+        for name in names:
+            bar.set_postfix_str(name)
+            done = [0]
+
+            def progress(k: int, total: int, done=done) -> None:
+                bar.update(k - done[0])
+                done[0] = k
+
+            t0 = time.perf_counter()
+            records[name] = run_offline(scenario, name, seed=seed, progress=progress)
+            # the run's wall time without the one-off numba compilation of the loop
+            wall[name] = time.perf_counter() - t0 - records[name].meta['compile_s']
+    return records, wall
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of ``hoist-experiment``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from hoist_plant.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        parser.error(f'--scenario: {exc}')
+    if args.mode == 'offline':
+        records, wall = run_offline_all(scenario, args.controllers, args.seed)
+    else:
+        from hoist_control.graph import run_graph
+
+        records, wall = run_graph(scenario, list(args.controllers), args.out, seed=args.seed,
+                                  timing=args.timing, progress=True)
+    from hoist_control.results import table3_markdown, write_results
+
+    metrics = write_results(args.out, args.mode, scenario.to_dict(), records, wall)
+    print(table3_markdown(metrics, args.mode, scenario.name))
+    print(f'results written to {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""The offline closed loop: rig model, TDO, CDO and one controller, without ROS.
+
+It follows the step protocol of docs/architecture.md exactly:
+
+.. code-block:: text
+
+    y[0] = rig.reset()
+    for k = 0 .. N-1:
+        delta_hat[k] = tdo.update(y[k])
+        d_hat[k]     = cdo.update(y[k])
+        u[k] = controller.update(y[k], delta_hat[k-1], d_hat[k-1])   # zeros for k = 0
+        y[k+1] = rig.step(u[k])
+
+Both observers always run; which estimates a controller uses is the controller's business
+(``bc`` none, ``tdo_bc`` the TDO's, ``cdo_bc`` the CDO's, ``mdobc`` both). The whole loop runs
+in numba, in chunks of samples with a progress callback between chunks, and calls the very
+kernels the Python classes (and so the ROS nodes) call: ``tdo_step_kernel``,
+``cdo_step_kernel``, ``controller_step_kernel`` and the rig's ``rig_step_kernel``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Dict, Optional
+
+import numba as nb
+import numpy as np
+
+from hoist_control.controllers import (N_STATE as C_N_STATE, controller_step_kernel,
+                                       make_controller, mode_of)
+from hoist_control.gains import Gains
+from hoist_msgs_py.contract import (CDO_ESTIMATE, RIG_APPLIED, RIG_MEASUREMENT, TDO_ESTIMATE,
+                                    VALVE_COMMAND, stamp_to_ns)
+from hoist_msgs_py.run_record import RunRecord, record_from_arrays
+from hoist_observers.cdo import Cdo, CdoParams, cdo_step_kernel
+from hoist_observers.design_model import DesignModel
+from hoist_observers.tdo import Tdo, TdoParams, tdo_step_kernel
+
+#: Samples per compiled chunk (the progress callback runs between chunks).
+CHUNK = 1000
+
+_A_VOLT = RIG_APPLIED.index('valve_voltage_1')
+_A_AGE = RIG_APPLIED.index('command_age_samples')
+_A_LAT = RIG_APPLIED.index('command_latency_s')
+_A_SAFE = RIG_APPLIED.index('safe_state')
+
+_LOOPS: Dict[Any, Callable] = {}
+
+
+def _loop_for(rig_kernel: Callable) -> Callable:
+    """Return the compiled closed loop that steps the rig with ``rig_kernel``."""
+    loop = _LOOPS.get(rig_kernel)
+    if loop is not None:
+        return loop
+
+    @nb.njit(cache=False)
+    def closed_loop(k0, k1, y, rig_state, rig_params, noise, truth_row,
+                    tdo_state, tdo_params, cdo_state, cdo_params, mode, c_state, c_params,
+                    dl_prev, dh_prev, ys, us, dls, dhs, truths):
+        dl = np.zeros(2)
+        dh = np.zeros(2)
+        u = np.zeros(2)
+        for k in range(k0, k1):
+            ys[k, :] = y
+            truths[k, :] = truth_row
+            tdo_step_kernel(tdo_state, tdo_params, y, dl)            # delta_hat[k]
+            cdo_step_kernel(cdo_state, cdo_params, y, dh)            # d_hat[k]
+            controller_step_kernel(mode, c_state, c_params, y, dl_prev, dh_prev, u)  # u[k]
+            us[k, :] = u
+            dls[k, :] = dl
+            dhs[k, :] = dh
+            dl_prev[:] = dl
+            dh_prev[:] = dh
+            rig_kernel(rig_state, rig_params, noise[(k + 1) % noise.shape[0]], u, y,
+                       truth_row)                                 # y[k+1], noise row k+1
+
+    _LOOPS[rig_kernel] = closed_loop
+    return closed_loop
+
+
+def _truth_signals(rig: Any, truths: np.ndarray) -> Dict[str, np.ndarray]:
+    """Name the truth columns: the rig module's ``TRUTH_FIELDS`` or the plant's names."""
+    names = getattr(rig, 'truth_names', None)
+    if names is not None and len(names) == truths.shape[1]:
+        return {str(nm): truths[:, j].copy() for j, nm in enumerate(names)}
+    fields = getattr(__import__(type(rig).__module__, fromlist=['_']), 'TRUTH_FIELDS', None)
+    if fields is None:
+        return {'values': truths}
+    out = {}
+    for name, (i0, n) in fields.items():
+        out[name] = truths[:, i0:i0 + n].copy() if n > 1 else truths[:, i0].copy()
+    return out
+
+
+def _rig_module():
+    from hoist_plant import rig as rig_module
+    return rig_module
+
+
+def run_offline(scenario: Any, controller_name: str, seed: Optional[int] = None,
+                gains: Optional[Gains] = None, progress: Optional[Callable[[int, int], None]]
+                = None, tdo_params: Optional[TdoParams] = None,
+                cdo_params: Optional[CdoParams] = None, rig: Any = None,
+                rig_kernel: Optional[Callable] = None) -> RunRecord:
+    """Run one controller over the scenario's whole profile; return the record.
+
+    Parameters
+    ----------
+    scenario : hoist_plant.scenario.Scenario
+        The rig and profile.
+    controller_name : str
+        One of ``hoist_control.controllers.CONTROLLERS``.
+    seed : int, optional
+        Seed of the rig's randomness (``scenario.seed`` if None).
+    gains : Gains, optional
+        The gain set (:class:`Gains()` if None).
+    progress : callable, optional
+        ``progress(samples_done, n_steps)``, called between chunks of :data:`CHUNK` samples.
+    tdo_params, cdo_params : optional
+        Observer parameters (the paper's if None).
+    rig, rig_kernel : optional
+        A prepared rig object and its step kernel (``hoist_plant.rig.RigModel`` and
+        ``rig_step_kernel`` if None); for tests on other plants.
+
+    Returns
+    -------
+    RunRecord
+        Per sample k = 0..N-1: RIG_MEASUREMENT y[k], RIG_APPLIED u[k], TDO_ESTIMATE,
+        CDO_ESTIMATE, VALVE_COMMAND, stamped ``k * dt``; ``meta['truth']`` holds the rig's truth
+        signals at sample k (if the rig has them); ``meta['loop_wall_s']`` the wall time of the
+        compiled loop and ``meta['compile_s']`` that of compiling it (0 once compiled).
+    """
+    mode = mode_of(controller_name)
+    if rig is None:
+        rig_module = _rig_module()
+        rig = rig_module.RigModel(scenario, seed=seed)
+        rig_kernel = rig_module.rig_step_kernel
+    dt_s = float(rig.dt_s) if hasattr(rig, 'dt_s') else float(scenario.dt_s)
+    design = DesignModel.from_scenario_dict(scenario.design)
+    tdo = Tdo(design, tdo_params or TdoParams(), dt_s)
+    cdo = Cdo(design, cdo_params or CdoParams(), dt_s)
+    ctrl = make_controller(controller_name, design, gains, dt_s)
+
+    y = np.array(rig.reset(), dtype=np.float64)
+    n = int(rig.n_steps)
+    n_y = y.shape[0]
+    truth_row = np.array(rig.truth_buffer, dtype=np.float64, copy=True)
+    ys = np.empty((n, n_y))
+    us = np.empty((n, 2))
+    dls = np.empty((n, 2))
+    dhs = np.empty((n, 2))
+    truths = np.empty((n, truth_row.shape[0]))
+    dl_prev = np.zeros(2)
+    dh_prev = np.zeros(2)
+    loop = _loop_for(rig_kernel)
+    noise = rig.noise
+    t0 = time.perf_counter()
+    loop(0, 0, y, rig.state, rig.params, noise, truth_row, tdo.state, tdo.kernel_params,
+         cdo.state, cdo.kernel_params, mode, ctrl.state, ctrl.kernel_params, dl_prev,
+         dh_prev, ys, us, dls, dhs, truths)                  # compiles (once), runs nothing
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for k0 in range(0, n, CHUNK):
+        k1 = min(n, k0 + CHUNK)
+        loop(k0, k1, y, rig.state, rig.params, noise, truth_row, tdo.state, tdo.kernel_params,
+             cdo.state, cdo.kernel_params, mode, ctrl.state, ctrl.kernel_params, dl_prev,
+             dh_prev, ys, us, dls, dhs, truths)
+        if progress is not None:
+            progress(k1, n)
+    wall_s = time.perf_counter() - t0
+    assert ctrl.state.shape == (C_N_STATE,)
+
+    applied = np.zeros((n, len(RIG_APPLIED.channels)))
+    applied[:, _A_VOLT:_A_VOLT + 2] = us
+    applied[:, _A_AGE] = 0.0
+    applied[:, _A_LAT] = np.nan
+    applied[:, _A_SAFE] = 0.0
+    stamps = np.round(np.arange(n) * dt_s * 1e9).astype(np.int64)   # = stamp_to_ns(k, dt_s)
+    assert n == 0 or stamps[-1] == stamp_to_ns(n - 1, dt_s)
+    meta: Dict[str, Any] = {
+        'mode': 'offline', 'controller': controller_name, 'dt_s': dt_s, 'n_steps': n,
+        'seed': scenario.seed if seed is None else seed, 'loop_wall_s': wall_s,
+        'compile_s': compile_s,
+        'scenario_name': getattr(scenario, 'name', ''),
+    }
+    meta['truth'] = _truth_signals(rig, truths)
+    arrays = {RIG_MEASUREMENT.name: ys, RIG_APPLIED.name: applied, TDO_ESTIMATE.name: dls,
+              CDO_ESTIMATE.name: dhs, VALVE_COMMAND.name: us.copy()}
+    return record_from_arrays(controller_name, arrays, stamps, dt_s, meta)

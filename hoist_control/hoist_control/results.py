@@ -1,0 +1,151 @@
+"""Results of an experiment or an analysis: ``metrics.json``, ``table3.md`` and the figures.
+
+``metrics.json`` is exactly::
+
+    {"mode": ..., "scenario": {...},
+     "controllers": {NAME: {"peak_n": ..., "rmse_n": ..., "sim_s": ..., "wall_s": ...,
+                            "steps": ...}}}
+
+``table3.md`` sets the paper's Table 3 (measured on the physical rig) beside ours, with the
+ratio ours / paper and each row over the PI row, for both metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from pathlib import Path
+from typing import Any, Dict, Mapping, Optional, Union
+
+from hoist_control.controllers import CONTROLLERS, LABELS
+from hoist_control.metrics import RunMetrics, compute_metrics
+from hoist_msgs_py.run_record import RunRecord
+
+#: The paper's Table 3 (peak error / N, RMSE / N) on the physical rig.
+PAPER_TABLE3: Dict[str, tuple] = {
+    'none': (417.9225, 106.5372),
+    'pi': (252.2123, 38.1489),
+    'bc': (240.6131, 37.5700),
+    'tdo_bc': (219.3711, 32.7556),
+    'cdo_bc': (208.1213, 30.7174),
+    'mdobc': (190.2951, 28.2601),
+}
+
+
+def _json_value(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {str(k): _json_value(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    if hasattr(v, 'item') and not isinstance(v, (str, bytes)):
+        try:
+            return _json_value(v.item())
+        except (TypeError, ValueError):
+            pass
+    return v
+
+
+def _ordered(names) -> list:
+    known = [c for c in CONTROLLERS if c in names]
+    return known + sorted(n for n in names if n not in CONTROLLERS)
+
+
+def _fmt(v: Optional[float], digits: int = 1) -> str:
+    if v is None or not math.isfinite(v):
+        return '-'
+    return f'{v:.{digits}f}'
+
+
+def _ratio(a: Optional[float], b: Optional[float]) -> Optional[float]:
+    if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or b == 0.0:
+        return None
+    return a / b
+
+
+def table3_markdown(metrics: Mapping[str, RunMetrics], mode: str = '',
+                    scenario_name: str = '') -> str:
+    """Return ``table3.md``: the paper's Table 3 beside ours, with ratios."""
+    title = 'Table 3: peak and RMSE of the tension difference F_z1 - F_z2'
+    lines = [f'# {title}', '']
+    if mode or scenario_name:
+        lines += [f'Mode: {mode or "-"}; scenario: {scenario_name or "-"}.', '']
+    lines += ["The paper's figures were measured on the physical rig; ours come from the run "
+              'named. "/ paper" is ours over the paper\'s; "/ PI" is each row over its own PI '
+              'row.', '',
+              '| Controller | Paper peak / N | Ours peak / N | Peak / paper | Paper peak / PI '
+              '| Ours peak / PI | Paper RMSE / N | Ours RMSE / N | RMSE / paper '
+              '| Paper RMSE / PI | Ours RMSE / PI |',
+              '|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
+    ours_pi = metrics.get('pi')
+    paper_pi = PAPER_TABLE3['pi']
+    for name in _ordered(metrics):
+        m = metrics[name]
+        paper = PAPER_TABLE3.get(name)
+        pp, pr = (paper if paper else (None, None))
+        row = [LABELS.get(name, name),
+               _fmt(pp), _fmt(m.peak_n), _fmt(_ratio(m.peak_n, pp), 3),
+               _fmt(_ratio(pp, paper_pi[0]), 3),
+               _fmt(_ratio(m.peak_n, ours_pi.peak_n if ours_pi else None), 3),
+               _fmt(pr), _fmt(m.rmse_n), _fmt(_ratio(m.rmse_n, pr), 3),
+               _fmt(_ratio(pr, paper_pi[1]), 3),
+               _fmt(_ratio(m.rmse_n, ours_pi.rmse_n if ours_pi else None), 3)]
+        lines.append('| ' + ' | '.join(row) + ' |')
+    lines.append('')
+    ranking = [n for n in CONTROLLERS if n in metrics]
+    if len(ranking) > 1:
+        for key, label in (('peak_n', 'peak'), ('rmse_n', 'RMSE')):
+            order = sorted(ranking, key=lambda n: -getattr(metrics[n], key))
+            verdict = "the paper's order" if order == ranking else 'differs from the paper'
+            lines.append(f'Ranking by {label}, largest first: '
+                         f'{" > ".join(LABELS[n] for n in order)} ({verdict}).')
+        lines.append('')
+    return '\n'.join(lines)
+
+
+def write_results(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Mapping[str, Any],
+                  records: Mapping[str, RunRecord], wall_s: Mapping[str, float],
+                  figures: bool = True) -> Dict[str, RunMetrics]:
+    """Write ``metrics.json``, ``table3.md`` and the figures of ``records`` into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output directory (created).
+    mode : str
+        ``'offline'``, ``'graph'`` or ``'bag'``.
+    scenario_dict : mapping
+        The scenario as a JSON-able dict (``Scenario.to_dict()``).
+    records : mapping
+        ``{controller_name: RunRecord}``.
+    wall_s : mapping
+        ``{controller_name: seconds}`` (missing names get NaN, written as null).
+    figures : bool
+        Also call ``hoist_control.figures.write_figures(out_dir / 'figures', records)``.
+
+    Returns
+    -------
+    dict
+        ``{controller_name: RunMetrics}``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = {name: compute_metrics(rec, wall_s.get(name)) for name, rec in records.items()}
+    doc = {'mode': mode, 'scenario': _json_value(dict(scenario_dict)),
+           'controllers': {name: _json_value(metrics[name].as_dict())
+                           for name in _ordered(metrics)}}
+    (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
+    name = str(scenario_dict.get('name', '')) if isinstance(scenario_dict, Mapping) else ''
+    (out / 'table3.md').write_text(table3_markdown(metrics, mode, name), encoding='utf-8')
+    if figures:
+        try:
+            from hoist_control.figures import write_figures
+        except ImportError as exc:
+            warnings.warn(f'figures skipped: hoist_control.figures is not available ({exc})',
+                          RuntimeWarning, stacklevel=2)
+        else:
+            write_figures(out / 'figures', dict(records))
+    return metrics

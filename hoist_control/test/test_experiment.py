@@ -1,0 +1,74 @@
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from hoist_control import experiment
+from hoist_control.controllers import CONTROLLERS
+
+
+def test_controller_lists():
+    assert experiment.parse_controllers('all') == list(CONTROLLERS)
+    assert experiment.parse_controllers(' pi, mdobc ,pi') == ['pi', 'mdobc']
+
+
+@pytest.mark.parametrize('argv,words', [
+    (['--controllers', 'pi,lqr,foo', '--out', 'x'], "'lqr', 'foo'"),
+    (['--mode', 'online', '--out', 'x'], 'online'),
+    (['--seed', '-3', '--out', 'x'], 'seed'),
+    (['--controllers', 'pi'], '--out'),
+])
+def test_bad_flags_get_an_argparse_error_naming_them(argv, words, capsys):
+    with pytest.raises(SystemExit) as exc:
+        experiment.main(argv)
+    assert exc.value.code == 2
+    assert words in capsys.readouterr().err
+
+
+def test_bad_scenario_file_is_named(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        experiment.main(['--scenario', str(tmp_path / 'missing.yaml'), '--out', str(tmp_path)])
+    assert 'missing.yaml' in capsys.readouterr().err
+
+
+def test_offline_run_writes_results(tmp_path, capsys, monkeypatch):
+    scenario = pytest.importorskip('hoist_plant.scenario')
+    monkeypatch.setitem(sys.modules, 'hoist_control.figures', None)
+    short = Path(scenario.__file__).parent / 'scenarios' / 'short.yaml'
+    with pytest.warns(RuntimeWarning):
+        rc = experiment.main(['--mode', 'offline', '--controllers', 'none,mdobc',
+                              '--scenario', str(short), '--seed', '1',
+                              '--out', str(tmp_path)])
+    assert rc == 0
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    assert doc['mode'] == 'offline' and list(doc['controllers']) == ['none', 'mdobc']
+    entry = doc['controllers']['mdobc']
+    assert entry['steps'] > 0 and entry['sim_s'] == pytest.approx(entry['steps'] * 1e-3)
+    assert entry['wall_s'] > 0
+    assert doc['controllers']['none']['peak_n'] > entry['peak_n']
+    out = capsys.readouterr().out
+    assert 'Table 3' in out and 'MDOBC' in out
+
+
+def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
+    scenario = pytest.importorskip('hoist_plant.scenario')
+    import types
+
+    from hoist_control.offline import run_offline
+    calls = {}
+
+    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True):
+        calls.update(names=names, out_dir=out_dir, seed=seed, timing=timing)
+        return {n: run_offline(scen, n, seed=seed) for n in names}, {n: 1.0 for n in names}
+
+    monkeypatch.setitem(sys.modules, 'hoist_control.graph',
+                        types.SimpleNamespace(run_graph=run_graph))
+    monkeypatch.setitem(sys.modules, 'hoist_control.figures', None)
+    short = Path(scenario.__file__).parent / 'scenarios' / 'short.yaml'
+    with pytest.warns(RuntimeWarning):
+        experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario', str(short),
+                         '--out', str(tmp_path), '--seed', '2'])
+    assert calls == dict(names=['pi'], out_dir=str(tmp_path), seed=2, timing='lockstep')
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    assert doc['mode'] == 'graph' and doc['controllers']['pi']['wall_s'] == 1.0
