@@ -1,0 +1,73 @@
+"""Lock-step graph speed: control steps per second with all five nodes and recording on.
+
+Runs the graph (rig_sim, tdo, cdo, controller, recorder as separate processes) in lock-step on
+the ``short`` scenario (3600 samples) and prints, per controller and executor, the rig's steps
+per second (from its first command to the end, start-up excluded) and where a step's time goes
+as the rig sees it (publish y[k] + /clock, wait for the command, apply, backend step), plus the
+sample-to-command latency. Target: >= 1000 steps/s (real time at 1 kHz).
+
+    .venv/bin/python bench/graph_lockstep.py [--controllers pi,mdobc] [--executors events]
+"""
+
+import argparse
+import os
+import tempfile
+import time
+
+from hoist_control.graph import run_one
+from hoist_plant.scenario import load_scenario
+
+
+def load(name: str):
+    if name == 'paper':
+        return load_scenario()
+    if name == 'short':
+        from importlib import resources
+        return load_scenario(str(resources.files('hoist_plant') / 'scenarios' / 'short.yaml'))
+    return load_scenario(name)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--controllers', default='pi,mdobc')
+    ap.add_argument('--executors', default='events,single_threaded')
+    ap.add_argument('--scenario', default='short', help="'short', 'paper' or a YAML path")
+    ap.add_argument('--max-steps', type=int, default=0)
+    ap.add_argument('--nice', default='', help='e.g. recorder=10,tdo=5: lower those priorities')
+    ap.add_argument('--clock-period', type=int, default=1,
+                    help='rig publishes /clock every n samples (1: the contract)')
+    args = ap.parse_args()
+    scenario = load(args.scenario)
+    nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
+    env = dict(os.environ)
+    env.setdefault('ROS_DOMAIN_ID', str(48))
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env['PYTHONUNBUFFERED'] = '1'
+    print(f'scenario {scenario.name}, load average before: {os.getloadavg()[0]:.2f}, '
+          f'{os.cpu_count()} cpus')
+    print(f'{"controller":<10} {"executor":<16} {"steps":>6} {"steps/s":>8} {"publish":>8} '
+          f'{"wait":>8} {"apply":>8} {"backend":>8} {"lat p50":>8} {"lat p99":>8}  (us, ms)')
+    for ex in args.executors.split(','):
+        for ctrl in args.controllers.split(','):
+            with tempfile.TemporaryDirectory() as out:
+                t0 = time.monotonic()
+                _, wall, facts = run_one(ctrl, scenario, out, progress=False, executor=ex,
+                                         max_steps=args.max_steps, env=env, niceness=nice,
+                                         rig_overrides={'clock_period_samples':
+                                                        args.clock_period})
+                st = facts['rig_status']
+                f = {k: float(st.get(k, 'nan')) for k in (
+                    'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
+                    'step_backend_us', 'latency_p50_ms', 'latency_p99_ms')}
+                print(f'{ctrl:<10} {ex:<16} {facts["steps"]:>6} {f["steps_per_s"]:>8.0f} '
+                      f'{f["step_publish_us"]:>8.1f} {f["step_wait_command_us"]:>8.1f} '
+                      f'{f["step_apply_us"]:>8.1f} {f["step_backend_us"]:>8.1f} '
+                      f'{f["latency_p50_ms"]:>8.3f} {f["latency_p99_ms"]:>8.3f}  '
+                      f'(total {time.monotonic() - t0:.1f} s incl. start-up)')
+                print('    CPU per step, us (while running): ' + ', '.join(
+                    f'{n} {c:.0f}' for n, c in facts.get('cpu_us_per_step', {}).items()))
+    print(f'load average after: {os.getloadavg()[0]:.2f}')
+
+
+if __name__ == '__main__':
+    main()

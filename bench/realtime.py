@@ -1,0 +1,82 @@
+"""Real-time graph: sample-to-command latency and the age of the applied commands.
+
+Runs the graph (rig_sim, tdo, cdo, controller, recorder as separate processes) with the rig on
+its 1 kHz wall-clock tick over a whole profile and prints, from the recorded bag's
+``rig/applied_voltage`` (``command_age_samples``, ``command_latency_s``) and the rig's final
+diagnostics: p50 / p99 / max latency from publishing y[k] to receiving the command stamped k,
+the share of ticks whose applied command is not the one of the current sample (age >= 1: the
+command missed its 1 ms tick) and older than one sample (age >= 2), and tick overruns.
+Targets: p99 <= 1 ms and a late share under 0.1 %.
+
+    .venv/bin/python bench/realtime.py [--scenario paper|short|FILE] [--controller mdobc]
+"""
+
+import argparse
+import os
+import tempfile
+
+import numpy as np
+
+from hoist_control.graph import REALTIME_WARMUP_SAMPLES, run_one
+from hoist_msgs_py.contract import RIG_APPLIED
+from hoist_plant.scenario import load_scenario
+
+
+def load(name: str):
+    if name == 'paper':
+        return load_scenario()
+    if name == 'short':
+        from importlib import resources
+        return load_scenario(str(resources.files('hoist_plant') / 'scenarios' / 'short.yaml'))
+    return load_scenario(name)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--scenario', default='paper')
+    ap.add_argument('--controller', default='mdobc')
+    ap.add_argument('--executor', default='events')
+    ap.add_argument('--command-timeout-s', type=float, default=None,
+                    help='rig watchdog (default: the rig default, 20 ms)')
+    args = ap.parse_args()
+    overrides = ({} if args.command_timeout_s is None
+                 else {'command_timeout_s': args.command_timeout_s})
+    scenario = load(args.scenario)
+    env = dict(os.environ)
+    env.setdefault('ROS_DOMAIN_ID', '49')
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    print(f'scenario {scenario.name}, controller {args.controller}, executor {args.executor}, '
+          f'load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus')
+    with tempfile.TemporaryDirectory() as out:
+        record, wall, facts = run_one(args.controller, scenario, out, timing='realtime',
+                                      progress=False, executor=args.executor, env=env,
+                                      rig_overrides=overrides)
+    st = facts['rig_status']
+    if 'aborted' in facts:
+        print(f'ABORTED: {facts["aborted"]}')
+    w = REALTIME_WARMUP_SAMPLES                  # lock-step warm-up ticks are left out
+    age = record.channel(RIG_APPLIED, 'command_age_samples')[w:]
+    lat = record.channel(RIG_APPLIED, 'command_latency_s')[w:]
+    safe = record.channel(RIG_APPLIED, 'safe_state')
+    a = age[age >= 0]
+    lat_ok = lat[np.isfinite(lat)] * 1e3
+    print(f'real-time ticks {len(age)} (after {w} lock-step warm-up samples), wall '
+          f'{wall:.2f} s, safe-state ticks {int(safe.sum())}')
+    if lat_ok.size:
+        print(f'latency from the bag (commands in time for their tick, n={lat_ok.size}): '
+              f'p50 {np.percentile(lat_ok, 50):.3f} ms  p99 {np.percentile(lat_ok, 99):.3f} ms'
+              f'  max {lat_ok.max():.3f} ms')
+    print(f'latency from the rig (every command received, n={st.get("latency_n")}): p50 '
+          f'{float(st.get("latency_p50_ms", "nan")):.3f} ms  p99 '
+          f'{float(st.get("latency_p99_ms", "nan")):.3f} ms  max '
+          f'{float(st.get("latency_max_ms", "nan")):.3f} ms')
+    if a.size:
+        print(f'applied command late (age >= 1 sample): {np.mean(a >= 1) * 100:.3f} % of '
+              f'ticks; older than one sample (age >= 2): {np.mean(a >= 2) * 100:.3f} %; '
+              f'max age {int(a.max())}')
+    print(f'tick overruns (> 1 ms late): {st.get("overruns")}')
+    print(f'load average after: {os.getloadavg()[0]:.2f}')
+
+
+if __name__ == '__main__':
+    main()

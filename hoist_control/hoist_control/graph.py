@@ -1,0 +1,570 @@
+"""Run the node graph as separate OS processes, one controller at a time (``--mode graph``).
+
+For each controller :func:`run_graph` starts, as ``ros2 launch`` would, the processes
+``recorder``, ``tdo``, ``cdo``, ``controller`` and then ``rig_sim``, each with
+``--ros-args -r __ns:=<namespace> --params-file <generated yaml>`` (``use_sim_time`` for all but
+the rig), waits until the graph is connected, lets the rig run the profile (the rig exits when
+it ends, parameter ``exit_at_end``), stops the other nodes with SIGINT (SIGTERM, then SIGKILL
+after a timeout) and reads the bag ``OUT/bags/<controller>/`` into a
+:class:`~hoist_msgs_py.run_record.RunRecord`.
+
+How the nodes get their parameters: the scenario is written to ``OUT/graph/scenario.yaml``
+and handed to the rig (``scenario``); the design model the observers and the controller need is
+``scenario.design``, passed to them as ``design.<key>`` parameters, with ``dt_s`` (the names
+``hoist_observers.design_params`` declares). Every generated params file is kept in
+``OUT/graph/<controller>/`` and every node's output in ``OUT/logs/<controller>/<node>.log``.
+
+Discovery: the processes get ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+unless the caller's environment sets them (see :func:`graph_environment`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+
+import yaml
+
+from hoist_msgs_py import contract
+
+#: Wall-clock watchdog of the rig in a lock-step experiment, s. The rig's default (20 ms) is
+#: for a real rig; a lock-stepped simulation on a loaded machine must not abort a run for a
+#: scheduler hiccup, and the sim time does not advance while it waits. See docs/timing.md.
+LOCKSTEP_WATCHDOG_S = 5.0
+#: Controller's wait for an observer estimate in a lock-step experiment, s (< the watchdog).
+LOCKSTEP_ESTIMATE_TIMEOUT_S = 2.0
+#: After a node died mid-run, wait the rig's watchdog time plus this for the rig to report its
+#: fault and exit, s.
+DEATH_GRACE_S = 5.0
+#: Real time: samples run lock-step before the 1 kHz tick starts, so that every node has run
+#: (and JIT-loaded) its core once; the profile's idle start covers them. See docs/timing.md.
+REALTIME_WARMUP_SAMPLES = 100
+#: Longest wait for the graph to connect (includes the nodes' start-up and JIT warm-up), s.
+CONNECT_TIMEOUT_S = 90.0
+#: Longest wait for a node to stop after SIGINT, then after SIGTERM, s.
+STOP_TIMEOUT_S = 10.0
+#: The nodes of a graph run: (node name, package, executable).
+NODES: Tuple[Tuple[str, str, str], ...] = (
+    ('recorder', 'hoist_msgs_py', 'recorder'),
+    ('tdo', 'hoist_observers', 'tdo'),
+    ('cdo', 'hoist_observers', 'cdo'),
+    ('controller', 'hoist_control', 'controller'),
+    ('rig', 'hoist_plant', 'rig_sim'),
+)
+#: Default domain ids are picked in [DOMAIN_BASE, DOMAIN_BASE + DOMAIN_SPAN).
+DOMAIN_BASE = 100
+DOMAIN_SPAN = 100
+
+
+class GraphError(RuntimeError):
+    """A graph run failed: a node died, the graph never connected, or the bag is unusable."""
+
+
+def pick_domain_id() -> int:
+    """Return ``ROS_DOMAIN_ID`` from the environment, else one derived from the process id.
+
+    The derived id lies in [100, 200), away from the small ids people use by hand; with
+    localhost-only discovery two runs on one machine collide only if their ids match.
+    """
+    text = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    if text:
+        try:
+            value = int(text)
+        except ValueError:
+            raise GraphError(f'ROS_DOMAIN_ID={text!r} is not an integer') from None
+        if not 0 <= value <= 232:
+            raise GraphError(f'ROS_DOMAIN_ID={value} is outside 0..232')
+        return value
+    return DOMAIN_BASE + os.getpid() % DOMAIN_SPAN
+
+
+def graph_environment(domain_id: Optional[int] = None,
+                      base: Optional[Mapping[str, str]] = None) -> Dict[str, str]:
+    """Return the environment of the graph's processes.
+
+    ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` are kept if ``base`` (default
+    ``os.environ``) sets them; otherwise ``domain_id`` (or :func:`pick_domain_id`) and
+    ``LOCALHOST``. ``PYTHONUNBUFFERED`` is set so that node logs reach the log files at once.
+    """
+    env = dict(os.environ if base is None else base)
+    if not env.get('ROS_DOMAIN_ID', '').strip():
+        env['ROS_DOMAIN_ID'] = str(pick_domain_id() if domain_id is None else domain_id)
+    if not env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip():
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def find_executable(package: str, executable: str, prefer: str = 'venv') -> str:
+    """Return the path of a node executable.
+
+    Parameters
+    ----------
+    package, executable : str
+        As ``ros2 run <package> <executable>`` takes them.
+    prefer : str
+        ``'venv'``: the console script next to ``sys.executable`` first, then the ament index;
+        ``'ament'``: only ``<prefix>/lib/<package>/<executable>`` from the ament index (what
+        ``ros2 run`` finds after a colcon build).
+
+    Raises
+    ------
+    GraphError
+        If neither place has it.
+    """
+    if prefer == 'venv':
+        candidate = Path(sys.executable).parent / executable
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            return str(candidate)
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+        prefix = get_package_prefix(package)
+    except (ImportError, LookupError, ValueError) as exc:
+        raise GraphError(f'executable {executable!r} of package {package!r}: not next to '
+                         f'{sys.executable} and not in the ament index ({exc})') from None
+    except PackageNotFoundError as exc:  # pragma: no cover - subclass of LookupError
+        raise GraphError(str(exc)) from None
+    candidate = Path(prefix) / 'lib' / package / executable
+    if not (candidate.is_file() and os.access(candidate, os.X_OK)):
+        raise GraphError(f'executable {executable!r}: package {package!r} is in the ament index '
+                         f'at {prefix} but {candidate} is missing or not executable')
+    return str(candidate)
+
+
+def write_params_file(path: Path, node_fqn: str, params: Mapping[str, Any]) -> Path:
+    """Write a ``--params-file`` YAML for one node (``{node_fqn: {ros__parameters: ...}}``)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'w', encoding='utf-8') as fh:
+        yaml.safe_dump({node_fqn: {'ros__parameters': dict(params)}}, fh, sort_keys=True)
+    return path
+
+
+def design_parameters(scenario: Any) -> Dict[str, Any]:
+    """Return the ``design.<key>`` and ``dt_s`` parameters of the observers and controller."""
+    out: Dict[str, Any] = {f'design.{k}': float(v) for k, v in scenario.design.items()}
+    out['dt_s'] = float(scenario.dt_s)
+    return out
+
+
+@dataclass
+class NodeProcess:
+    """One started node process and where its output goes."""
+
+    name: str
+    argv: List[str]
+    log_path: Path
+    popen: subprocess.Popen
+    log_file: Any = None
+
+    def tail(self, n: int = 15) -> str:
+        """Return the last ``n`` lines of the node's output."""
+        try:
+            if self.log_file is not None:
+                self.log_file.flush()
+            lines = self.log_path.read_text(encoding='utf-8', errors='replace').splitlines()
+        except OSError:
+            return '(no output)'
+        return '\n'.join(lines[-n:]) or '(no output)'
+
+
+def start_node(name: str, executable_path: str, namespace: str, params_file: Path,
+               log_path: Path, env: Mapping[str, str],
+               extra_ros_args: Sequence[str] = (), niceness: int = 0) -> NodeProcess:
+    """Start a node process with ``--ros-args -r __ns:=... --params-file ...``.
+
+    ``niceness`` > 0 lowers the process's scheduling priority (``os.nice``).
+    """
+    argv = [executable_path, '--ros-args', '-r', f'__ns:={namespace}',
+            '--params-file', str(params_file), *extra_ros_args]
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    log_file = open(log_path, 'w', encoding='utf-8')
+    popen = subprocess.Popen(argv, stdout=log_file, stderr=subprocess.STDOUT, env=dict(env),
+                             stdin=subprocess.DEVNULL,
+                             preexec_fn=(lambda: os.nice(niceness)) if niceness > 0 else None)
+    return NodeProcess(name, argv, log_path, popen, log_file)
+
+
+def cpu_seconds(pid: int) -> float:
+    """Return the CPU time (user + system) a live process has used, s (NaN if unknown)."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as fh:
+            fields = fh.read().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+def stop_nodes(procs: Iterable[NodeProcess], timeout_s: float = STOP_TIMEOUT_S) -> Dict[str, int]:
+    """Stop node processes: SIGINT, then SIGTERM, then SIGKILL; return their exit codes."""
+    procs = [p for p in procs]
+    for p in procs:
+        if p.popen.poll() is None:
+            p.popen.send_signal(signal.SIGINT)
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        deadline = time.monotonic() + timeout_s
+        for p in procs:
+            try:
+                p.popen.wait(max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                pass
+        alive = [p for p in procs if p.popen.poll() is None]
+        if not alive:
+            break
+        for p in alive:
+            p.popen.send_signal(sig)
+    codes = {}
+    for p in procs:
+        try:
+            codes[p.name] = p.popen.wait(timeout_s)
+        except subprocess.TimeoutExpired:  # pragma: no cover - SIGKILL does not fail
+            codes[p.name] = -9
+        if p.log_file is not None:
+            p.log_file.close()
+            p.log_file = None
+    return codes
+
+
+@dataclass
+class _Watcher:
+    """The runner's own rclpy node: graph introspection and the rig's /diagnostics."""
+
+    domain_id: int
+    namespace: str
+    context: Any = None
+    node: Any = None
+    executor: Any = None
+    rig_status: Dict[str, str] = field(default_factory=dict)
+    rig_message: str = ''
+    rig_level: int = 0
+
+    def __enter__(self) -> '_Watcher':
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=self.domain_id,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('graph_runner', namespace=self.namespace,
+                                      context=self.context, start_parameter_services=False)
+        self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
+                                      self._on_diag, QoSProfile(
+                                          depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import rclpy
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+    def _on_diag(self, msg: Any) -> None:
+        for st in msg.status:
+            if st.name.endswith(': rig'):
+                self.rig_status = {kv.key: kv.value for kv in st.values}
+                self.rig_message = st.message
+                self.rig_level = int.from_bytes(st.level, 'little') if isinstance(
+                    st.level, bytes) else int(st.level)
+
+    def spin(self, seconds: float) -> None:
+        """Process callbacks for about ``seconds``."""
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            self.executor.spin_once(timeout_sec=left)
+
+    def missing_links(self, expected: Sequence[Tuple[str, str, str]]) -> List[str]:
+        """Return what of ``expected`` (kind, topic, node) the graph does not show yet."""
+        missing = []
+        for kind, topic, node in expected:
+            if kind == 'pub':
+                infos = self.node.get_publishers_info_by_topic(topic)
+            else:
+                infos = self.node.get_subscriptions_info_by_topic(topic)
+            if not any(i.node_name == node for i in infos):
+                missing.append(f'{node} has no {"publisher" if kind == "pub" else "subscription"}'
+                               f' on {topic}')
+        return missing
+
+
+def expected_links(namespace: str) -> List[Tuple[str, str, str]]:
+    """Return the (kind, topic, node) pairs a connected graph shows, rig excluded."""
+    names = {t: n for n, t in contract.topics_by_name(namespace).items()}
+    r = {t: names[t] for t in contract.ALL_TOPICS}
+    links = [('sub', r[t], 'recorder') for t in contract.ALL_TOPICS]
+    links += [('sub', r[contract.RIG_MEASUREMENT], n) for n in ('tdo', 'cdo', 'controller')]
+    links += [('pub', r[contract.TDO_ESTIMATE], 'tdo'), ('pub', r[contract.CDO_ESTIMATE], 'cdo'),
+              ('pub', r[contract.VALVE_COMMAND], 'controller')]
+    return links
+
+
+def _scenario_yaml(scenario: Any, path: Path) -> Path:
+    data = scenario.to_dict()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'w', encoding='utf-8') as fh:
+        yaml.safe_dump(data, fh, sort_keys=False)
+    return path
+
+
+def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir: Path,
+                    seed: Optional[int], timing: str, executor: str = 'events',
+                    max_steps: int = 0) -> Dict[str, Dict[str, Any]]:
+    """Return the ROS parameters of every node of one graph run, keyed by node name."""
+    design = design_parameters(scenario)
+    lockstep = timing == 'lockstep'
+    rig = {
+        'timing': timing, 'scenario': str(scenario_file), 'seed': -1 if seed is None else seed,
+        'overrides': '', 'exit_at_end': True, 'exit_on_fault': True, 'publish_clock': True,
+        'command_timeout_s': LOCKSTEP_WATCHDOG_S if lockstep else 0.020,
+        'start.measurement_subscribers': 4, 'start.command_publishers': 1,
+        'start.settle_s': 0.5, 'start.timeout_s': CONNECT_TIMEOUT_S,
+        'first_command_timeout_s': 30.0 if lockstep else 0.0,
+        'max_steps': int(max_steps), 'executor': executor,
+        'realtime_warmup_samples': 0 if lockstep else REALTIME_WARMUP_SAMPLES,
+    }
+    observer = dict(design, use_sim_time=True, executor=executor)
+    ctrl = dict(design, use_sim_time=True, executor=executor, controller=controller)
+    if lockstep:
+        ctrl['estimate_timeout_s'] = LOCKSTEP_ESTIMATE_TIMEOUT_S
+    recorder = {'use_sim_time': True, 'output': str(bag_dir), 'label': controller,
+                'metadata': [f'controller={controller}', 'mode=graph', f'timing={timing}',
+                             f'seed={"scenario" if seed is None else seed}',
+                             f'scenario={getattr(scenario, "name", "")}']}
+    return {'recorder': recorder, 'tdo': observer, 'cdo': dict(observer), 'controller': ctrl,
+            'rig': rig}
+
+
+def _fail(reason: str, procs: Sequence[NodeProcess], culprit: Optional[NodeProcess]) -> GraphError:
+    text = reason
+    if culprit is not None:
+        text += f'\n--- last lines of {culprit.name} ({culprit.log_path}) ---\n{culprit.tail()}'
+    return GraphError(text)
+
+
+def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] = None,
+            timing: str = 'lockstep', progress: bool = True,
+            namespace: str = contract.DEFAULT_NAMESPACE, executor: str = 'events',
+            max_steps: int = 0, prefer: str = 'venv',
+            env: Optional[Mapping[str, str]] = None,
+            rig_overrides: Optional[Mapping[str, Any]] = None,
+            niceness: Optional[Mapping[str, int]] = None
+            ) -> Tuple[Any, float, Dict[str, Any]]:
+    """Run the graph for one controller; return (RunRecord, wall_s, facts).
+
+    Raises
+    ------
+    GraphError
+        If a node dies before the profile ends, the graph never connects, or the bag cannot be
+        read; the message names the node and shows its last output lines.
+    """
+    from hoist_msgs_py.bag_reader import read_run
+
+    out_dir = Path(out_dir)
+    env = dict(graph_environment() if env is None else env)
+    domain_id = int(env['ROS_DOMAIN_ID'])
+    gdir = out_dir / 'graph' / controller
+    bag_dir = out_dir / 'bags' / controller
+    if bag_dir.exists():
+        shutil.rmtree(bag_dir)
+    bag_dir.parent.mkdir(parents=True, exist_ok=True)
+    scen_file = _scenario_yaml(scenario, out_dir / 'graph' / 'scenario.yaml')
+    params = node_parameters(controller, scenario, scen_file, bag_dir, seed, timing, executor,
+                             max_steps)
+    params['rig'].update(rig_overrides or {})
+    ns = '/' + namespace.strip('/')
+    n_total = max_steps or None
+    procs: List[NodeProcess] = []
+    facts: Dict[str, Any] = {'domain_id': domain_id, 'namespace': ns, 'timing': timing}
+    t0 = time.monotonic()
+    old_env = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',)}
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+    bar = None
+    try:
+        with _Watcher(domain_id, ns) as watch:
+            for name, package, exe in NODES:
+                pfile = write_params_file(gdir / f'{name}.yaml', f'{ns}/{name}', params[name])
+                if name == 'rig':
+                    _wait_connected(watch, procs, ns)
+                procs.append(start_node(name, find_executable(package, exe, prefer), ns, pfile,
+                                        out_dir / 'logs' / controller / f'{name}.log', env,
+                                        niceness=(niceness or {}).get(name, 0)))
+            rig = procs[-1]
+            if progress:
+                from tqdm import tqdm
+                bar = tqdm(total=n_total, desc=f'graph {controller}', unit='step',
+                           leave=False, file=sys.stderr, mininterval=0.5)
+            dead: Dict[str, int] = {}
+            give_up: Optional[float] = None
+            cpu: Dict[str, float] = {}
+            cpu0: Optional[Dict[str, float]] = None
+            k0 = 0
+            while rig.popen.poll() is None:
+                watch.spin(0.1)
+                k = int(watch.rig_status.get('sample_index', '0') or 0)
+                if bar is not None and k > bar.n:
+                    if bar.total is None and watch.rig_status.get('n_steps', 'None') != 'None':
+                        bar.total = int(watch.rig_status['n_steps'])
+                    bar.update(k - bar.n)
+                for p in procs[:-1]:
+                    if p.name not in dead and p.popen.poll() is not None:
+                        # A node died mid-run: let the rig's watchdog bring it to the safe
+                        # state (the bag shows it), then stop the rest. The recorder is not in
+                        # the loop: stop at once, the bag is all there is.
+                        dead[p.name] = p.popen.returncode
+                        sys.stderr.write(f'graph run {controller!r}: node {p.name!r} exited '
+                                         f'with code {p.popen.returncode} mid-run\n'
+                                         f'{p.tail(5)}\n')
+                        wait = 0.0 if p.name == 'recorder' else (
+                            float(params['rig']['command_timeout_s']) + DEATH_GRACE_S)
+                        give_up = min(give_up or math.inf, time.monotonic() + wait)
+                if give_up is not None and time.monotonic() > give_up:
+                    break
+                cpu.update({p.name: cpu_seconds(p.popen.pid) for p in procs
+                            if p.popen.poll() is None})
+                if cpu0 is None and k > 0:
+                    cpu0, k0 = dict(cpu), k
+            watch.spin(0.3)
+            if cpu0 is not None:             # CPU per step while running, start-up excluded
+                k1 = int(watch.rig_status.get('sample_index', '0') or 0)
+                facts['cpu_us_per_step'] = {n: (cpu[n] - cpu0[n]) / max(k1 - k0, 1) * 1e6
+                                            for n in cpu0}
+            rc = rig.popen.poll()
+            status = dict(watch.rig_status)
+            facts['rig_status'] = status
+            facts['rig_exit_code'] = rc
+            reasons = [f'node {n!r} exited with code {c} mid-run' for n, c in dead.items()]
+            if rc is None:
+                reasons.append('the rig was stopped')
+            elif rc != 0:
+                reasons.append(f'rig: {watch.rig_message}' if watch.rig_level >= 2
+                               else f'rig exited with code {rc}')
+                if rc != 3 and not dead:            # not a fault: a failure of the rig
+                    raise _fail(f"graph run {controller!r}: node 'rig' exited with code "
+                                f'{rc}', procs, rig)
+            if reasons:
+                facts['aborted'] = '; '.join(reasons)
+    finally:
+        if bar is not None:
+            bar.close()
+        codes = stop_nodes(procs)
+        facts['exit_codes'] = codes
+        for k, v in old_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    wall_total = time.monotonic() - t0
+    rec_proc = next(p for p in procs if p.name == 'recorder')
+    if codes.get('recorder') not in (0, -signal.SIGINT):
+        raise _fail(f'graph run {controller!r}: recorder exited with code '
+                    f'{codes.get("recorder")}; the bag may be incomplete', procs, rec_proc)
+    try:
+        record = read_run(bag_dir, controller, namespace=ns)
+    except Exception as exc:  # the reader's own errors say what is wrong with the bag
+        raise _fail(f'graph run {controller!r}: cannot read the bag {bag_dir}: {exc}', procs,
+                    rec_proc) from exc
+    steps = int(float(status.get('sample_index', '0') or 0))
+    sps = float(status.get('steps_per_s', 'nan') or 'nan')
+    wall_s = steps / sps if steps and math.isfinite(sps) and sps > 0 else wall_total
+    facts.update(steps=steps, steps_per_s=sps, wall_total_s=wall_total, bag=str(bag_dir))
+    short = {t.name: len(record.series[t.name]) if t.name in record.series else 0
+             for t in contract.RECORD_TOPICS}
+    short = {n: c for n, c in short.items() if c != steps}
+    if short and 'aborted' not in facts:
+        facts['warnings'] = [f'the bag holds {c} samples of {n}, the rig ran {steps}'
+                             for n, c in short.items()]
+        for w in facts['warnings']:
+            sys.stderr.write(f'graph run {controller!r}: {w}\n')
+    record.controller = controller
+    record.meta.update({'mode': 'graph', 'timing': timing, 'graph': facts,
+                        'seed': seed if seed is not None else getattr(scenario, 'seed', None)})
+    if 'aborted' in facts:
+        record.meta['aborted'] = facts['aborted']
+    return record, wall_s, facts
+
+
+def _wait_connected(watch: _Watcher, procs: Sequence[NodeProcess], ns: str) -> None:
+    """Wait until the started nodes show every expected link; raise on a death or time-out."""
+    links = expected_links(ns)
+    t_end = time.monotonic() + CONNECT_TIMEOUT_S
+    missing: List[str] = ['(not checked yet)']
+    while time.monotonic() < t_end:
+        for p in procs:
+            if p.popen.poll() is not None:
+                raise _fail(f'node {p.name!r} exited with code {p.popen.returncode} while the '
+                            'graph was starting', procs, p)
+        missing = watch.missing_links(links)
+        if not missing:
+            return
+        watch.spin(0.1)
+    culprit = next((p for p in procs if any(m.startswith(p.name + ' ') for m in missing)), None)
+    raise _fail(f'the graph did not connect within {CONNECT_TIMEOUT_S:g} s: '
+                + '; '.join(missing), procs, culprit)
+
+
+def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
+              seed: Optional[int] = None, timing: str = 'lockstep', progress: bool = True,
+              scenario_path: Optional[str] = None, **options: Any
+              ) -> Tuple[Dict[str, Any], Dict[str, float]]:
+    """Run the graph once per controller; return ``(records, wall_s)`` keyed by controller.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (it is written to ``OUT/graph/scenario.yaml`` for the rig, so overrides
+        already applied to it are kept).
+    controller_names : sequence of str
+        Controllers, run one after the other.
+    out_dir : path
+        Output directory; bags land in ``OUT/bags/<controller>/``.
+    seed : int, optional
+        Seed of the rig; None takes the scenario's.
+    timing : str
+        ``'lockstep'`` or ``'realtime'``.
+    progress : bool
+        Show a progress bar per controller.
+    scenario_path : str, optional
+        Where the scenario came from (stored in the records' meta only).
+    **options
+        ``namespace``, ``executor`` ('events' or 'single_threaded'), ``max_steps``,
+        ``prefer`` ('venv' or 'ament'), ``env`` (full environment of the processes),
+        ``rig_overrides`` (rig parameters to set, e.g. ``{'command_timeout_s': 0.05}``).
+
+    Returns
+    -------
+    records : dict
+        ``{controller: RunRecord}``; a run the rig aborted (fault) has ``meta['aborted']``.
+    wall_s : dict
+        ``{controller: wall seconds of the profile}``.
+
+    Raises
+    ------
+    GraphError
+        If a node dies, the graph never connects or a bag is unusable.
+    """
+    if timing not in ('lockstep', 'realtime'):
+        raise GraphError(f"timing must be 'lockstep' or 'realtime', got {timing!r}")
+    records: Dict[str, Any] = {}
+    wall: Dict[str, float] = {}
+    for name in controller_names:
+        record, wall_s, _ = run_one(name, scenario, Path(out_dir), seed=seed, timing=timing,
+                                    progress=progress, **options)
+        if scenario_path is not None:
+            record.meta['scenario_path'] = str(scenario_path)
+        records[name] = record
+        wall[name] = wall_s
+    return records, wall

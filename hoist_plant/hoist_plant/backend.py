@@ -1,0 +1,93 @@
+"""The rig backend interface, and the simulated backend over :class:`hoist_plant.rig.RigModel`.
+
+A backend is the rig's I/O and nothing else: it applies two valve voltages over one sample and
+returns the next measurement. Timing, safety, diagnostics and publishing belong to the rig node
+(:mod:`hoist_plant.rig_node`), so the simulated rig and a real-rig driver behave alike.
+Pure Python, no rclpy.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, Optional
+
+import numpy as np
+
+from hoist_msgs_py.contract import RIG_MEASUREMENT, SAMPLE_PERIOD_S
+
+
+class RigBackendError(RuntimeError):
+    """An I/O fault of a rig backend (timeout, lost link, malformed reply)."""
+
+
+class RigBackend(abc.ABC):
+    """The rig's I/O: apply a valve command over one sample, return the next measurement.
+
+    Attributes
+    ----------
+    dt_s : float
+        Sample period, s.
+    n_steps : int or None
+        Samples in the profile, None if endless.
+    """
+
+    dt_s: float = SAMPLE_PERIOD_S
+    n_steps: Optional[int] = None
+
+    @abc.abstractmethod
+    def open(self) -> np.ndarray:
+        """Connect or reset, and return y[0] in RIG_MEASUREMENT order."""
+
+    @abc.abstractmethod
+    def step(self, u_v: np.ndarray) -> np.ndarray:
+        """Apply ``u_v`` (2,) V over one sample and return y[k+1].
+
+        Raises
+        ------
+        RigBackendError
+            On an I/O fault.
+        """
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release the I/O (idempotent)."""
+
+
+class SimBackend(RigBackend):
+    """The simulated rig: :class:`hoist_plant.rig.RigModel` behind the backend interface.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario from :func:`hoist_plant.scenario.load_scenario`.
+    seed : int, optional
+        Random seed; None takes the scenario's.
+    """
+
+    def __init__(self, scenario: Any, seed: Optional[int] = None) -> None:
+        from hoist_plant.rig import RigModel
+
+        self.scenario = scenario
+        self.rig = RigModel(scenario, seed=seed)
+        self.dt_s = float(getattr(self.rig, 'dt_s', getattr(scenario, 'dt_s', SAMPLE_PERIOD_S)))
+        n = getattr(self.rig, 'n_steps', None)
+        self.n_steps = None if n is None else int(n)
+        self._n_channels = len(RIG_MEASUREMENT.channels)
+
+    def open(self) -> np.ndarray:
+        """Reset the model and return y[0]."""
+        return self._check(self.rig.reset())
+
+    def step(self, u_v: np.ndarray) -> np.ndarray:
+        """Integrate one sample with ``u_v`` held, return y[k+1]."""
+        return self._check(self.rig.step(np.asarray(u_v, dtype=np.float64)))
+
+    def close(self) -> None:
+        """Nothing to release for a simulation."""
+
+    def _check(self, y: np.ndarray) -> np.ndarray:
+        y = np.asarray(y, dtype=np.float64)
+        if y.shape != (self._n_channels,):
+            raise RigBackendError(f'RigModel returned {y.shape} values, the contract has '
+                                  f'{self._n_channels} measurement channels')
+        return y

@@ -1,0 +1,215 @@
+"""Fixtures of the system tests: isolated ROS domains, node processes, a probe node.
+
+Every test that starts nodes gets its own ``ROS_DOMAIN_ID`` (derived from the process id and a
+counter, in [40, 50): the range of the graph tests) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=
+LOCALHOST``, so parallel runs on one machine never hear each other.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Optional
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+DOMAIN_RANGE = (40, 50)
+_counter = itertools.count()
+
+#: A ~0.75 s profile of the paper's rig (750 samples): enough for every stage, quick in CI.
+TINY_OVERRIDES = {
+    'profile.idle_start_s': 0.05, 'profile.hoist_height_m': 0.1, 'profile.peak_speed_mps': 0.5,
+    'profile.accel_time_s': 0.1, 'profile.stop_s': 0.05, 'profile.idle_end_s': 0.05,
+}
+
+
+def pytest_configure(config: Any) -> None:
+    config.addinivalue_line('markers', 'slow: a slow system test (colcon build, ~1 min)')
+
+
+def next_domain_id() -> int:
+    lo, hi = DOMAIN_RANGE
+    return lo + (os.getpid() + next(_counter)) % (hi - lo)
+
+
+@pytest.fixture
+def ros_env(monkeypatch: pytest.MonkeyPatch) -> Dict[str, str]:
+    """Environment of an isolated ROS graph (also applied to this process)."""
+    dom = str(next_domain_id())
+    monkeypatch.setenv('ROS_DOMAIN_ID', dom)
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env = dict(os.environ)
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+@pytest.fixture(scope='session')
+def tiny_overrides() -> Dict[str, float]:
+    return dict(TINY_OVERRIDES)
+
+
+@pytest.fixture(scope='session')
+def new_domain_id() -> Callable[[], int]:
+    """Return the function that hands out a fresh domain id (for module-scoped fixtures)."""
+    return next_domain_id
+
+
+@pytest.fixture
+def tiny_scenario() -> Any:
+    from hoist_plant.scenario import load_scenario
+    return load_scenario(overrides=TINY_OVERRIDES)
+
+
+class Procs:
+    """Node processes a test started; all are stopped (SIGINT, then SIGKILL) at teardown."""
+
+    def __init__(self, env: Dict[str, str], log_dir: Path) -> None:
+        self.env = env
+        self.log_dir = log_dir
+        self.procs: List[subprocess.Popen] = []
+        self.logs: Dict[int, Path] = {}
+
+    def start(self, exe: str, *ros_args: str, name: Optional[str] = None) -> subprocess.Popen:
+        path = VENV_BIN / exe if not os.path.isabs(exe) else Path(exe)
+        log = self.log_dir / f'{name or Path(exe).name}-{len(self.procs)}.log'
+        fh = open(log, 'w')
+        argv = [str(path)] + (['--ros-args', *ros_args] if ros_args else [])
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env)
+        fh.close()
+        self.procs.append(p)
+        self.logs[p.pid] = log
+        return p
+
+    def output(self, p: subprocess.Popen) -> str:
+        return self.logs[p.pid].read_text(errors='replace')
+
+    def stop_all(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+
+@pytest.fixture
+def procs(ros_env: Dict[str, str], tmp_path: Path) -> Any:
+    ps = Procs(ros_env, tmp_path)
+    yield ps
+    ps.stop_all()
+
+
+class Probe:
+    """An in-process node that stands in for the controller (and listens to the rig).
+
+    ``policy(k, y) -> (2,) volts or None`` answers each measurement; None sends nothing.
+    """
+
+    def __init__(self, domain_id: int, namespace: str = '/hoist',
+                 name: str = 'controller') -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.experimental import EventsExecutor
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+
+        from hoist_msgs_py import contract
+        from hoist_plant.rig_node import qos_from_spec
+
+        self.c = contract
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
+        q = qos_from_spec(contract.SAMPLE_QOS)
+        self.pub = self.node.create_publisher(JointState, contract.VALVE_COMMAND.name, q)
+        self.y: List[tuple] = []
+        self.applied: List[tuple] = []
+        self.diag: List[Any] = []
+        self.clock: List[int] = []
+        self.policy: Callable[[int, np.ndarray], Optional[Any]] = lambda k, y: [0.0, 0.0]
+        self.node.create_subscription(JointState, contract.RIG_MEASUREMENT.name, self._on_y, q)
+        self.node.create_subscription(JointState, contract.RIG_APPLIED.name, self._on_applied,
+                                      q)
+        self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
+                                      self.diag.append, qos_from_spec(contract.DIAGNOSTICS.qos))
+        self.node.create_subscription(
+            Clock, contract.CLOCK.name,
+            lambda m: self.clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
+            qos_from_spec(contract.CLOCK.qos))
+        self.ex = EventsExecutor(context=self.context)
+        self.ex.add_node(self.node)
+
+    def _on_y(self, msg: Any) -> None:
+        from hoist_msgs_py.records import from_msg, sample_of, to_msg
+        _, y = from_msg(self.c.RIG_MEASUREMENT, msg)
+        k = sample_of(msg)
+        self.y.append((k, y))
+        u = self.policy(k, y)
+        if u is not None:
+            self.pub.publish(to_msg(self.c.VALVE_COMMAND, self.c.stamp_to_ns(k), u))
+
+    def _on_applied(self, msg: Any) -> None:
+        from hoist_msgs_py.records import from_msg, sample_of
+        self.applied.append((sample_of(msg), from_msg(self.c.RIG_APPLIED, msg)[1]))
+
+    def spin_until(self, cond: Callable[[], bool], timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if cond():
+                return True
+            self.ex.spin_once(timeout_sec=0.01)
+        return cond()
+
+    def call(self, service: str, timeout_s: float = 10.0) -> Any:
+        from std_srvs.srv import Trigger
+        cli = self.node.create_client(Trigger, service)
+        assert self.spin_until(cli.service_is_ready, timeout_s), f'{service} not available'
+        fut = cli.call_async(Trigger.Request())
+        assert self.spin_until(fut.done, timeout_s), f'{service} did not answer'
+        return fut.result()
+
+    def rig_values(self) -> Dict[str, str]:
+        for arr in reversed(self.diag):
+            for st in arr.status:
+                if st.name.endswith(': rig'):
+                    return {kv.key: kv.value for kv in st.values} | {'message': st.message}
+        return {}
+
+    def close(self) -> None:
+        import rclpy
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def probe(ros_env: Dict[str, str]) -> Any:
+    p = Probe(int(ros_env['ROS_DOMAIN_ID']))
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def make_probe(ros_env: Dict[str, str]) -> Any:
+    """Return ``make(name) -> Probe`` on the test's domain; the probes close at teardown."""
+    made: List[Probe] = []
+
+    def make(name: str = 'controller') -> Probe:
+        made.append(Probe(int(ros_env['ROS_DOMAIN_ID']), name=name))
+        return made[-1]
+    yield make
+    for p in made:
+        p.close()

@@ -1,0 +1,49 @@
+"""The graph runner names the node that failed and shows its last output."""
+
+import os
+
+import pytest
+
+
+def test_node_that_dies_at_start_is_named(tmp_path, tiny_scenario, ros_env):
+    from hoist_control.graph import GraphError, run_graph
+
+    with pytest.raises(GraphError) as err:
+        run_graph(tiny_scenario, ['no_such_controller'], tmp_path, progress=False,
+                  env=dict(os.environ))
+    text = str(err.value)
+    assert "'controller'" in text and 'exited with code 2' in text
+    assert 'no_such_controller' in text            # the node's own stderr line
+
+
+def test_domain_and_discovery_kept_or_set(monkeypatch):
+    from hoist_control.graph import graph_environment
+
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
+    env = graph_environment()
+    assert 100 <= int(env['ROS_DOMAIN_ID']) < 200
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    monkeypatch.setenv('ROS_DOMAIN_ID', '7')
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
+    env = graph_environment()
+    assert env['ROS_DOMAIN_ID'] == '7' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+
+
+def test_params_file_layout(tmp_path, tiny_scenario):
+    import yaml
+
+    from hoist_control.graph import node_parameters, write_params_file
+
+    params = node_parameters('mdobc', tiny_scenario, tmp_path / 's.yaml', tmp_path / 'bag',
+                             None, 'lockstep')
+    assert set(params) == {'recorder', 'tdo', 'cdo', 'controller', 'rig'}
+    for name in ('tdo', 'cdo', 'controller'):
+        p = params[name]
+        assert p['use_sim_time'] is True and p['dt_s'] == tiny_scenario.dt_s
+        for key, value in tiny_scenario.design.items():
+            assert p[f'design.{key}'] == value
+    assert 'use_sim_time' not in params['rig']
+    path = write_params_file(tmp_path / 'rig.yaml', '/hoist/rig', params['rig'])
+    data = yaml.safe_load(path.read_text())
+    assert data['/hoist/rig']['ros__parameters']['timing'] == 'lockstep'

@@ -1,0 +1,67 @@
+"""The lock-step graph (five real node processes) computes what the offline runner computes."""
+
+import numpy as np
+import pytest
+
+from hoist_msgs_py import contract
+from hoist_msgs_py.contract import RIG_APPLIED, RECORD_TOPICS
+
+
+@pytest.fixture(scope='module')
+def graph_run(tmp_path_factory, tiny_overrides, new_domain_id):
+    """One lock-step graph run of MDOBC (rig, tdo, cdo, controller, recorder) on 750 samples."""
+    import os
+
+    from hoist_control.graph import run_graph
+    from hoist_plant.scenario import load_scenario
+
+    out = tmp_path_factory.mktemp('graph')
+    scenario = load_scenario(overrides=tiny_overrides)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    records, wall = run_graph(scenario, ['mdobc'], out, progress=False, env=env)
+    return scenario, out, records, wall
+
+
+def test_graph_metrics_equal_offline(graph_run):
+    from hoist_control.metrics import compute_metrics
+    from hoist_control.offline import run_offline
+
+    scenario, _, records, wall = graph_run
+    graph = records['mdobc']
+    offline = run_offline(scenario, 'mdobc')
+    mg, mo = compute_metrics(graph), compute_metrics(offline)
+    assert mg.steps == mo.steps == 750
+    for key in ('peak_n', 'rmse_n', 'sim_s'):
+        a, b = getattr(mg, key), getattr(mo, key)
+        assert abs(a - b) <= 1e-9 * max(abs(b), 1e-300), (key, a, b)
+    # Stronger: every recorded sample equals the offline one.
+    for topic in RECORD_TOPICS:
+        g, o = graph.series[topic.name], offline.series[topic.name]
+        assert np.array_equal(g.stamps_ns, o.stamps_ns), topic.name
+        cols = slice(0, 2) if topic is RIG_APPLIED else slice(None)
+        assert np.array_equal(g.values[:, cols], o.values[:, cols]), topic.name
+    assert wall['mdobc'] > 0
+    assert 'aborted' not in graph.meta
+
+
+def test_bag_opens_with_anyreader_and_holds_every_contract_topic(graph_run):
+    from rosbags.highlevel import AnyReader
+
+    _, out, _, _ = graph_run
+    bag = out / 'bags' / 'mdobc'
+    resolved = contract.topics_by_name('/hoist')
+    with AnyReader([bag]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        counts = {}
+        for conn, _, _ in reader.messages():
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+    for name, topic in resolved.items():
+        assert types.get(name) == topic.msg_type, (name, types.get(name))
+        assert counts.get(name, 0) > 0, name
+    for topic in RECORD_TOPICS:
+        assert counts[resolved_name(topic)] == 750, topic.name
+
+
+def resolved_name(topic):
+    return '/hoist/' + topic.name
