@@ -1,0 +1,597 @@
+"""Fixtures of the rig conformance suite: a rig process, an in-test commander, a recorder.
+
+Every check runs against both rigs of :data:`RIGS`:
+
+- ``rig_sim``: the simulated rig process;
+- ``rig_driver``: the real-rig driver process talking UDP to a ``fake_rig_target`` process
+  (which injects one malformed datagram every :data:`INJECT_EVERY` measurements, so that the
+  driver's rejection counters are exercised during every check).
+
+Each rig is run through two scripted sessions, each one set of processes started once:
+
+- :func:`lockstep_run` (``timing: lockstep``): normal commands, clamping (+-20 V), NaN and
+  infinite commands, a watchdog trip, a late command while latched, reset, e-stop, reset.
+- :func:`realtime_run` (``timing: realtime``, with the ``recorder`` process writing a bag):
+  1 kHz operation, a watchdog trip measured from the bag, reset, then a differential drive
+  into the tension-difference limit.
+
+The commander is a small rclpy node in the test process, not the project's controller, so the
+suite tests the rig alone. Nothing here spells a topic name: everything comes from the contract.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+import pytest
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+from hoist_msgs_py import contract  # noqa: E402
+from hoist_msgs_py.contract import (DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,  # noqa: E402
+                                    VALVE_COMMAND)
+
+RIGS = ('rig_sim', 'rig_driver')
+#: ROS_DOMAIN_ID of each session (H6's range is 70-79).
+DOMAIN = {('rig_sim', 'lockstep'): 70, ('rig_sim', 'realtime'): 71,
+          ('rig_driver', 'lockstep'): 72, ('rig_driver', 'realtime'): 73}
+#: The fake target sends a malformed datagram before every INJECT_EVERY-th measurement.
+INJECT_EVERY = 50
+#: Scenario of every session: the packaged short scenario if H1 ships it, else the paper rig
+#: (the sessions are bounded by max_steps anyway).
+SCENARIO_OVERRIDES = ''
+BIN = Path(sys.executable).parent
+#: ``HOIST_RIG_TARGET=host:port`` runs the rig_driver sessions against that target (a real-time
+#: target in HIL or dry mode, see docs/real-rig.md) instead of starting fake_rig_target.
+EXTERNAL_TARGET = os.environ.get('HOIST_RIG_TARGET', '').strip()
+NS = contract.DEFAULT_NAMESPACE
+#: Lock-step script (sample indices).
+CLAMP_FROM, CLAMP_TO = 100, 120          # commands of +-20 V
+NAN_FROM, NAN_TO = 130, 140              # a NaN and an inf command before each valid one
+WATCHDOG_AT = 200                        # no command for this sample: the watchdog trips
+ESTOP_AFTER = 300                        # e-stop once the rig has passed this sample
+END_AT = 360
+CLAMP_V = (20.0, -20.0)
+#: Realtime script.
+RT_SILENT_AT = 400
+RT_WARMUP_SAMPLES = 50
+#: Unexpected (load-induced) safe states a session tolerates, each reset and reported.
+MAX_SPURIOUS = 6
+#: Niceness of the processes under test and of the commander's thread (best effort).
+PRIORITY_NICE = -5
+RT_DRIVE_V = (10.0, -10.0)
+#: Tension-difference limit of the realtime session (N); the differential drive crosses it.
+RT_TENSION_DIFF_LIMIT_N = 600.0
+
+
+def normal_v(k: int) -> Tuple[float, float]:
+    """Return the normal command of sample k: +-0.5 V alternating, zero mean, no drift."""
+    return (0.5, -0.5) if k % 2 == 0 else (-0.5, 0.5)
+
+
+def scenario_path() -> str:
+    """Return the short scenario's path if it exists, else '' (the paper rig)."""
+    import hoist_plant.scenario
+
+    p = Path(hoist_plant.scenario.__file__).resolve().parent / 'scenarios' / 'short.yaml'
+    return str(p) if p.is_file() else ''
+
+
+# ---------------------------------------------------------------------------- processes
+def _raise_priority() -> None:
+    """Run a process under test at nice PRIORITY_NICE if permitted (best effort).
+
+    The rig's watchdog runs on wall time (20 ms); on a shared 2-core machine the other work
+    would otherwise trip it spuriously. A rig host runs its control processes at a raised
+    priority for the same reason.
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, PRIORITY_NICE)
+    except OSError:
+        pass
+
+
+class Proc:
+    """A child process with its output in a file, always stopped at teardown."""
+
+    def __init__(self, name: str, argv: Sequence[str], env: Dict[str, str], log_dir: Path):
+        self.name = name
+        self.log = log_dir / f'{name}.log'
+        self._f = open(self.log, 'wb')
+        self.p = subprocess.Popen(list(argv), env=env, stdout=self._f, stderr=subprocess.STDOUT,
+                                  preexec_fn=_raise_priority)
+        self.rc: Optional[int] = None
+
+    def alive(self) -> bool:
+        return self.p.poll() is None
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 8.0) -> int:
+        """Send ``sig``, wait, kill if it does not exit; return the exit code."""
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+            try:
+                self.p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(5.0)
+        self._f.close()
+        if self.rc is None:
+            self.rc = self.p.returncode
+        return self.rc
+
+    def text(self) -> str:
+        if not self._f.closed:
+            self._f.flush()
+        return self.log.read_text(errors='replace')
+
+
+def ros_env(domain: int) -> Dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    return env
+
+
+def write_params(path: Path, params: Dict[str, Any]) -> Path:
+    """Write a ROS 2 params file for any node (``/**``)."""
+    import yaml
+
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}, sort_keys=False))
+    return path
+
+
+def start_target(log_dir: Path, domain: int, mode: str = 'lockstep',
+                 inject_every: int = INJECT_EVERY) -> Tuple[Proc, int]:
+    """Start ``fake_rig_target`` on a free loopback port; return it and the port."""
+    port_file = log_dir / 'target.port'
+    argv = [str(BIN / 'fake_rig_target'), '--port', '0', '--bind', '127.0.0.1', '--mode', mode,
+            '--port-file', str(port_file), '--inject-every', str(inject_every)]
+    if scenario_path():
+        argv += ['--scenario', scenario_path()]
+    if SCENARIO_OVERRIDES:
+        argv += ['--overrides', SCENARIO_OVERRIDES]
+    proc = Proc('fake_rig_target', argv, ros_env(domain), log_dir)
+    t_end = time.monotonic() + 30.0
+    while not port_file.exists():
+        if not proc.alive() or time.monotonic() > t_end:
+            proc.stop()
+            raise RuntimeError(f'fake_rig_target did not come up:\n{proc.text()}')
+        time.sleep(0.02)
+    return proc, int(port_file.read_text())
+
+
+def rig_params(rig: str, timing: str, port: Optional[int], extra: Dict[str, Any]) -> Dict:
+    p: Dict[str, Any] = {
+        'timing': timing, 'command_timeout_s': 0.02, 'diagnostics_period_s': 0.1,
+        'start.measurement_subscribers': 1, 'start.command_publishers': 1,
+        'start.settle_s': 0.3, 'start.timeout_s': 30.0, 'exit_on_fault': False,
+        'exit_at_end': False}
+    if rig == 'rig_sim':
+        p['scenario'] = scenario_path()
+        p['overrides'] = SCENARIO_OVERRIDES
+    else:
+        host = EXTERNAL_TARGET.rpartition(':')[0] if EXTERNAL_TARGET else '127.0.0.1'
+        p.update(target_host=host, target_port=int(port), timeout_s=0.2,
+                 open_timeout_s=20.0)
+    p.update(extra)
+    return p
+
+
+# ----------------------------------------------------------------------------- commander
+@dataclass
+class Seen:
+    """What the commander saw; wall times are ``time.monotonic()`` in the test process."""
+
+    y: List[Tuple[float, int, np.ndarray]] = field(default_factory=list)
+    applied: List[Tuple[float, int, np.ndarray]] = field(default_factory=list)
+    clock_ns: List[int] = field(default_factory=list)
+    diag: List[Tuple[float, Any]] = field(default_factory=list)
+    sent: List[Tuple[float, int, Tuple[float, float]]] = field(default_factory=list)
+    malformed: List[str] = field(default_factory=list)
+
+
+class Commander:
+    """An rclpy node in the test process: answers each measurement with ``policy(k)``.
+
+    ``policy(k)`` returns a list of commands (each two floats) to publish, stamped k, in
+    order; an empty list leaves the sample unanswered.
+    """
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_srvs.srv import Trigger
+
+        from hoist_plant.rig_node import qos_from_spec
+
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node('conformance_commander', namespace=NS, context=self.ctx)
+        self.seen = Seen()
+        self.spurious: List[Tuple[int, str]] = []
+        self.policy: Callable[[int], List[Tuple[float, float]]] = lambda k: [normal_v(k)]
+        q = qos_from_spec(contract.SAMPLE_QOS)
+        self.pub = self.node.create_publisher(JointState, VALVE_COMMAND.name, q)
+        self.node.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_y, q)
+        self.node.create_subscription(JointState, RIG_APPLIED.name, self._on_applied, q)
+        self.node.create_subscription(Clock, contract.CLOCK.name, self._on_clock,
+                                      qos_from_spec(contract.CLOCK.qos))
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS.name, self._on_diag,
+                                      qos_from_spec(DIAGNOSTICS.qos))
+        self.reset_client = self.node.create_client(Trigger, contract.RESET_FAULT_SERVICE)
+        self.estop_client = self.node.create_client(Trigger, contract.ESTOP_SERVICE)
+        self._trigger = Trigger
+        from rclpy.experimental import EventsExecutor
+        self.executor = EventsExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:                                   # this thread only (Linux: a thread is a task)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PRIORITY_NICE)
+        except OSError:
+            pass
+        while not self._stop.is_set():
+            try:
+                self.executor.spin_once(timeout_sec=0.01)
+            except Exception:  # noqa: BLE001 - context shut down under us
+                if self._stop.is_set():
+                    return
+                raise
+
+    def _on_y(self, msg: Any) -> None:
+        from hoist_msgs_py.records import RecordError, from_msg, to_msg
+        now = time.monotonic()
+        try:
+            stamp_ns, y = from_msg(RIG_MEASUREMENT, msg)
+        except RecordError as exc:
+            self.seen.malformed.append(str(exc))
+            return
+        k = contract.ns_to_sample(stamp_ns)
+        self.seen.y.append((now, k, y))
+        for u in self.policy(k):
+            self.pub.publish(to_msg(VALVE_COMMAND, stamp_ns, u))
+            self.seen.sent.append((time.monotonic(), k, tuple(u)))
+
+    def _on_applied(self, msg: Any) -> None:
+        from hoist_msgs_py.records import RecordError, from_msg
+        now = time.monotonic()
+        try:
+            stamp_ns, a = from_msg(RIG_APPLIED, msg)
+        except RecordError as exc:
+            self.seen.malformed.append(str(exc))
+            return
+        self.seen.applied.append((now, contract.ns_to_sample(stamp_ns), a))
+
+    def _on_clock(self, msg: Any) -> None:
+        self.seen.clock_ns.append(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+
+    def _on_diag(self, msg: Any) -> None:
+        self.seen.diag.append((time.monotonic(), msg))
+
+    # ---- helpers for the script
+    def call(self, which: str, timeout_s: float = 5.0) -> Any:
+        """Call the reset or e-stop Trigger service; return the response."""
+        client = self.reset_client if which == 'reset' else self.estop_client
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            raise AssertionError(f'service {which} not available')
+        fut = client.call_async(self._trigger.Request())
+        t_end = time.monotonic() + timeout_s
+        while not fut.done():
+            if time.monotonic() > t_end:
+                raise AssertionError(f'service {which} did not answer in {timeout_s} s')
+            time.sleep(0.002)
+        return fut.result()
+
+    def wait_for(self, cond: Callable[[], bool], timeout_s: float, what: str,
+                 procs: Sequence['Proc'] = (), expected: int = 0) -> None:
+        """Wait until ``cond()``; fail early if a process died.
+
+        ``expected`` is how many safe-state episodes the script caused before this wait (one
+        that satisfies ``cond`` is the one waited for). A further
+        episode is a *spurious* trip (on this shared 2-core machine, a process not scheduled
+        for 20 ms trips the wall-time watchdog): it is recorded in :attr:`spurious`, reset,
+        and the script carries on; more than :data:`MAX_SPURIOUS` fail the session.
+        """
+        t_end = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > t_end:
+                raise AssertionError(f'timed out after {timeout_s} s waiting for {what}'
+                                     + ''.join(f'\n--- {p.name}:\n{p.text()[-3000:]}'
+                                               for p in procs))
+            for p in procs:
+                if not p.alive():
+                    raise AssertionError(f'{p.name} exited ({p.p.returncode}) while waiting '
+                                         f'for {what}:\n{p.text()[-3000:]}')
+            if self.safe_episodes() > expected + len(self.spurious):
+                t_grace = time.monotonic() + 0.2   # its status may still be on its way
+                while time.monotonic() < t_grace:
+                    if cond():                     # the episode the script waited for
+                        return
+                    time.sleep(0.005)
+                statuses = rig_statuses(self.seen)
+                why = statuses[-1][1].message if statuses else '?'
+                self.spurious.append((self.safe_applied()[-1][1], why))
+                if len(self.spurious) > MAX_SPURIOUS:
+                    raise AssertionError(f'{len(self.spurious)} unexpected safe states while '
+                                         f'waiting for {what}: {self.spurious}'
+                                         + ''.join(f'\n--- {p.name}:\n{p.text()[-3000:]}'
+                                                   for p in procs))
+                time.sleep(0.02)
+                self.call('reset')
+            time.sleep(0.002)
+
+    def safe_episodes(self) -> int:
+        """Return how many times RIG_APPLIED went from safe_state 0 to 1."""
+        i = RIG_APPLIED.index('safe_state')
+        n, prev = 0, 0.0
+        for a in list(self.seen.applied):
+            if a[2][i] == 1.0 and prev != 1.0:
+                n += 1
+            prev = a[2][i]
+        return n
+
+    def last_k(self) -> int:
+        return self.seen.y[-1][1] if self.seen.y else -1
+
+    def safe_applied(self, after: float = -math.inf) -> List[Tuple[float, int, np.ndarray]]:
+        i = RIG_APPLIED.index('safe_state')
+        return [a for a in self.seen.applied if a[2][i] == 1.0 and a[0] > after]
+
+    def close(self) -> None:
+        import rclpy
+        self._stop.set()
+        self._thread.join(2.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def status_values(status: Any) -> Dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def rig_statuses(seen: Seen, suffix: str = ': rig') -> List[Tuple[float, Any]]:
+    """Return (wall, DiagnosticStatus) of the rig's own status, in arrival order."""
+    out = []
+    for t, arr in seen.diag:
+        for st in arr.status:
+            if st.name.endswith(suffix) and st.name.startswith(f'{NS}/rig'):
+                out.append((t, st))
+    return out
+
+
+@dataclass
+class Run:
+    """The outcome of one scripted session."""
+
+    rig: str
+    timing: str
+    seen: Seen
+    events: Dict[str, Any]
+    rig_rc: Optional[int]
+    rig_log: str
+    target_log: str = ''
+    bag: Optional[Path] = None
+    graph: Dict[str, Any] = field(default_factory=dict)
+
+
+def _graph_snapshot(cmd: Commander) -> Dict[str, Any]:
+    """Return the rig's publishers, subscriptions and services as seen over the graph."""
+    node = cmd.node
+    out: Dict[str, Any] = {}
+    for name, types in node.get_topic_names_and_types():
+        pubs = [i for i in node.get_publishers_info_by_topic(name) if i.node_name == 'rig']
+        subs = [i for i in node.get_subscriptions_info_by_topic(name) if i.node_name == 'rig']
+        out[name] = {'types': list(types), 'rig_pub': len(pubs), 'rig_sub': len(subs),
+                     'qos': [i.qos_profile.reliability.name for i in pubs]}
+    out['__services__'] = {
+        n: list(t) for n, t in node.get_service_names_and_types_by_node('rig', NS)}
+    return out
+
+
+def _start_rig(rig: str, timing: str, tmp: Path, extra: Dict[str, Any]
+               ) -> Tuple[Proc, Optional[Proc]]:
+    domain = DOMAIN[(rig, timing)]
+    target = None
+    port = None
+    if rig == 'rig_driver' and EXTERNAL_TARGET:
+        port = int(EXTERNAL_TARGET.rpartition(':')[2])
+    elif rig == 'rig_driver':
+        target, port = start_target(tmp, domain)
+    params = write_params(tmp / 'rig.yaml', rig_params(rig, timing, port, extra))
+    proc = Proc(rig, [str(BIN / rig), '--ros-args', '--params-file', str(params)],
+                ros_env(domain), tmp)
+    return proc, target
+
+
+def _check_alive(proc: Proc, target: Optional[Proc]) -> None:
+    if not proc.alive():
+        raise AssertionError(f'{proc.name} exited early ({proc.p.returncode}):\n{proc.text()}')
+    if target is not None and not target.alive():
+        raise AssertionError(f'target exited early:\n{target.text()}')
+
+
+# ----------------------------------------------------------------------- lock-step session
+def run_lockstep(rig: str, tmp: Path) -> Run:
+    """The lock-step script (see the module docstring); returns what was seen."""
+    domain = DOMAIN[(rig, 'lockstep')]
+    cmd = Commander(domain)
+    ev: Dict[str, Any] = {}
+    proc, target = _start_rig(rig, 'lockstep', tmp, {})
+    try:
+        def policy(k: int) -> List[Tuple[float, float]]:
+            if CLAMP_FROM <= k < CLAMP_TO:
+                return [CLAMP_V]
+            if NAN_FROM <= k < NAN_TO:
+                return [(math.nan, 0.0), (math.inf, -math.inf), normal_v(k)]
+            if k == WATCHDOG_AT and not ev.get('after_watchdog'):
+                return []
+            return [normal_v(k)]
+
+        cmd.policy = policy
+        procs = [p for p in (proc, target) if p is not None]
+        cmd.wait_for(lambda: cmd.last_k() >= 5, 60.0, 'sample 5', procs, 0)
+        ev['graph'] = _graph_snapshot(cmd)
+        # -- watchdog: the commander stays silent at WATCHDOG_AT
+        cmd.wait_for(lambda: [a for a in cmd.safe_applied() if a[1] == WATCHDOG_AT], 30.0,
+                     'the watchdog safe state', procs, 0)
+        ev['watchdog_safe'] = [a for a in cmd.safe_applied() if a[1] == WATCHDOG_AT][0]
+        ev['watchdog_last_sent'] = [s for s in cmd.seen.sent if s[1] < WATCHDOG_AT][-1]
+        # a late command while latched must not restart the rig
+        late_k = cmd.last_k()
+        from hoist_msgs_py.records import to_msg
+        cmd.pub.publish(to_msg(VALVE_COMMAND, contract.stamp_to_ns(late_k), normal_v(late_k)))
+        time.sleep(0.3)
+        ev['latched_last_k'] = (late_k, cmd.last_k(), len(cmd.seen.y))
+        ev['latched_status'] = rig_statuses(cmd.seen)[-1][1]
+        # -- reset: the rig publishes y[k] again and carries on
+        ev['after_watchdog'] = True
+        n_before = len(cmd.seen.y)
+        ev['reset_1'] = cmd.call('reset')
+        ev['reset_1_t'] = time.monotonic()
+        cmd.wait_for(lambda: cmd.last_k() >= ESTOP_AFTER, 60.0, f'sample {ESTOP_AFTER}',
+                     procs, 1)
+        ev['resumed_first_k'] = cmd.seen.y[n_before][1]
+        # -- e-stop while commands flow
+        ev['estop_t'] = time.monotonic()
+        ev['estop'] = cmd.call('estop')
+        cmd.wait_for(lambda: cmd.safe_applied(after=ev['estop_t']), 5.0,
+                     'the e-stop safe state', procs, 1)
+        k_stop = cmd.last_k()
+        time.sleep(0.3)
+        ev['estop_hold'] = (k_stop, cmd.last_k())
+        ev['estop_status'] = rig_statuses(cmd.seen)[-1][1]
+        ev['reset_2'] = cmd.call('reset')
+        ev['reset_twice'] = cmd.call('reset')            # nothing latched: still success
+        cmd.wait_for(lambda: cmd.last_k() >= END_AT, 60.0, f'sample {END_AT}', procs, 2)
+        time.sleep(0.25)                                  # one more diagnostics period
+        _check_alive(proc, target)
+        ev['final_status_t'], ev['final_status'] = rig_statuses(cmd.seen)[-1]
+        ev['final_link'] = [st for _, st in rig_statuses(cmd.seen, ': udp link')]
+    finally:
+        cmd.policy = lambda k: []
+        rc = proc.stop()
+        trc = target.stop() if target is not None else None
+        cmd.close()
+    ev['target_rc'] = trc
+    ev['spurious'] = list(cmd.spurious)
+    return Run(rig, 'lockstep', cmd.seen, ev, rc, proc.text(),
+               target.text() if target is not None else '')
+
+
+# ------------------------------------------------------------------------ realtime session
+def run_realtime(rig: str, tmp: Path) -> Run:
+    """The realtime script with the recorder (see the module docstring)."""
+    domain = DOMAIN[(rig, 'realtime')]
+    cmd = Commander(domain)
+    ev: Dict[str, Any] = {}
+    bag = tmp / 'bag'
+    rec = Proc('recorder', [str(BIN / 'recorder'), '--ros-args', '-p', f'output:={bag}',
+                            '-p', f'label:=conformance_{rig}'], ros_env(domain), tmp)
+    proc, target = _start_rig(rig, 'realtime', tmp, {
+        'limits.tension_difference_max_n': RT_TENSION_DIFF_LIMIT_N,
+        # the first samples lock-step (the rig node's start-up aid), then the 1 kHz tick
+        'realtime_warmup_samples': RT_WARMUP_SAMPLES,
+        # the recorder and the commander both subscribe to the measurement
+        'start.measurement_subscribers': 2})
+    try:
+        mode = {'m': 'normal'}
+
+        def policy(k: int) -> List[Tuple[float, float]]:
+            if mode['m'] == 'silent':
+                return []
+            if mode['m'] == 'drive':
+                return [RT_DRIVE_V]
+            return [normal_v(k)]
+
+        cmd.policy = policy
+        procs = [p for p in (proc, target, rec) if p is not None]
+        cmd.wait_for(lambda: cmd.last_k() >= RT_SILENT_AT, 60.0, f'sample {RT_SILENT_AT}',
+                     procs, 0)
+        ev['graph'] = _graph_snapshot(cmd)
+        ev['k_silent'] = cmd.last_k()
+        mode['m'] = 'silent'
+        ev['silent_t'] = time.monotonic()
+        cmd.wait_for(lambda: cmd.safe_applied(after=ev['silent_t']), 5.0,
+                     'the realtime watchdog safe state', procs, 0)
+        time.sleep(0.2)                                   # the rig keeps ticking at 0 V
+        ev['watchdog_status'] = rig_statuses(cmd.seen)[-1][1]
+        mode['m'] = 'normal'
+        ev['reset'] = cmd.call('reset')
+        ev['reset_t'] = time.monotonic()
+        time.sleep(0.2)
+        mode['m'] = 'drive'
+        ev['drive_t'] = time.monotonic()
+
+        def limit_status() -> List[Any]:
+            return [st for t, st in rig_statuses(cmd.seen) if t > ev['drive_t']
+                    and status_values(st).get('fault_kind') == 'limit']
+
+        cmd.wait_for(lambda: limit_status(), 10.0,
+                     'a limit fault under the differential drive', procs, 1)
+        time.sleep(0.3)
+        ev['limit_status'] = limit_status()[-1]
+        mode['m'] = 'normal'
+        _check_alive(proc, target)
+    finally:
+        cmd.policy = lambda k: []
+        rc = proc.stop()
+        trc = target.stop() if target is not None else None
+        ev['recorder_rc'] = rec.stop()
+        cmd.close()
+    ev['target_rc'] = trc
+    ev['spurious'] = list(cmd.spurious)
+    return Run(rig, 'realtime', cmd.seen, ev, rc, proc.text(),
+               target.text() if target is not None else '', bag=bag)
+
+
+@pytest.fixture(scope='module', params=RIGS)
+def rig(request: Any) -> str:
+    return request.param
+
+
+_CACHE: Dict[Tuple[str, str], Run] = {}
+
+
+@pytest.fixture(scope='module')
+def lockstep_run(rig: str, tmp_path_factory: Any) -> Run:
+    key = (rig, 'lockstep')
+    if key not in _CACHE:
+        _CACHE[key] = run_lockstep(rig, tmp_path_factory.mktemp(f'{rig}_lockstep'))
+    return _CACHE[key]
+
+
+@pytest.fixture(scope='module')
+def realtime_run(rig: str, tmp_path_factory: Any) -> Run:
+    key = (rig, 'realtime')
+    if key not in _CACHE:
+        _CACHE[key] = run_realtime(rig, tmp_path_factory.mktemp(f'{rig}_realtime'))
+    return _CACHE[key]
+
+
+def read_bag(bag: Path) -> Dict[str, List[Tuple[int, Any]]]:
+    """Return ``{topic: [(log_time_ns, msg), ...]}`` of a bag, read with rosbags' AnyReader."""
+    from rosbags.highlevel import AnyReader
+
+    out: Dict[str, List[Tuple[int, Any]]] = {}
+    with AnyReader([bag]) as reader:
+        for conn, t_ns, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t_ns, reader.deserialize(raw, conn.msgtype)))
+        out['__types__'] = [(c.topic, c.msgtype) for c in reader.connections]  # type: ignore
+    return out

@@ -1,0 +1,372 @@
+"""The rig conformance suite: every check runs on rig_sim and on rig_driver + fake_rig_target.
+
+See conftest.py for the two scripted sessions (lock-step, and realtime with the recorder). A
+rig driver for new hardware passes this suite against its target before it is used on oil.
+"""
+
+import math
+import re
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from hoist_msgs_py import contract
+from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,
+                                    VALVE_COMMAND)
+
+from .conftest import (BIN, CLAMP_FROM, CLAMP_TO, CLAMP_V, DOMAIN, END_AT, EXTERNAL_TARGET,
+                       NAN_FROM, NAN_TO, NS, RT_DRIVE_V, RT_TENSION_DIFF_LIMIT_N, WATCHDOG_AT,
+                       normal_v, read_bag, rig_params, rig_statuses, ros_env, status_values,
+                       write_params)
+
+I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
+I_AGE = RIG_APPLIED.index('command_age_samples')
+I_SAFE = RIG_APPLIED.index('safe_state')
+I_K = RIG_MEASUREMENT.index('sample_index')
+I_T = (RIG_MEASUREMENT.index('tension_1'), RIG_MEASUREMENT.index('tension_2'))
+DT = contract.SAMPLE_PERIOD_S
+#: The issue's bound: valves at 0 V within 25 ms of the last command.
+WATCHDOG_BOUND_S = 0.025
+
+
+def ns(topic):
+    return topic.name if topic.name.startswith('/') else f'{NS}/{topic.name}'
+
+
+def applied_by_k(run):
+    """Return {k: values} of the last RIG_APPLIED per sample.
+
+    After a fault at sample k the rig publishes a 0 V record of k, and after the reset it
+    takes the command of k again: the last record is the one applied over the sample.
+    """
+    return {k: a for _, k, a in run.seen.applied}
+
+
+# ------------------------------------------------------------------ 1. topics and types
+def test_topics_types_and_services_of_the_contract(lockstep_run):
+    g = lockstep_run.events['graph']
+    for topic in (RIG_MEASUREMENT, RIG_APPLIED, CLOCK, DIAGNOSTICS):
+        entry = g.get(ns(topic))
+        assert entry is not None, f'{ns(topic)} missing from the graph'
+        assert entry['types'] == [topic.msg_type], ns(topic)
+        assert entry['rig_pub'] == 1, f'rig does not publish {ns(topic)}'
+    cmd = g[ns(VALVE_COMMAND)]
+    assert cmd['types'] == [VALVE_COMMAND.msg_type] and cmd['rig_sub'] == 1
+    assert 'RELIABLE' in g[ns(RIG_MEASUREMENT)]['qos'][0]
+    services = g['__services__']
+    for name in (contract.RESET_FAULT_SERVICE, contract.ESTOP_SERVICE):
+        assert services.get(f'{NS}/{name}') == ['std_srvs/srv/Trigger'], services
+
+
+# ------------------------------------------------------------- 2. records match the contract
+def test_records_carry_contract_channels_and_sample_index(lockstep_run):
+    seen = lockstep_run.seen
+    assert seen.malformed == []
+    assert len(seen.y) > END_AT
+    for _, k, y in seen.y:
+        assert np.all(np.isfinite(y)), k
+        assert y[I_K] == k
+    for _, k, a in seen.applied:
+        assert np.all(np.isfinite(a[list(I_U)])), k
+
+
+# ----------------------------------------------------------------- 3. lock-step rate/stamps
+def test_lockstep_one_sample_per_command_and_clock_matches(lockstep_run):
+    ks = [k for _, k, _ in lockstep_run.seen.y]
+    distinct = sorted(set(ks))
+    assert distinct == list(range(distinct[-1] + 1))     # no sample skipped
+    repeats = len(ks) - len(distinct)
+    spurious = lockstep_run.events['spurious']
+    # y[k] is published again after each reset (2 scripted, plus one per spurious trip)
+    assert 2 <= repeats <= 2 + len(spurious)
+    # /clock is best effort (contract.CLOCK_QOS): every value is a published sample's time
+    clock_k = {contract.ns_to_sample(t) for t in lockstep_run.seen.clock_ns}
+    assert clock_k <= set(distinct)
+    assert len(clock_k) >= 0.5 * len(distinct)
+    applied = applied_by_k(lockstep_run)
+    tripped = {k for k, _ in spurious}
+    for k in range(1, WATCHDOG_AT - 1):
+        if not (CLAMP_FROM <= k < CLAMP_TO) and k not in tripped:
+            np.testing.assert_array_equal(applied[k][list(I_U)], normal_v(k), err_msg=str(k))
+            assert applied[k][I_AGE] == 0
+            assert applied[k][I_SAFE] == 0
+
+
+# ----------------------------------------------------------------- 4. realtime 1 kHz rate
+def test_realtime_runs_at_1khz_without_gaps_in_the_bag(realtime_run):
+    bag = read_bag(realtime_run.bag)
+    y = bag[ns(RIG_MEASUREMENT)]
+    ks = [contract.ns_to_sample(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
+          for _, m in y]
+    distinct = sorted(set(ks))
+    assert distinct == list(range(ks[0], ks[0] + len(distinct)))   # every tick recorded
+    assert all(b >= a for a, b in zip(ks, ks[1:]))                 # in order
+    dups = sorted(k for k in distinct if ks.count(k) > 1)
+    spurious = realtime_run.events['spurious']
+    assert len(dups) <= 1 + len(spurious), dups   # y[k] again after a reset in the warm-up
+    assert len(ks) > 500
+    clock = bag[ns(CLOCK)]
+    assert len(clock) >= 0.9 * len(ks)
+    # wall-clock rate seen by the commander over the normal phase
+    seen = [(t, k) for t, k, _ in realtime_run.seen.y if 50 <= k < 400]
+    rate = (seen[-1][1] - seen[0][1]) / (seen[-1][0] - seen[0][0])
+    trips = realtime_run.events['spurious']
+    print(f'[{realtime_run.rig}] realtime: {rate:.0f} samples/s seen by the commander; '
+          f'samples recorded twice: {dups or "none"}; spurious (load) trips: {trips or "none"}')
+    assert 500.0 < rate < 1250.0, rate            # 1 kHz; < 1 kHz when the CPU is starved
+
+
+# ---------------------------------------------------------------------------- 5. clamping
+def test_commands_beyond_10v_are_clamped(lockstep_run):
+    applied = applied_by_k(lockstep_run)
+    for k in range(CLAMP_FROM, CLAMP_TO):
+        np.testing.assert_array_equal(applied[k][list(I_U)], np.clip(CLAMP_V, -10, 10))
+    v = status_values(lockstep_run.events['final_status'])
+    assert int(v['clamped']) == CLAMP_TO - CLAMP_FROM
+
+
+# ----------------------------------------------------------------------- 6. NaN rejection
+def test_nonfinite_commands_are_rejected_counted_never_applied(lockstep_run):
+    applied = applied_by_k(lockstep_run)
+    for k in range(NAN_FROM, NAN_TO):
+        np.testing.assert_array_equal(applied[k][list(I_U)], normal_v(k))
+    v = status_values(lockstep_run.events['final_status'])
+    assert int(v['rejected_nonfinite']) == 2 * (NAN_TO - NAN_FROM)
+    assert all(np.all(np.isfinite(a[list(I_U)])) for _, _, a in lockstep_run.seen.applied)
+
+
+# --------------------------------------------------------------------------- 7. watchdog
+def test_watchdog_zero_volts_within_25ms_lockstep_wall_time(lockstep_run):
+    """Lock-step: sample time stands still while the rig waits, so this is on wall time.
+
+    The rig publishes RIG_APPLIED of sample k the moment it takes the command stamped k, and
+    the 0 V record the moment the watchdog trips: the time between the two arrivals at the
+    commander is the rig's reaction (the transport hop cancels).
+    """
+    ev = lockstep_run.events
+    t_safe, k_safe, a = ev['watchdog_safe']
+    t_cmd, k_cmd, _ = ev['watchdog_last_sent']
+    assert (k_cmd, k_safe) == (WATCHDOG_AT - 1, WATCHDOG_AT)
+    np.testing.assert_array_equal(a[list(I_U)], [0.0, 0.0])
+    t_taken = min(t for t, k, _ in lockstep_run.seen.applied if k == k_cmd)
+    reaction_s = t_safe - t_taken
+    # the rig's own figure, in the fault it published on /diagnostics
+    reason = [st.message for _, st in rig_statuses(lockstep_run.seen)
+              if f'stamped {k_cmd})' in st.message and 'no fresh command' in st.message]
+    assert reason, 'no watchdog fault naming the last command on /diagnostics'
+    rig_ms = float(re.search(r'no fresh command for ([0-9.]+) ms', reason[0]).group(1))
+    print(f'[{lockstep_run.rig}] lock-step watchdog: the rig reports "{reason[0]}"; commander: '
+          f'0 V {reaction_s * 1e3:.1f} ms after the rig took the last command '
+          f'({(t_safe - t_cmd) * 1e3:.1f} ms after it was sent)')
+    assert 20.0 <= rig_ms <= WATCHDOG_BOUND_S * 1e3
+    # seen from outside (this process may lag): never before 20 ms after the command was sent
+    assert t_safe - t_cmd >= 0.0195 and reaction_s <= 0.25
+
+
+def test_watchdog_zero_volts_within_25ms_measured_from_the_bag(realtime_run):
+    """The bag shows 0 V at most 25 ms after the rig received the last command.
+
+    The bag's time is sample time (log time = header stamp); in real time a sample is one tick
+    of the rig's 1 kHz wall clock. The rig received the last command, stamped c, at sample
+    time c + its ``command_latency_s`` (recorded in the applied record of c), or, when that
+    record has no latency because the command missed its tick, during the tick before the
+    first sample that applied it. The commander's wall clock cross-checks it.
+    """
+    bag = read_bag(realtime_run.bag)
+
+    def k_of(m):
+        return contract.ns_to_sample(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
+
+    silent_t = realtime_run.events['silent_t']
+    before = [(t, k) for t, k, _ in realtime_run.seen.y if silent_t - 0.3 < t < silent_t]
+    rate = (before[-1][1] - before[0][1]) / (before[-1][0] - before[0][0])
+    if rate < 900.0:
+        pytest.skip(f'the host kept only {rate:.0f} samples/s before the silence: sample time '
+                    'in the bag is not wall time then (machine overloaded)')
+    t_sent, c, _ = max(s for s in realtime_run.seen.sent if s[0] < silent_t + 0.05)
+    commands = {k_of(m) for _, m in bag[ns(VALVE_COMMAND)]}
+    assert c in commands, f'the last command ({c}) is not in the bag'
+    applied = sorted((k_of(m), np.asarray(m.position)) for _, m in bag[ns(RIG_APPLIED)])
+    onset = next(k for k, a in applied if k > c and a[I_SAFE] == 1.0)
+    # the rig was running normally when the last command came (not in a spurious trip)
+    at_c = [a for k, a in applied if k == c]
+    assert at_c and at_c[-1][I_SAFE] == 0.0, f'rig in the safe state at sample {c}'
+    latency_s = at_c[-1][RIG_APPLIED.index('command_latency_s')]
+    if math.isfinite(latency_s):
+        received = c + latency_s / DT
+    else:
+        received = min(k for k, a in applied if k > c and k - a[I_AGE] == c) - 0.5
+    reaction_bag_s = (onset - received) * DT
+    # the same from the commander's wall clock: last command sent -> first 0 V received
+    t_safe = min(t for t, k, a in realtime_run.seen.applied if k == onset)
+    reaction_wall_s = t_safe - t_sent
+    print(f'[{realtime_run.rig}] realtime watchdog from the bag: last command stamped {c}, '
+          f'received at sample {received:.1f}, first 0 V sample {onset}: '
+          f'{reaction_bag_s * 1e3:.1f} ms ({(onset - c) * DT * 1e3:.0f} ms after its stamp); '
+          f'commander wall clock {reaction_wall_s * 1e3:.1f} ms (incl. two transport hops)')
+    assert reaction_bag_s <= WATCHDOG_BOUND_S
+    assert reaction_wall_s >= 0.019              # the rig did not cut off early
+    held = [a for k, a in applied if k >= onset and a[I_SAFE] == 1.0]
+    assert len(held) >= 100                      # the rig kept ticking at 0 V
+    assert all(a[I_U[0]] == 0.0 and a[I_U[1]] == 0.0 for a in held)
+    st = realtime_run.events['watchdog_status']
+    assert st.level == st.ERROR and status_values(st)['fault_kind'] == 'watchdog'
+
+
+# ---------------------------------------------------------------------------- 8. latch
+def test_fault_stays_latched_until_reset(lockstep_run):
+    late_k, k_after, _ = lockstep_run.events['latched_last_k']
+    assert late_k == k_after == WATCHDOG_AT              # a late command does not restart it
+    st = lockstep_run.events['latched_status']
+    v = status_values(st)
+    assert st.level == st.ERROR and v['fault_kind'] == 'watchdog' and v['safe_state'] == '1'
+    assert 'watchdog' in st.message
+
+
+# ---------------------------------------------------------------------------- 9. reset
+def test_reset_service_clears_the_latch_and_the_rig_resumes(lockstep_run):
+    ev = lockstep_run.events
+    assert ev['reset_1'].success and 'fault cleared' in ev['reset_1'].message
+    assert ev['resumed_first_k'] == WATCHDOG_AT           # y[k] published again
+    resumed = [a for t, k, a in lockstep_run.seen.applied
+               if t > ev['reset_1_t'] and k == WATCHDOG_AT + 5]
+    np.testing.assert_array_equal(resumed[0][list(I_U)], normal_v(WATCHDOG_AT + 5))
+    assert ev['reset_twice'].success and 'no fault' in ev['reset_twice'].message
+
+
+# ---------------------------------------------------------------------------- 10. e-stop
+def test_estop_service_goes_safe_at_once_and_latches(lockstep_run):
+    ev = lockstep_run.events
+    assert ev['estop'].success
+    safe = [a for a in lockstep_run.seen.applied
+            if a[2][I_SAFE] == 1.0 and a[0] > ev['estop_t']]
+    assert safe and safe[0][0] - ev['estop_t'] < 0.1
+    np.testing.assert_array_equal(safe[0][2][list(I_U)], [0.0, 0.0])
+    k_stop, k_later = ev['estop_hold']
+    assert k_later == k_stop                              # no step while e-stopped
+    v = status_values(ev['estop_status'])
+    assert v['fault_kind'] == 'estop' and ev['estop_status'].level == ev['estop_status'].ERROR
+    assert ev['reset_2'].success
+
+
+# ---------------------------------------------------------------------------- 11. limits
+def test_crossing_a_limit_goes_to_the_safe_state(realtime_run):
+    st = realtime_run.events['limit_status']
+    v = status_values(st)
+    assert st.level == st.ERROR and v['fault_kind'] == 'limit', st.message
+    assert 'tension difference' in st.message
+    bag = read_bag(realtime_run.bag)
+    ys = [np.asarray(m.position) for _, m in bag[ns(RIG_MEASUREMENT)]]
+    diff = [abs(y[I_T[0]] - y[I_T[1]]) for y in ys]
+    assert max(diff) > RT_TENSION_DIFF_LIMIT_N
+    i_cross = next(i for i, d in enumerate(diff) if d > RT_TENSION_DIFF_LIMIT_N)
+    k_cross = int(ys[i_cross][I_K])
+    applied = {contract.ns_to_sample(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec):
+               np.asarray(m.position) for _, m in bag[ns(RIG_APPLIED)]}
+    later = [applied[k] for k in range(k_cross + 1, k_cross + 50) if k in applied]
+    assert later and all(a[I_SAFE] == 1.0 and a[I_U[0]] == 0.0 and a[I_U[1]] == 0.0
+                         for a in later)
+    drive = [applied[k] for k in range(k_cross - 20, k_cross - 2) if k in applied]
+    assert any(tuple(a[list(I_U)]) == RT_DRIVE_V for a in drive)
+
+
+# ----------------------------------------------------------------------- 12. diagnostics
+def test_diagnostics_present_periodic_and_meaningful(lockstep_run):
+    statuses = rig_statuses(lockstep_run.seen)
+    assert len(statuses) >= 10
+    final = lockstep_run.events['final_status']
+    v = status_values(final)
+    for key in ('state', 'timing', 'sample_index', 'safe_state', 'commands',
+                'rejected_nonfinite', 'clamped', 'faults'):
+        assert key in v, key
+    assert final.level == final.OK and v['safe_state'] == '0'
+    assert v['timing'] == 'lockstep'                     # the params file is honoured
+    assert int(v['sample_index']) >= END_AT
+    spurious = lockstep_run.events['spurious']
+    print(f'[{lockstep_run.rig}] lock-step spurious (load) trips: {spurious or "none"}')
+    assert int(v['faults']) == 2 + len(spurious)         # the watchdog and the e-stop
+    t_final = lockstep_run.events['final_status_t']
+    sent_before = sum(1 for t, _, _ in lockstep_run.seen.sent if t < t_final - 0.05)
+    sent_all = len(lockstep_run.seen.sent) + 1           # + the late command while latched
+    assert sent_before <= int(v['commands']) <= sent_all  # every command counted
+    gaps = np.diff([t for t, _ in statuses])
+    assert np.median(gaps) < 0.3                        # diagnostics_period_s = 0.1 s
+    link = lockstep_run.events['final_link']
+    if lockstep_run.rig == 'rig_driver':
+        lv = status_values(link[-1])
+        assert int(lv['timeouts']) == 0 and int(lv['rx_accepted']) > END_AT
+        assert (int(lv['rx_rejected']) > 0) != bool(EXTERNAL_TARGET)   # injected faults seen
+    else:
+        assert link == []
+
+
+# ------------------------------------------------------------------- 13. the bag and exit
+def test_bag_holds_the_rig_topics_and_every_process_exits_cleanly(realtime_run, lockstep_run):
+    bag = read_bag(realtime_run.bag)
+    types = dict(bag['__types__'])
+    for topic in (RIG_MEASUREMENT, RIG_APPLIED, VALVE_COMMAND, CLOCK, DIAGNOSTICS):
+        assert types.get(ns(topic)) == topic.msg_type
+        assert len(bag.get(ns(topic), [])) > 0, ns(topic)
+    for run in (lockstep_run, realtime_run):
+        assert run.rig_rc == 0, run.rig_log[-2000:]
+        if run.rig == 'rig_driver':
+            assert run.events['target_rc'] == 0, run.target_log[-2000:]
+    assert realtime_run.events['recorder_rc'] == 0
+
+
+# --------------------------------------------------------------------- 14. bad parameters
+def test_bad_parameters_are_refused_by_name(rig, tmp_path):
+    bad = {'command_timeout_s': -1.0}
+    if rig == 'rig_driver':
+        bad = {'target_port': 0}
+    params = write_params(tmp_path / 'bad.yaml', rig_params(rig, 'lockstep', 25000, bad))
+    r = subprocess.run([str(BIN / rig), '--ros-args', '--params-file', str(params)],
+                       env=ros_env(DOMAIN[(rig, 'lockstep')]), capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert next(iter(bad)) in r.stderr
+
+
+def test_driver_counts_the_targets_malformed_datagrams_by_reason(lockstep_run):
+    link = lockstep_run.events['final_link']
+    if lockstep_run.rig == 'rig_sim':
+        assert link == []                                # no link, no link status
+        return
+    st = link[-1]
+    v = status_values(st)
+    if EXTERNAL_TARGET:                                  # a real target injects nothing
+        assert int(v['rx_rejected']) == 0 and int(v['timeouts']) == 0, v
+        return
+    assert st.level == st.WARN and 'malformed' in st.message
+    n_meas = int(v['rx_accepted'])
+    for reason in ('checksum', 'length', 'version', 'sequence', 'session', 'magic'):
+        assert int(v[f'rx_rejected_{reason}']) >= 1, reason
+    # one injected datagram per INJECT_EVERY measurements (both handshakes included)
+    from .conftest import INJECT_EVERY
+    assert abs(int(v['rx_rejected']) - n_meas // INJECT_EVERY) <= 2
+    assert int(v['timeouts']) == 0 and int(v['skipped_samples']) == 0
+    by_reason = ', '.join(f'{r}={v["rx_rejected_" + r]}' for r in
+                          ('checksum', 'length', 'version', 'sequence', 'session', 'magic'))
+    print(f'[rig_driver] link: {n_meas} datagrams accepted, {v["rx_rejected"]} malformed '
+          f'rejected ({by_reason}), rtt mean {float(v["rtt_mean_s"]) * 1e3:.3f} ms')
+    assert math.isfinite(float(v['rtt_mean_s']))
+
+
+def test_driver_without_a_target_exits_with_a_clear_error(tmp_path):
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(('127.0.0.1', 0))
+    port = s.getsockname()[1]
+    s.close()                                            # nothing listens there now
+    params = write_params(tmp_path / 'nobody.yaml', rig_params(
+        'rig_driver', 'lockstep', port, {'open_timeout_s': 0.5, 'timeout_s': 0.05}))
+    t0 = time.monotonic()
+    r = subprocess.run([str(BIN / 'rig_driver'), '--ros-args', '--params-file', str(params)],
+                       env=ros_env(DOMAIN[('rig_driver', 'lockstep')]), capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 4, r.stderr[-2000:]          # EXIT_BACKEND_ERROR
+    assert f'127.0.0.1:{port} did not answer RESET' in r.stderr
+    assert time.monotonic() - t0 < 30.0

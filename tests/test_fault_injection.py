@@ -1,0 +1,260 @@
+"""Fault injection in the graph: ``kill -9`` of the controller mid-profile.
+
+The graph runs as separate processes through :func:`hoist_control.graph.run_one` (what
+``hoist-experiment --mode graph`` runs per controller). Mid-profile the controller process is
+killed with SIGKILL. Required:
+
+- the rig reaches the safe state (0 V, fault latched) within its watchdog time of the last
+  command, seen on the wire by a listener in this test (wall time) and in the recorded bag;
+- the run is reported as aborted with the reason (``record.meta['aborted']`` names the
+  watchdog), not as a crash of the runner, and no metrics of a partial run pass for a result;
+- every other node (recorder, tdo, cdo, rig) shuts down cleanly: the rig exits with its fault
+  code 3, the others with 0 after SIGINT; the bag is complete and readable.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any, List, Optional, Tuple
+
+import numpy as np
+import pytest
+
+from hoist_msgs_py import contract
+from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
+
+#: H6's ROS_DOMAIN_IDs for these tests: DOMAIN_ID and DOMAIN_ID + 1.
+DOMAIN_ID = 75
+#: The rig's watchdog in this run, s (lock-step graph runs default to 2 s, see graph.py).
+WATCHDOG_S = 0.1
+#: Kill the controller once the rig has published this sample (the short profile hoists).
+KILL_AT = 1200
+#: Slack on top of the watchdog for the two transport hops and scheduling, s.
+SLACK_S = 0.05
+I_SAFE = RIG_APPLIED.index('safe_state')
+I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
+
+
+class Listener:
+    """Subscribes to the rig's measurement and applied voltages; records arrival wall times."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.experimental import EventsExecutor
+        from sensor_msgs.msg import JointState
+
+        from hoist_plant.rig_node import qos_from_spec
+
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node('fault_listener', namespace=contract.DEFAULT_NAMESPACE,
+                                      context=self.ctx)
+        q = qos_from_spec(contract.SAMPLE_QOS)
+        self.y: List[Tuple[float, int]] = []
+        self.applied: List[Tuple[float, int, np.ndarray]] = []
+        self.cmd: List[Tuple[float, int]] = []
+        self.node.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_y, q)
+        self.node.create_subscription(JointState, RIG_APPLIED.name, self._on_applied, q)
+        self.node.create_subscription(JointState, VALVE_COMMAND.name, self._on_cmd, q)
+        self.executor = EventsExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.executor.spin_once(timeout_sec=0.01)
+            except Exception:  # noqa: BLE001 - the context is shut down under us
+                if self._stop.is_set():
+                    return
+                raise
+
+    def _on_y(self, msg: Any) -> None:
+        from hoist_msgs_py.records import sample_of
+        self.y.append((time.monotonic(), sample_of(msg)))
+
+    def _on_applied(self, msg: Any) -> None:
+        from hoist_msgs_py.records import sample_of
+        self.applied.append((time.monotonic(), sample_of(msg), np.asarray(msg.position)))
+
+    def _on_cmd(self, msg: Any) -> None:
+        from hoist_msgs_py.records import sample_of
+        self.cmd.append((time.monotonic(), sample_of(msg)))
+
+    def last_k(self) -> int:
+        return self.y[-1][1] if self.y else -1
+
+    def close(self) -> None:
+        import rclpy
+        self._stop.set()
+        self._thread.join(2.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def log_tail(out: Path, node: str, n: int = 3000) -> str:
+    path = out / 'logs' / 'pi' / f'{node}.log'
+    return path.read_text(errors='replace')[-n:] if path.exists() else '(no log)'
+
+
+def find_pid(marker: str) -> Optional[int]:
+    """Return the pid of the process whose command line contains ``marker`` (a unique path)."""
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes().replace(b'\0', b' ').decode()
+        except OSError:
+            continue
+        if marker in cmdline:
+            return int(entry.name)
+    return None
+
+
+def short_scenario() -> Tuple[Any, Path]:
+    import hoist_plant.scenario
+    from hoist_plant.scenario import load_scenario
+
+    path = Path(hoist_plant.scenario.__file__).resolve().parent / 'scenarios' / 'short.yaml'
+    return load_scenario(path), path
+
+
+def wait_sample(listener: Listener, k: int, alive: Any, timeout_s: float = 150.0) -> None:
+    t_end = time.monotonic() + timeout_s
+    while listener.last_k() < k:
+        assert alive(), f'the run ended before sample {k}'
+        assert time.monotonic() < t_end, f'the rig never reached sample {k}'
+        time.sleep(0.005)
+
+
+def check_safe_state(listener: Listener, t_kill: float) -> Tuple[int, int]:
+    """Assert the rig went to 0 V within the watchdog time; return (last command k, safe k)."""
+    last_cmd_t, last_cmd_k = listener.cmd[-1]
+    safe = [(t, k, a) for t, k, a in listener.applied if a[I_SAFE] == 1.0]
+    assert safe, 'the rig never published the safe state'
+    t_safe, k_safe, a_safe = safe[0]
+    np.testing.assert_array_equal(a_safe[list(I_U)], [0.0, 0.0])
+    assert k_safe == last_cmd_k + 1
+    reaction_s = t_safe - last_cmd_t
+    print(f'kill -9 at sample ~{KILL_AT}: last command stamped {last_cmd_k}, 0 V at sample '
+          f'{k_safe}, {reaction_s * 1e3:.1f} ms after the last command '
+          f'({(t_safe - t_kill) * 1e3:.1f} ms after the kill); watchdog {WATCHDOG_S * 1e3:g} ms')
+    assert WATCHDOG_S * 0.95 <= reaction_s <= WATCHDOG_S + SLACK_S
+    assert listener.last_k() == k_safe        # no sample after the safe state
+    return last_cmd_k, k_safe
+
+
+def check_bag(bag_dir: Path, last_cmd_k: int, k_safe: int) -> None:
+    """Assert the bag shows the last command, then the 0 V sample, and nothing after it."""
+    from hoist_msgs_py.bag_reader import read_run
+
+    bag = read_run(bag_dir, 'pi')
+    applied = bag.series[RIG_APPLIED.name]
+    k_of = np.rint(applied.stamps_ns / (contract.SAMPLE_PERIOD_S * 1e9)).astype(int)
+    rows = np.flatnonzero(applied.values[:, I_SAFE] == 1.0)
+    assert rows.size >= 1
+    assert k_of[rows[0]] == k_safe
+    np.testing.assert_array_equal(applied.values[rows[0], list(I_U)], [0.0, 0.0])
+    assert np.all(applied.values[k_of < k_safe, I_SAFE] == 0.0)
+    cmd = bag.series[VALVE_COMMAND.name]
+    assert int(np.rint(cmd.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == last_cmd_k
+    y = bag.series[RIG_MEASUREMENT.name]
+    assert int(np.rint(y.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == k_safe
+
+
+def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path, monkeypatch):
+    """The graph's processes started here (as run_graph starts them), the controller killed."""
+    from hoist_control.graph import (NODES, find_executable, graph_environment,
+                                     node_parameters, start_node, stop_nodes,
+                                     write_params_file)
+
+    scenario, path = short_scenario()
+    env = graph_environment(DOMAIN_ID, base={k: v for k, v in os.environ.items()
+                                             if k != 'ROS_DOMAIN_ID'})
+    bag_dir = tmp_path / 'bag'
+    params = node_parameters('pi', scenario, path, bag_dir, None, 'lockstep')
+    params['rig']['command_timeout_s'] = WATCHDOG_S
+    ns = contract.DEFAULT_NAMESPACE
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    listener = Listener(DOMAIN_ID)
+    procs = {}
+    try:
+        for name, package, exe in NODES:
+            pfile = write_params_file(tmp_path / f'{name}.yaml', f'{ns}/{name}', params[name])
+            procs[name] = start_node(name, find_executable(package, exe), ns, pfile,
+                                     tmp_path / f'{name}.log', env)
+        wait_sample(listener, KILL_AT, lambda: procs['rig'].popen.poll() is None)
+        procs['controller'].popen.send_signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        rig_rc = procs['rig'].popen.wait(10.0)            # the rig exits on its own fault
+        codes = stop_nodes([p for n, p in procs.items() if n != 'rig'])
+    finally:
+        time.sleep(0.2)
+        listener.close()
+        stop_nodes(procs.values())
+    logs = {n: p.tail(5) for n, p in procs.items()}
+    last_cmd_k, k_safe = check_safe_state(listener, t_kill)
+    assert rig_rc == 3, logs['rig']                       # EXIT_FAULT after the linger
+    assert 'watchdog' in procs['rig'].tail(20)
+    assert codes['controller'] == -signal.SIGKILL
+    for name in ('recorder', 'tdo', 'cdo'):
+        assert codes[name] == 0, (name, codes, logs[name])
+    check_bag(bag_dir, last_cmd_k, k_safe)
+
+
+def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, monkeypatch):
+    """What hoist-experiment --mode graph runs per controller reports the abort and why."""
+    from hoist_control.graph import GraphError, graph_environment, run_one
+
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(DOMAIN_ID + 1))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    scenario, _ = short_scenario()
+    out = tmp_path / 'run'
+    controller_params = out / 'graph' / 'pi' / 'controller.yaml'
+    listener = Listener(DOMAIN_ID + 1)
+    result: dict = {}
+
+    def run() -> None:
+        try:
+            result['value'] = run_one('pi', scenario, out, timing='lockstep', progress=False,
+                                      env=graph_environment(DOMAIN_ID + 1),
+                                      rig_overrides={'command_timeout_s': WATCHDOG_S})
+        except GraphError as exc:
+            result['error'] = exc
+
+    runner = threading.Thread(target=run, daemon=True)
+    runner.start()
+    try:
+        wait_sample(listener, KILL_AT, runner.is_alive)
+        pid = find_pid(str(controller_params))
+        assert pid is not None, 'controller process not found'
+        os.kill(pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        runner.join(120.0)
+        assert not runner.is_alive(), 'run_one did not return after the kill'
+    finally:
+        time.sleep(0.2)
+        listener.close()
+    assert 'error' not in result, (
+        f'run_one raised instead of reporting the run as aborted: {result.get("error")}')
+    last_cmd_k, k_safe = check_safe_state(listener, t_kill)
+    record, wall_s, facts = result['value']
+    aborted = record.meta.get('aborted', '')
+    print(f'run_one reported: aborted = {aborted!r}')
+    assert 'watchdog' in aborted
+    codes = facts['exit_codes']
+    assert codes['controller'] == -signal.SIGKILL and codes['rig'] == 3, codes
+    for name in ('recorder', 'tdo', 'cdo'):
+        assert codes[name] == 0, codes
+    check_bag(Path(facts['bag']), last_cmd_k, k_safe)
+
+
+pytestmark = pytest.mark.timeout(300)
