@@ -51,6 +51,8 @@ S_VM + i           filtered velocity dx_pi/dt as measured                       
 S_EM + i           last encoder reading (drum filter)                               m
 S_EVM + i          filtered drum speed as measured                                  m/s
 S_PLAY + i         output of the valve's hysteresis play (spool set-point)          1
+S_TF + i           tension-chain filter output (``sensors.tension_filter_hz`` > 0)  N
+S_UBUF + i M + j   valve command i queued j + 1 samples ago (M = MAX_INPUT_DELAY)   V
 =================  ==============================================================  ======
 
 ``params`` (``N_PARAMS``): the constants of :func:`pack_params`, one per ``P_*`` index; their
@@ -79,7 +81,7 @@ import numpy as np
 from hoist_msgs_py.contract import RIG_MEASUREMENT
 
 from .profile import HoistProfile, N_PROFILE, profile_pack, profile_phase, profile_velocity
-from .scenario import Scenario
+from .scenario import _MAX_INPUT_DELAY, Scenario
 from .sensors import adc_lsb, encoder_lsb_m, filter_alpha, quantise
 
 __all__ = ['RigModel', 'rig_step_kernel', 'rig_reset_kernel', 'pack_params',
@@ -92,7 +94,11 @@ S_WC, S_WCD, S_ZD, S_ZSH, S_ZSE, S_ZG = 26, 28, 30, 32, 34, 36
 N_DYN = 38
 S_T, S_K, S_GUST = 38, 39, 40
 S_XM, S_VM, S_EM, S_EVM, S_PLAY = 41, 43, 45, 47, 49
-N_STATE = 51
+S_TF = 51                # + i: tension-chain filter output (sensors.tension_filter_hz)
+S_UBUF = 53              # + i * MAX_INPUT_DELAY + j: valve commands waiting (input delay)
+#: Largest ``valve.input_delay_samples`` the kernel's command buffer holds.
+MAX_INPUT_DELAY = _MAX_INPUT_DELAY
+N_STATE = S_UBUF + 2 * MAX_INPUT_DELAY
 
 # ---- parameters -------------------------------------------------------------------------
 (P_AP, P_V0, P_BETA, P_CTL, P_PS, P_PT, P_VMIN,
@@ -106,7 +112,8 @@ N_STATE = 51
  P_RHO, P_CDA, P_WMEAN, P_GPHI, P_GSIG, P_ECP, P_ZCAT, P_MU, P_QCAT,
  P_DT, P_NSUB, P_G,
  P_LSB_T, P_FS_T, P_SIG_T, P_LSB_P, P_FS_P, P_SIG_P, P_LSB_X, P_HX, P_SIG_X, P_ALPHA_V,
- P_LSB_E, P_ALPHA_E, P_THETA, P_NSTEPS, P_PROF) = range(96)
+ P_LSB_E, P_ALPHA_E, P_THETA, P_L0, P_ALPHA_T, P_UDELAY, P_DZONE,
+ P_NSTEPS, P_PROF) = range(100)
 N_PARAMS = P_PROF + N_PROFILE
 
 # ---- noise columns ----------------------------------------------------------------------
@@ -266,6 +273,12 @@ def pack_params(s: Scenario) -> np.ndarray:
     p[P_LSB_E] = encoder_lsb_m(se, d.nominal_radius_m)
     p[P_ALPHA_E] = filter_alpha(se.drum_velocity_filter_hz, sim.dt_s)
     p[P_THETA] = s.design['rope_ea_n'] * (1.0 + r.sin_gamma) / s.design['rope_free_length_m']
+    p[P_L0] = s.design['rope_free_length_m']
+    # sensitivity parameters; their defaults (0) leave the kernel's arithmetic untouched
+    p[P_ALPHA_T] = (filter_alpha(se.tension_filter_hz, sim.dt_s)
+                    if se.tension_filter_hz > 0.0 else 0.0)
+    p[P_UDELAY] = v.input_delay_samples
+    p[P_DZONE] = v.dead_zone_fraction
     prof = HoistProfile(s.profile)
     p[P_NSTEPS] = prof.n_steps(sim.dt_s)
     p[P_PROF:P_PROF + N_PROFILE] = profile_pack(s.profile)
@@ -386,6 +399,16 @@ def _derivatives(x: np.ndarray, t: float, p: np.ndarray, r_sp: np.ndarray, gust:
             xv = 1.0
         elif xv < -1.0:
             xv = -1.0
+        dzone = p[P_DZONE]
+        if dzone > 0.0:
+            # overlapped spool: no metering edge opens while |x_v| < dead zone; beyond it the
+            # opening grows from 0, rescaled so that full opening still passes Q_r
+            if xv > dzone:
+                xv = (xv - dzone) / (1.0 - dzone)
+            elif xv < -dzone:
+                xv = (xv + dzone) / (1.0 - dzone)
+            else:
+                xv = 0.0
         # chamber flows through the critically centred valve, orifice form (6)
         pa = x[S_PA + i]
         pb = x[S_PB + i]
@@ -463,7 +486,16 @@ def _measure(state: np.ndarray, params: np.ndarray, noise_row: np.ndarray, aux: 
     """Sample every sensor at the current state (docs/rig-model.md, section 9)."""
     p = params
     for i in range(2):
-        y_out[Y_T1 + i] = quantise(aux[A_FV + i] + p[P_SIG_T] * noise_row[N_TENSION + i],
+        f_chain = aux[A_FV + i]
+        if p[P_ALPHA_T] > 0.0:
+            # first-order lag of the load cell / transmitter / conditioner chain, ahead of
+            # the noise and the ADC; it starts at the true tension (the rig at rest)
+            if first:
+                f_chain = aux[A_FV + i]
+            else:
+                f_chain = state[S_TF + i] + p[P_ALPHA_T] * (aux[A_FV + i] - state[S_TF + i])
+            state[S_TF + i] = f_chain
+        y_out[Y_T1 + i] = quantise(f_chain + p[P_SIG_T] * noise_row[N_TENSION + i],
                                    p[P_LSB_T], 0.0, p[P_FS_T])
         xm = quantise(state[S_XP + i] + p[P_SIG_X] * noise_row[N_POSITION + i],
                       p[P_LSB_X], -p[P_HX], p[P_HX])
@@ -518,8 +550,14 @@ def _truth(state: np.ndarray, params: np.ndarray, aux: np.ndarray,
         xpfd = -(aux[A_SDOT + i] - vmean) / (1.0 + sg)                    # design x_pf rate
         truth_out[T_XPFD + i] = xpfd
         vp = state[S_VP + i]
-        # (8) first row: dF_z/dt = theta (xd_p - xd_pf) + Delta
-        truth_out[T_DELTA + i] = aux[A_FDOT + i] - p[P_THETA] * (vp - xpfd)
+        # theta_i(L_i) = EA_nom (1 + sin gamma) / L_i, L_i = L_0 - s_di (the encoder's wound
+        # rope), the design mapping of docs/rig-model.md section 3 (as design_model.theta_i)
+        length = p[P_L0] - state[S_SD + i]
+        if length < 0.05 * p[P_L0]:
+            length = 0.05 * p[P_L0]
+        theta = p[P_THETA] * p[P_L0] / length
+        # (8) first row: dF_z/dt = theta_i (xd_p - xd_pf) + Delta
+        truth_out[T_DELTA + i] = aux[A_FDOT + i] - theta * (vp - xpfd)
         pl = state[S_PA + i] - state[S_PB + i]
         # (8) second row with theta_3 = (1 + sin gamma) / m
         truth_out[T_DH + i] = aux[A_ACC + i] - p[P_AP] / p[P_M] * pl + p[P_B] / p[P_M] * vp \
@@ -580,8 +618,17 @@ def rig_step_kernel(state: np.ndarray, params: np.ndarray, noise_row: np.ndarray
     fcat[0] = p[P_QCAT] * noise_row[N_CATENARY]
     fcat[1] = p[P_QCAT] * noise_row[N_CATENARY + 1]
     r_sp = np.empty(2)
+    nd = int(p[P_UDELAY])
     for i in range(2):
         ui = u_v[i]
+        if nd > 0:
+            # transport / computation delay: apply the command of nd samples ago (0 V
+            # before the first ones arrive), queue this one
+            base = S_UBUF + i * MAX_INPUT_DELAY
+            ui = state[base + nd - 1]
+            for j in range(nd - 1, 0, -1):
+                state[base + j] = state[base + j - 1]
+            state[base] = u_v[i]
         if ui > p[P_UMAX]:                       # the valve saturates at +-u_max
             ui = p[P_UMAX]
         elif ui < -p[P_UMAX]:

@@ -34,6 +34,10 @@ __all__ = [
 #: File name of the packaged default scenario (the paper's rig).
 DEFAULT_SCENARIO = 'paper_rig.yaml'
 
+#: Largest valve.input_delay_samples (the size of the rig kernel's command buffer,
+#: ``hoist_plant.rig.MAX_INPUT_DELAY``).
+_MAX_INPUT_DELAY = 8
+
 
 class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message names the dotted parameter."""
@@ -79,6 +83,11 @@ class Valve:
     null_bias_v: Tuple[float, float] = _p('any', pair=True, doc='null offset per valve')
     linear_region_pa: float = _p(doc='orifice law linearised below this pressure drop')
     hysteresis_fraction: float = _p('unit', doc='width of the input play, fraction of u_max')
+    dead_zone_fraction: float = _p('ge0', doc='spool overlap: no flow while |x_v| is below '
+                                   'it, fraction of full opening (0: critically centred)')
+    input_delay_samples: int = _p('ge0', integer=True,
+                                  doc='whole samples between a command and its application '
+                                      '(transport / computation delay; 0: none)')
 
 
 @dataclass(frozen=True)
@@ -180,6 +189,8 @@ class Sensors:
     signal_span_v: float = _p(doc='conditioned signal span (2-10 V: 8 V)')
     tension_full_scale_n: float = _p(doc='load cell range, 0..FS')
     tension_noise_n: float = _p('ge0', doc='load cell + conditioner noise, 1 sigma')
+    tension_filter_hz: float = _p('ge0', doc='first-order low-pass of the tension chain '
+                                  '(load cell, transmitter, conditioner); 0: none')
     pressure_full_scale_pa: float = _p(doc='pressure transducer range, 0..FS')
     pressure_noise_pa: float = _p('ge0', doc='pressure noise, 1 sigma')
     position_range_m: float = _p(doc='displacement transducer range, centred')
@@ -385,6 +396,16 @@ def _check_relations(s: Scenario) -> None:
     if s.sensors.adc_span_v < s.sensors.signal_span_v:
         raise ScenarioError('sensors.signal_span_v must be <= sensors.adc_span_v '
                             f'(got {s.sensors.signal_span_v!r})')
+    if s.valve.dead_zone_fraction >= 0.5:
+        raise ScenarioError('valve.dead_zone_fraction must be < 0.5 '
+                            f'(got {s.valve.dead_zone_fraction!r})')
+    if s.valve.input_delay_samples > _MAX_INPUT_DELAY:
+        raise ScenarioError(f'valve.input_delay_samples must be <= {_MAX_INPUT_DELAY} '
+                            f'(got {s.valve.input_delay_samples!r})')
+    if 0.0 < s.sensors.tension_filter_hz and s.sensors.tension_filter_hz * s.sim.dt_s > 0.5:
+        raise ScenarioError('sensors.tension_filter_hz must be 0 (no filter) or below the '
+                            f'Nyquist frequency 1 / (2 sim.dt_s) (got '
+                            f'{s.sensors.tension_filter_hz!r})')
     if s.sim.substeps > 1000:
         raise ScenarioError(f'sim.substeps must be <= 1000 (got {s.sim.substeps!r})')
     if p.hoist_height_m >= s.ropes.vertical_length_m:

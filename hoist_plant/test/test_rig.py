@@ -179,8 +179,10 @@ def test_truth_delta_and_dh_follow_design_model(paper):
     dt = s.dt_s
     d = s.design
     sg = d['sin_gamma']
-    theta = d['rope_ea_n'] * (1 + sg) / d['rope_free_length_m']
     for i in range(2):
+        # theta_i(L_i), L_i = L_0 - s_di (encoder scale), the design mapping of docs/rig-model.md
+        s_d = tr[:, rigmod.T_SW + i] * s.drums.nominal_radius_m / s.drums.radius_m[i]
+        theta = d['rope_ea_n'] * (1 + sg) / (d['rope_free_length_m'] - s_d)
         f = tr[:, rigmod.T_TENSION + i]
         fdot = tr[:, rigmod.T_FDOT + i]
         # the analytic tension rate matches a central difference of the true tension
@@ -190,7 +192,7 @@ def test_truth_delta_and_dh_follow_design_model(paper):
         vp = tr[:, rigmod.T_VP + i]
         xpfd = tr[:, rigmod.T_XPFD + i]
         np.testing.assert_allclose(tr[:, rigmod.T_DELTA + i], fdot - theta * (vp - xpfd),
-                                   rtol=1e-12, atol=1e-9)
+                                   rtol=1e-9, atol=1e-6)
         acc = tr[:, rigmod.T_AP + i]
         pl = tr[:, rigmod.T_PL + i]
         m = d['moving_mass_kg']

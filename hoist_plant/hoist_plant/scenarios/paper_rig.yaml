@@ -22,6 +22,8 @@ valve:
   null_bias_v: [0.0, 0.0]          # valves nulled (a bias would move the cylinders at 0 V)
   linear_region_pa: 1.0e+5         # orifice law linear below 0.1 MPa (regularisation)
   hysteresis_fraction: 0.01        # 1 % of rated input (datasheets: < 3 %)
+  dead_zone_fraction: 0.0          # critically centred spool (sensitivity knob, docs/fidelity.md)
+  input_delay_samples: 0           # command applied over the sample it was computed for
 cylinders:
   moving_mass_kg: 110.0            # Table 2, m_i (rod + head sheave)
   damping_n_s_per_m: 25000.0       # Table 2, B_p
@@ -84,6 +86,7 @@ sensors:
   signal_span_v: 8.0               # 4-20 mA conditioned to 2-10 V
   tension_full_scale_n: 5000.0     # load cell range -> 0.19 N per LSB
   tension_noise_n: 1.5             # 0.03 % FS
+  tension_filter_hz: 0.0           # no lag in the tension chain (sensitivity knob)
   pressure_full_scale_pa: 25.0e+6  # 250 bar transducers -> 954 Pa per LSB
   pressure_noise_pa: 2.0e+4        # 0.08 % FS
   position_range_m: 0.2            # -> 7.6 um per LSB
