@@ -8,7 +8,9 @@
 ``--mode offline`` runs the closed loop in-process (:func:`hoist_control.offline.run_offline`);
 ``--mode graph`` starts the ROS node graph (:func:`hoist_control.graph.run_graph`). Both write
 ``DIR/metrics.json``, ``DIR/table3.md`` and ``DIR/figures/`` (:mod:`hoist_control.results`)
-and print the table.
+and print the table. Exit status: 0; 2 for bad arguments; 1 if the graph could not run; 3 if
+a run was aborted (a node died or the rig went to its safe state; the results written cover
+the samples before the abort and ``metrics.json`` names the reason).
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ from typing import Dict, List, Optional, Sequence
 from hoist_control.controllers import CONTROLLERS
 
 MODES = ('offline', 'graph')
+
+#: Exit status when a run was aborted (its results are still written).
+EXIT_ABORTED = 3
 
 
 def parse_controllers(text: str) -> List[str]:
@@ -121,16 +126,23 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.mode == 'offline':
         records, wall = run_offline_all(scenario, args.controllers, args.seed)
     else:
-        from hoist_control.graph import run_graph
+        from hoist_control.graph import GraphError, run_graph
 
-        records, wall = run_graph(scenario, list(args.controllers), args.out, seed=args.seed,
-                                  timing=args.timing, progress=True)
-    from hoist_control.results import table3_markdown, write_results
+        try:
+            records, wall = run_graph(scenario, list(args.controllers), args.out,
+                                      seed=args.seed, timing=args.timing, progress=True)
+        except GraphError as exc:
+            print(f'hoist-experiment: the graph failed: {exc}', file=sys.stderr)
+            return 1
+    from hoist_control.results import aborted_runs, table3_markdown, write_results
 
     metrics = write_results(args.out, args.mode, scenario.to_dict(), records, wall)
-    print(table3_markdown(metrics, args.mode, scenario.name))
+    aborted = aborted_runs(records)
+    print(table3_markdown(metrics, args.mode, scenario.name, aborted))
     print(f'results written to {args.out}')
-    return 0
+    for name, reason in aborted.items():
+        print(f'hoist-experiment: run {name!r} was aborted: {reason}', file=sys.stderr)
+    return EXIT_ABORTED if aborted else 0
 
 
 if __name__ == '__main__':

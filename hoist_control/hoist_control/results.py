@@ -6,6 +6,9 @@
      "controllers": {NAME: {"peak_n": ..., "rmse_n": ..., "sim_s": ..., "wall_s": ...,
                             "steps": ...}}}
 
+A run that was aborted (a node died, the rig went to its safe state) also gets
+``"aborted": REASON`` in its entry; its figures cover the samples before the abort.
+
 ``table3.md`` sets the paper's Table 3 (measured on the physical rig) beside ours, with the
 ratio ours / paper and each row over the PI row, for both metrics.
 """
@@ -67,8 +70,14 @@ def _ratio(a: Optional[float], b: Optional[float]) -> Optional[float]:
 
 
 def table3_markdown(metrics: Mapping[str, RunMetrics], mode: str = '',
-                    scenario_name: str = '') -> str:
-    """Return ``table3.md``: the paper's Table 3 beside ours, with ratios."""
+                    scenario_name: str = '',
+                    aborted: Optional[Mapping[str, str]] = None) -> str:
+    """Return ``table3.md``: the paper's Table 3 beside ours, with ratios.
+
+    Rows of runs in ``aborted`` (``{name: reason}``) are marked and their reasons listed: their
+    figures cover only the samples before the abort.
+    """
+    aborted = dict(aborted or {})
     title = 'Table 3: peak and RMSE of the tension difference F_z1 - F_z2'
     lines = [f'# {title}', '']
     if mode or scenario_name:
@@ -86,7 +95,8 @@ def table3_markdown(metrics: Mapping[str, RunMetrics], mode: str = '',
         m = metrics[name]
         paper = PAPER_TABLE3.get(name)
         pp, pr = (paper if paper else (None, None))
-        row = [LABELS.get(name, name),
+        label = LABELS.get(name, name) + (' (aborted)' if name in aborted else '')
+        row = [label,
                _fmt(pp), _fmt(m.peak_n), _fmt(_ratio(m.peak_n, pp), 3),
                _fmt(_ratio(pp, paper_pi[0]), 3),
                _fmt(_ratio(m.peak_n, ours_pi.peak_n if ours_pi else None), 3),
@@ -103,7 +113,17 @@ def table3_markdown(metrics: Mapping[str, RunMetrics], mode: str = '',
             lines.append(f'Ranking by {label}, largest first: '
                          f'{" > ".join(LABELS[n] for n in order)} ({verdict}).')
         lines.append('')
+    for name in _ordered(aborted):
+        lines.append(f'Aborted: {LABELS.get(name, name)}: {aborted[name]}')
+    if aborted:
+        lines.append('')
     return '\n'.join(lines)
+
+
+def aborted_runs(records: Mapping[str, RunRecord]) -> Dict[str, str]:
+    """Return ``{name: reason}`` of the runs whose record says they were aborted."""
+    return {name: str(rec.meta['aborted']) for name, rec in records.items()
+            if rec.meta.get('aborted')}
 
 
 def write_results(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Mapping[str, Any],
@@ -134,12 +154,16 @@ def write_results(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Ma
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics = {name: compute_metrics(rec, wall_s.get(name)) for name, rec in records.items()}
+    aborted = aborted_runs(records)
     doc = {'mode': mode, 'scenario': _json_value(dict(scenario_dict)),
-           'controllers': {name: _json_value(metrics[name].as_dict())
-                           for name in _ordered(metrics)}}
+           'controllers': {name: _json_value(metrics[name].as_dict()) for name in
+                           _ordered(metrics)}}
+    for name, reason in aborted.items():
+        doc['controllers'][name]['aborted'] = reason
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
     name = str(scenario_dict.get('name', '')) if isinstance(scenario_dict, Mapping) else ''
-    (out / 'table3.md').write_text(table3_markdown(metrics, mode, name), encoding='utf-8')
+    (out / 'table3.md').write_text(table3_markdown(metrics, mode, name, aborted),
+                                   encoding='utf-8')
     if figures:
         try:
             from hoist_control.figures import write_figures

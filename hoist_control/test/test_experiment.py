@@ -63,12 +63,62 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
         return {n: run_offline(scen, n, seed=seed) for n in names}, {n: 1.0 for n in names}
 
     monkeypatch.setitem(sys.modules, 'hoist_control.graph',
-                        types.SimpleNamespace(run_graph=run_graph))
+                        types.SimpleNamespace(run_graph=run_graph, GraphError=RuntimeError))
     monkeypatch.setitem(sys.modules, 'hoist_control.figures', None)
     short = Path(scenario.__file__).parent / 'scenarios' / 'short.yaml'
     with pytest.warns(RuntimeWarning):
-        experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario', str(short),
-                         '--out', str(tmp_path), '--seed', '2'])
+        rc = experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
+                              str(short), '--out', str(tmp_path), '--seed', '2'])
+    assert rc == 0
     assert calls == dict(names=['pi'], out_dir=str(tmp_path), seed=2, timing='lockstep')
     doc = json.loads((tmp_path / 'metrics.json').read_text())
     assert doc['mode'] == 'graph' and doc['controllers']['pi']['wall_s'] == 1.0
+
+
+def _fake_graph(monkeypatch, run_graph):
+    import types
+
+    class GraphError(RuntimeError):
+        pass
+
+    monkeypatch.setitem(sys.modules, 'hoist_control.graph',
+                        types.SimpleNamespace(run_graph=run_graph, GraphError=GraphError))
+    monkeypatch.setitem(sys.modules, 'hoist_control.figures', None)
+    return GraphError
+
+
+def test_aborted_graph_run_is_reported_and_its_results_kept(tmp_path, capsys, monkeypatch):
+    scenario = pytest.importorskip('hoist_plant.scenario')
+    from hoist_control.offline import run_offline
+
+    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True):
+        records = {n: run_offline(scen, n, seed=seed) for n in names}
+        records['pi'].meta['aborted'] = "node 'controller' exited with code -9 mid-run"
+        return records, {n: 1.0 for n in names}
+
+    _fake_graph(monkeypatch, run_graph)
+    short = Path(scenario.__file__).parent / 'scenarios' / 'short.yaml'
+    with pytest.warns(RuntimeWarning):
+        rc = experiment.main(['--mode', 'graph', '--controllers', 'none,pi', '--scenario',
+                              str(short), '--out', str(tmp_path)])
+    assert rc == experiment.EXIT_ABORTED
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    assert 'code -9' in doc['controllers']['pi']['aborted']
+    assert 'aborted' not in doc['controllers']['none']
+    table = (tmp_path / 'table3.md').read_text()
+    assert 'PI (aborted)' in table and 'Aborted: PI: node' in table
+    assert "run 'pi' was aborted" in capsys.readouterr().err
+
+
+def test_graph_that_cannot_run_exits_1_naming_the_cause(tmp_path, capsys, monkeypatch):
+    pytest.importorskip('hoist_plant.scenario')
+    holder = {}
+
+    def run_graph(*args, **kwargs):
+        raise holder['error']("node 'tdo' exited with code 2 at start: parameter lambda_s")
+
+    holder['error'] = _fake_graph(monkeypatch, run_graph)
+    rc = experiment.main(['--mode', 'graph', '--controllers', 'pi', '--out', str(tmp_path)])
+    assert rc == 1
+    assert "node 'tdo' exited with code 2" in capsys.readouterr().err
+    assert not (tmp_path / 'metrics.json').exists()
