@@ -1,7 +1,7 @@
 """Fixtures of the system tests: isolated ROS domains, node processes, a probe node.
 
 Every test that starts nodes gets its own ``ROS_DOMAIN_ID`` (derived from the process id and a
-counter, in [40, 50): the range of the graph tests) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=
+counter, in [80, 84): the range of the graph tests) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=
 LOCALHOST``, so parallel runs on one machine never hear each other.
 """
 
@@ -21,7 +21,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
-DOMAIN_RANGE = (40, 50)
+#: 80-83 here; 84-85 tests/test_fault_injection.py, 86-89 tests/rig_conformance.
+DOMAIN_RANGE = (80, 84)
 _counter = itertools.count()
 
 #: A ~0.75 s profile of the paper's rig (750 samples): enough for every stage, quick in CI.
@@ -126,14 +127,14 @@ class Probe:
         from sensor_msgs.msg import JointState
 
         from hoist_msgs_py import contract
-        from hoist_plant.rig_node import qos_from_spec
+        from hoist_msgs_py.ros_qos import qos_profile
 
         self.c = contract
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
-        q = qos_from_spec(contract.SAMPLE_QOS)
+        q = qos_profile(contract.SAMPLE_QOS)
         self.pub = self.node.create_publisher(JointState, contract.VALVE_COMMAND.name, q)
         self.y: List[tuple] = []
         self.applied: List[tuple] = []
@@ -144,11 +145,11 @@ class Probe:
         self.node.create_subscription(JointState, contract.RIG_APPLIED.name, self._on_applied,
                                       q)
         self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
-                                      self.diag.append, qos_from_spec(contract.DIAGNOSTICS.qos))
+                                      self.diag.append, qos_profile(contract.DIAGNOSTICS.qos))
         self.node.create_subscription(
             Clock, contract.CLOCK.name,
             lambda m: self.clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
-            qos_from_spec(contract.CLOCK.qos))
+            qos_profile(contract.CLOCK.qos))
         self.ex = EventsExecutor(context=self.context)
         self.ex.add_node(self.node)
 

@@ -27,14 +27,18 @@ import pytest
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
 
-#: H6's ROS_DOMAIN_IDs for these tests: DOMAIN_ID and DOMAIN_ID + 1.
-DOMAIN_ID = 75
+#: ROS_DOMAIN_IDs of these tests: DOMAIN_ID and DOMAIN_ID + 1 (see tests/conftest.py).
+DOMAIN_ID = 84
 #: The rig's watchdog in this run, s (lock-step graph runs default to 2 s, see graph.py).
 WATCHDOG_S = 0.1
 #: Kill the controller once the rig has published this sample (the short profile hoists).
 KILL_AT = 1200
 #: Slack on top of the watchdog for the two transport hops and scheduling, s.
 SLACK_S = 0.05
+#: How much later than the rig this test's listener may see the last command, s: its executor
+#: thread shares the test process (and the 2 cores) with the graph runner; 19 ms was seen, which
+#: made a correct 100 ms watchdog look like 81 ms.
+LISTENER_LAG_S = 0.025
 I_SAFE = RIG_APPLIED.index('safe_state')
 I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
 
@@ -48,13 +52,13 @@ class Listener:
         from rclpy.experimental import EventsExecutor
         from sensor_msgs.msg import JointState
 
-        from hoist_plant.rig_node import qos_from_spec
+        from hoist_msgs_py.ros_qos import qos_profile
 
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node('fault_listener', namespace=contract.DEFAULT_NAMESPACE,
                                       context=self.ctx)
-        q = qos_from_spec(contract.SAMPLE_QOS)
+        q = qos_profile(contract.SAMPLE_QOS)
         self.y: List[Tuple[float, int]] = []
         self.applied: List[Tuple[float, int, np.ndarray]] = []
         self.cmd: List[Tuple[float, int]] = []
@@ -147,7 +151,7 @@ def check_safe_state(listener: Listener, t_kill: float) -> Tuple[int, int]:
     print(f'kill -9 at sample ~{KILL_AT}: last command stamped {last_cmd_k}, 0 V at sample '
           f'{k_safe}, {reaction_s * 1e3:.1f} ms after the last command '
           f'({(t_safe - t_kill) * 1e3:.1f} ms after the kill); watchdog {WATCHDOG_S * 1e3:g} ms')
-    assert WATCHDOG_S * 0.95 <= reaction_s <= WATCHDOG_S + SLACK_S
+    assert WATCHDOG_S - LISTENER_LAG_S <= reaction_s <= WATCHDOG_S + SLACK_S
     assert listener.last_k() == k_safe        # no sample after the safe state
     return last_cmd_k, k_safe
 

@@ -65,3 +65,57 @@ def test_bag_opens_with_anyreader_and_holds_every_contract_topic(graph_run):
 
 def resolved_name(topic):
     return '/hoist/' + topic.name
+
+
+def _raw_by_topic(bag):
+    from rosbags.highlevel import AnyReader
+
+    out = {}
+    with AnyReader([bag]) as reader:
+        for conn, _, raw in reader.messages():
+            out.setdefault(conn.topic, []).append(bytes(raw))
+    return out
+
+
+def test_same_scenario_and_seed_give_byte_identical_bags(graph_run, tmp_path_factory,
+                                                         new_domain_id):
+    """A second lock-step run: every channel record and /clock byte for byte as the first.
+
+    /diagnostics carries wall-clock facts (latency statistics, steps/s) and is the one
+    recorded topic that differs (docs/timing.md, docs/bags.md).
+    """
+    import os
+
+    from hoist_control.graph import run_graph
+
+    scenario, out1, _, _ = graph_run
+    out2 = tmp_path_factory.mktemp('graph_again')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    records, _ = run_graph(scenario, ['mdobc'], out2, progress=False, env=env)
+    assert 'aborted' not in records['mdobc'].meta
+    a, b = _raw_by_topic(out1 / 'bags' / 'mdobc'), _raw_by_topic(out2 / 'bags' / 'mdobc')
+    compared = [resolved_name(t) for t in RECORD_TOPICS] + [contract.CLOCK.name]
+    for name in compared:
+        assert len(a[name]) == len(b[name]) > 0, name
+        same = [x == y for x, y in zip(a[name], b[name])]
+        assert all(same), f'{name}: message {same.index(False)} differs'
+    assert resolved_name(RIG_APPLIED) in compared
+
+
+def test_graph_bag_carries_the_scenario_for_hoist_analyze(graph_run):
+    import json
+
+    import yaml
+
+    from hoist_control.analyze import SCENARIO_KEY, scenario_of
+    from hoist_control.graph import SCENARIO_METADATA_KEY
+
+    scenario, out, records, _ = graph_run
+    assert SCENARIO_METADATA_KEY == SCENARIO_KEY
+    meta = yaml.safe_load((out / 'bags' / 'mdobc' / 'metadata.yaml').read_text())
+    custom = meta['rosbag2_bagfile_information']['custom_data']
+    expected = json.loads(json.dumps(scenario.to_dict()))
+    assert json.loads(custom[SCENARIO_KEY]) == expected
+    assert scenario_of(records) == expected          # what hoist-analyze writes
+    assert expected['profile']['hoist_height_m'] == 0.1   # the tiny profile, not a name only

@@ -79,7 +79,7 @@ def test_topics_types_qos_and_clock_match_the_contract(procs, probe, tmp_path):
     a = np.array([v for _, v in probe.applied])
     assert np.all(a[:, A_V1] == 10.0) and np.all(a[:, A_V2] == -3.0)
     assert np.all(a[:, A_AGE] == 0) and np.all(a[:, A_SAFE] == 0)
-    assert np.all(np.isfinite(a[:, A_LAT]))
+    assert np.all(np.isnan(a[:, A_LAT]))            # lock-step: no wall-clock value recorded
     assert probe.spin_until(lambda: probe.rig_values().get('message') == 'profile complete', 10)
     assert int(probe.rig_values()['clamped']) == 40
     assert rig.poll() is None                      # exit_at_end false: the rig idles
@@ -183,3 +183,22 @@ def test_realtime_ages_latency_and_watchdog(procs, probe, tmp_path):
     for key in ('latency_p50_ms', 'latency_p99_ms', 'share_age_ge_1', 'share_age_ge_2',
                 'overruns'):
         assert key in vals, key
+
+
+@pytest.mark.parametrize('timing,stall_at', [('lockstep', 30), ('lockstep', None),
+                                             ('realtime', None)])
+def test_sigint_exits_0_without_a_traceback(procs, probe, tmp_path, timing, stall_at):
+    """SIGINT while the rig waits for a command, while it steps, and in real time: exit 0."""
+    import signal
+
+    probe.policy = lambda k, y: None if stall_at is not None and k >= stall_at else [1.0, 1.0]
+    extra = {'overrides': ''} if timing == 'realtime' else {}   # the paper profile: 30 s
+    rig = start_rig(procs, tmp_path, timing=timing, command_timeout_s=10.0, **extra)
+    n = stall_at + 1 if stall_at is not None else 200
+    assert probe.spin_until(lambda: len(probe.y) >= n, 60), procs.output(rig)
+    probe.spin_until(lambda: False, 0.2)
+    assert rig.poll() is None, procs.output(rig)
+    rig.send_signal(signal.SIGINT)
+    assert wait_exit(probe, rig, 20) == 0, procs.output(rig)
+    out = procs.output(rig)
+    assert 'Traceback' not in out and 'Error' not in out, out

@@ -35,7 +35,7 @@ class Listener:
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
-        from hoist_msgs_py.recorder_node import qos_of
+        from hoist_msgs_py.ros_qos import qos_profile
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id,
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -47,11 +47,11 @@ class Listener:
             lambda m, info: self.y.append((info['source_timestamp'] * 1e-9,
                                            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
                                            m.position[-1])),
-            qos_of(c.SAMPLE_QOS, 2000))
+            qos_profile(c.SAMPLE_QOS, 2000))
         self.node.create_subscription(
             Clock, c.CLOCK.name,
             lambda m: self.clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
-            qos_of(c.CLOCK_QOS, 2000))
+            qos_profile(c.CLOCK_QOS, 2000))
         self.ex = SingleThreadedExecutor(context=self.context)
         self.ex.add_node(self.node)
 

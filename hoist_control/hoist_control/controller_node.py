@@ -46,9 +46,10 @@ from hoist_control.controllers import CONTROLLERS
 from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT,
                                     TDO_ESTIMATE, VALVE_COMMAND, Topic)
 from hoist_msgs_py.records import RecordError, to_msg
+from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.design_params import (EXIT_BAD_PARAMETER, ParameterRuleError, SampleOrder,
                                            declare, declare_design, declare_dt, declare_executor,
-                                           finite_rule, qos_profile, read_record, spin,
+                                           finite_rule, read_record, spin,
                                            status,
                                            warn_unknown_overrides)
 

@@ -9,9 +9,11 @@ after a timeout) and reads the bag ``OUT/bags/<controller>/`` into a
 :class:`~hoist_msgs_py.run_record.RunRecord`.
 
 How the nodes get their parameters: the scenario is written to ``OUT/graph/scenario.yaml``
-and handed to the rig (``scenario``); the design model the observers and the controller need is
-``scenario.design``, passed to them as ``design.<key>`` parameters, with ``dt_s`` (the names
-``hoist_observers.design_params`` declares). Every generated params file is kept in
+and handed to the rig (``scenario``), and to the recorder as the bag's ``hoist.scenario``
+custom data (JSON), so that ``hoist-analyze`` of the bag knows the whole scenario; the design
+model the observers and the controller need is ``scenario.design``, passed to them as
+``design.<key>`` parameters, with ``dt_s`` (the names ``hoist_observers.design_params``
+declares). Every generated params file is kept in
 ``OUT/graph/<controller>/`` and every node's output in ``OUT/logs/<controller>/<node>.log``.
 
 Discovery: the processes get ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
@@ -20,6 +22,7 @@ unless the caller's environment sets them (see :func:`graph_environment`).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -59,6 +62,8 @@ NODES: Tuple[Tuple[str, str, str], ...] = (
     ('controller', 'hoist_control', 'controller'),
     ('rig', 'hoist_plant', 'rig_sim'),
 )
+#: ``custom_data`` key of the scenario (JSON) in a graph bag; what hoist-analyze reads.
+SCENARIO_METADATA_KEY = 'hoist.scenario'
 #: Default domain ids are picked in [DOMAIN_BASE, DOMAIN_BASE + DOMAIN_SPAN).
 DOMAIN_BASE = 100
 DOMAIN_SPAN = 100
@@ -343,9 +348,19 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
     recorder = {'use_sim_time': True, 'output': str(bag_dir), 'label': controller,
                 'metadata': [f'controller={controller}', 'mode=graph', f'timing={timing}',
                              f'seed={"scenario" if seed is None else seed}',
-                             f'scenario={getattr(scenario, "name", "")}']}
+                             f'scenario={getattr(scenario, "name", "")}',
+                             f'{SCENARIO_METADATA_KEY}={scenario_json(scenario)}']}
     return {'recorder': recorder, 'tdo': observer, 'cdo': dict(observer), 'controller': ctrl,
             'rig': rig}
+
+
+def scenario_json(scenario: Any) -> str:
+    """Return the scenario as the JSON text of the bag's ``hoist.scenario`` custom data.
+
+    ``hoist-analyze`` of the bag writes it back into ``metadata.json`` (see
+    :func:`hoist_control.analyze.scenario_of`); floats survive the round trip exactly.
+    """
+    return json.dumps(scenario.to_dict(), sort_keys=True, separators=(',', ':'))
 
 
 def _fail(reason: str, procs: Sequence[NodeProcess], culprit: Optional[NodeProcess]) -> GraphError:

@@ -22,7 +22,7 @@ from hoist_msgs_py.contract import (CDO_ESTIMATE, DIAGNOSTICS, RIG_MEASUREMENT, 
 from hoist_msgs_py.records import from_msg, to_msg
 from hoist_observers.cdo import Cdo
 from hoist_observers.design_model import DesignModel
-from hoist_observers.design_params import qos_profile
+from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.tdo import Tdo
 
 DOMAIN = 63

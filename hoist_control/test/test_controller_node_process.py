@@ -24,7 +24,7 @@ from hoist_msgs_py.contract import (CDO_ESTIMATE, DIAGNOSTICS, RIG_MEASUREMENT, 
 from hoist_msgs_py.records import from_msg, stamp_ns_of, to_msg
 from hoist_observers.cdo import Cdo, CdoParams
 from hoist_observers.design_model import DesignModel
-from hoist_observers.design_params import qos_profile
+from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.tdo import Tdo, TdoParams
 
 DOMAIN = 64

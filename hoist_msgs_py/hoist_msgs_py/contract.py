@@ -183,7 +183,9 @@ RIG_APPLIED = Topic(
         _ch('command_age_samples', '1', 'k minus the stamp sample of the applied command '
             '(0 in lock-step; -1 if no command has arrived yet)'),
         _ch('command_latency_s', 's', 'wall time from publishing measurement k to receiving '
-            'the command stamped k (NaN when not received for this k)'),
+            'the command stamped k; NaN when none was received for this k and for every '
+            'sample stepped lock-step (wall time has no meaning there; statistics go to '
+            '/diagnostics)'),
         _ch('safe_state', '1', '1 while the rig holds the valves at 0 V for a fault, else 0'),
     ),
 )

@@ -24,10 +24,10 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from hoist_msgs_py.bag_writer import BagWriteError, BagWriter, WriterParams
-from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, QosSpec, Topic
+from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, Topic
+from hoist_msgs_py.ros_qos import qos_profile
 
 #: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
 RECORDER_DEPTH = 1000
@@ -37,16 +37,6 @@ def message_class(msg_type: str) -> type:
     """Return the rclpy message class of ``pkg/msg/Type``."""
     pkg, _, name = msg_type.split('/')
     return getattr(importlib.import_module(f'{pkg}.msg'), name)
-
-
-def qos_of(spec: QosSpec, depth: Optional[int] = None) -> QoSProfile:
-    """Return the rclpy QoS profile of a contract :class:`QosSpec`."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth or spec.depth,
-        reliability=(ReliabilityPolicy.RELIABLE if spec.reliability == 'reliable'
-                     else ReliabilityPolicy.BEST_EFFORT),
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == 'transient_local'
-                    else DurabilityPolicy.VOLATILE))
 
 
 def default_output(label: str = '') -> Path:
@@ -117,12 +107,12 @@ class Recorder(Node):
         for topic in self._topics:
             self.create_subscription(
                 message_class(topic.msg_type), self.writer.resolved[topic],
-                self._make_callback(topic), qos_of(topic.qos, RECORDER_DEPTH), raw=True)
+                self._make_callback(topic), qos_profile(topic.qos, RECORDER_DEPTH), raw=True)
         self._diag_pub = None
         if p_diag > 0:
             from diagnostic_msgs.msg import DiagnosticArray
             self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
-                                                   qos_of(DIAGNOSTICS.qos))
+                                                   qos_profile(DIAGNOSTICS.qos))
             self.create_timer(float(p_diag), self._publish_status)
         self.get_logger().info(f'recording {len(self._topics)} topics of '
                                f'{self.get_namespace()} to {self.writer.path}')

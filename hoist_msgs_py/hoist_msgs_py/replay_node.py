@@ -121,7 +121,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     from rclpy.node import Node
     from rclpy.utilities import remove_ros_args
 
-    from hoist_msgs_py.recorder_node import message_class, qos_of
+    from hoist_msgs_py.recorder_node import message_class
+    from hoist_msgs_py.ros_qos import qos_profile
 
     argv = list(sys.argv if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(argv)[1:])
@@ -137,14 +138,17 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         node = Node('replay', namespace=DEFAULT_NAMESPACE)
         log = node.get_logger()
-        # Deeper history than the contract's on reliable topics: a subscriber that falls
-        # briefly behind gets the samples late instead of never (same offered policies).
-        pubs = {t: node.create_publisher(
-                    message_class(t.msg_type), t.name,
-                    qos_of(t.qos, PUBLISHER_DEPTH if t.qos.reliability == 'reliable' else None))
+
+        def depth(t: Topic):
+            # Deeper history than the contract's on reliable topics: a subscriber that falls
+            # briefly behind gets the samples late instead of never (same offered policies).
+            return PUBLISHER_DEPTH if t.qos.reliability == 'reliable' else None
+
+        pubs = {t: node.create_publisher(message_class(t.msg_type), t.name,
+                                         qos_profile(t.qos, depth(t)))
                 for t in replayed}
         clock_pub = node.create_publisher(message_class(CLOCK.msg_type), CLOCK.name,
-                                          qos_of(CLOCK.qos))
+                                          qos_profile(CLOCK.qos))
         if args.wait_for_subscribers > 0:
             deadline = time.monotonic() + 30.0
             lead = pubs[replayed[0]]

@@ -20,7 +20,8 @@ from rclpy.node import Node
 
 from hoist_msgs_py import contract as c
 from hoist_msgs_py.bag_writer import encode_clock, encode_record
-from hoist_msgs_py.recorder_node import message_class, qos_of
+from hoist_msgs_py.recorder_node import message_class
+from hoist_msgs_py.ros_qos import qos_profile
 
 
 def sample_values(k: int, n: int):
@@ -53,7 +54,7 @@ def main() -> int:
     args = parser.parse_args(rclpy.utilities.remove_ros_args(sys.argv)[1:])
     rclpy.init()
     node = Node('fake_graph', namespace=c.DEFAULT_NAMESPACE)
-    pubs = {t: node.create_publisher(message_class(t.msg_type), t.name, qos_of(t.qos))
+    pubs = {t: node.create_publisher(message_class(t.msg_type), t.name, qos_profile(t.qos))
             for t in c.ALL_TOPICS}
     deadline = time.monotonic() + 20.0
     while pubs[c.RIG_MEASUREMENT].get_subscription_count() < args.wait_subscribers:

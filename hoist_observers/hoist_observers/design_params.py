@@ -11,8 +11,9 @@ and a rule each, and offers the small helpers the node wrappers share:
   order, gaps) so that every node rejects and counts the same way;
 - :func:`read_record` is ``records.from_msg(..., require_finite=True)`` with the finiteness
   test done by numpy (the per-sample path of every node);
-- :func:`status` builds one ``diagnostic_msgs/DiagnosticStatus``; :func:`qos_profile` turns a
-  contract QoS into an rclpy one; :func:`spin` runs a node on the chosen executor.
+- :func:`status` builds one ``diagnostic_msgs/DiagnosticStatus``; :func:`spin` runs a node on
+  the chosen executor. A contract QoS becomes an rclpy one through
+  :func:`hoist_msgs_py.ros_qos.qos_profile`.
 
 Every parameter error is a :class:`ParameterRuleError` whose message names the parameter and the
 rule it broke; the nodes' ``main()`` turn it into a message on stderr and a non-zero exit.
@@ -335,18 +336,6 @@ def status(node_name: str, level: str, message: str, values: Mapping[str, Any],
                           hardware_id=hardware_id)
     st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
     return st
-
-
-def qos_profile(spec: Any) -> Any:
-    """Return the rclpy ``QoSProfile`` of a contract :class:`~hoist_msgs_py.contract.QosSpec`."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
-        reliability=(ReliabilityPolicy.RELIABLE if spec.reliability == 'reliable'
-                     else ReliabilityPolicy.BEST_EFFORT),
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == 'transient_local'
-                    else DurabilityPolicy.VOLATILE))
 
 
 #: Executors a node can run on (parameter ``executor``).

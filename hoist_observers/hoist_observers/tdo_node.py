@@ -24,9 +24,10 @@ from sensor_msgs.msg import JointState
 from hoist_msgs_py.contract import (DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE,
                                     Topic)
 from hoist_msgs_py.records import RecordError, to_msg
+from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.design_params import (EXIT_BAD_PARAMETER, ParameterRuleError, SampleOrder,
                                            array_rule, declare, declare_design, declare_dt,
-                                           declare_executor, qos_profile, read_record, spin,
+                                           declare_executor, read_record, spin,
                                            status,
                                            warn_unknown_overrides)
 

@@ -9,7 +9,7 @@ Pure Python, no rclpy.
 from __future__ import annotations
 
 import abc
-from typing import Any, Optional
+from typing import Any, Dict, Optional, Union
 
 import numpy as np
 
@@ -52,6 +52,15 @@ class RigBackend(abc.ABC):
     def close(self) -> None:
         """Release the I/O (idempotent)."""
 
+    def diagnostics(self) -> Dict[str, Union[int, float, str]]:
+        """Return the backend's own counters for the rig's ``/diagnostics`` status.
+
+        The rig node merges them into its status values (a key the node uses itself is
+        prefixed ``backend.``). ``dt_s`` and ``n_steps`` are read after :meth:`open`, so a
+        backend may learn them there. Default: nothing.
+        """
+        return {}
+
 
 class SimBackend(RigBackend):
     """The simulated rig: :class:`hoist_plant.rig.RigModel` behind the backend interface.
@@ -75,7 +84,15 @@ class SimBackend(RigBackend):
         self._n_channels = len(RIG_MEASUREMENT.channels)
 
     def open(self) -> np.ndarray:
-        """Reset the model and return y[0]."""
+        """Reset the model and return y[0], with the model's kernels loaded.
+
+        The first call of a numba kernel loads it from numba's cache (about 11 ms here), which
+        would trip a 20 ms watchdog at sample 1: one throw-away step at 0 V loads it now, and a
+        second reset puts the model back at sample 0 (the reset redraws the same noise from
+        the seed, so the run is unchanged).
+        """
+        self.rig.reset()
+        self.rig.step(np.zeros(2))
         return self._check(self.rig.reset())
 
     def step(self, u_v: np.ndarray) -> np.ndarray:

@@ -2,9 +2,10 @@
 
 It builds a :class:`hoist_plant.udp_backend.UdpBackend` from its parameters and hands it to
 :class:`hoist_plant.rig_node.RigNode`, which owns timing, safety and publishing exactly as for
-``rig_sim``: same topics, same services, same watchdog, limits and diagnostics. On top, every
-``/diagnostics`` status of the rig is followed by a ``rig: udp link`` status with the link
-counters (packets, rejected datagrams by reason, resends, timeouts, round-trip times).
+``rig_sim``: same topics, same services, same watchdog, limits and diagnostics. The rig's
+``/diagnostics`` status carries, on top, the link counters of
+:meth:`~hoist_plant.udp_backend.UdpBackend.diagnostics` (packets, rejected datagrams by reason,
+resends, timeouts, round-trip times), merged in by the rig node's backend hook.
 
 Parameters of its own (the rest are the rig node's, see ``docs/real-rig.md``):
 
@@ -26,7 +27,6 @@ import sys
 from typing import Any, List, Optional
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
@@ -34,11 +34,8 @@ from rclpy.executors import ExternalShutdownException
 from hoist_msgs_py import contract
 from hoist_plant.backend import RigBackendError
 from hoist_plant.rig_node import (EXIT_BACKEND_ERROR, EXIT_BAD_PARAMETER, RigNode,
-                                  RigParameterError)
+                                  RigParameterError, quiet_sigint)
 from hoist_plant.udp_backend import UdpBackend, UdpBackendConfig, UdpBackendConfigError
-
-#: Realtime: ready callbacks (commands, service calls) taken after each published sample.
-REALTIME_CALLBACKS_PER_TICK = 1
 
 #: name, default, description of the driver's own parameters.
 DRIVER_PARAMS = (
@@ -56,17 +53,15 @@ DRIVER_PARAMS = (
 
 
 def build_udp_backend(node: RigNode) -> UdpBackend:
-    """Declare the driver parameters on ``node``, build the backend and learn the profile.
+    """Declare the driver parameters on ``node`` and build the (unopened) backend.
 
-    The backend is connected here (RESET and INFO) so that the rig node reads the target's
-    sample period and profile length; :meth:`RigNode.run` opens it again for the run.
+    The rig node opens it in :meth:`RigNode.run` (one RESET handshake) and reads the target's
+    sample period and profile length from it then.
 
     Raises
     ------
     RigParameterError
         If a parameter is invalid (the message names it).
-    RigBackendError
-        If the target does not answer.
     """
     values = {}
     for name, default, description in DRIVER_PARAMS:
@@ -81,17 +76,12 @@ def build_udp_backend(node: RigNode) -> UdpBackend:
         config = UdpBackendConfig(expected_dt_s=contract.SAMPLE_PERIOD_S, **values)
     except UdpBackendConfigError as exc:
         raise RigParameterError(f'parameter {exc}') from None
-    backend = UdpBackend(config)
-    backend.connect()
-    node.get_logger().info(
-        f'target {config.target_host}:{config.target_port} answered: dt = '
-        f'{backend.dt_s * 1e3:g} ms, '
-        f'{backend.n_steps if backend.n_steps is not None else "endless"} samples')
-    return backend
+    node.get_logger().info(f'target {config.target_host}:{config.target_port}')
+    return UdpBackend(config)
 
 
 class RigDriverNode(RigNode):
-    """The rig node over a UDP target, with the link status added to ``/diagnostics``.
+    """The rig node over a UDP target (the link counters are in the rig's ``/diagnostics``).
 
     Parameters
     ----------
@@ -102,58 +92,10 @@ class RigDriverNode(RigNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(build_udp_backend, **kwargs)
 
-    def _publish_sample(self, k: int, y: Any) -> None:
-        super()._publish_sample(k, y)
-        if self.params.timing == 'realtime' and self.executor_ is not None:
-            # HOOK (H6, to move into RigNode): the realtime loop spins only while it is ahead
-            # of its tick, and a UDP round trip makes a tick cost ~0.5-1 ms on a loaded
-            # machine, so commands and service calls would wait while the loop catches up and
-            # the watchdog trips. Take what is ready now, without waiting.
-            for _ in range(REALTIME_CALLBACKS_PER_TICK):
-                if not rclpy.ok(context=self.context):
-                    return                      # shutting down: the rig loop ends itself
-                try:
-                    self.executor_.spin_once(timeout_sec=0.0)
-                except RuntimeError:
-                    if rclpy.ok(context=self.context):
-                        raise
-                    return
-
-    def _publish_diagnostics(self, force: bool = False, message: Optional[str] = None) -> None:
-        before = self._t_last_diag
-        super()._publish_diagnostics(force, message)
-        if self._t_last_diag != before:             # the rig status went out: the link's too
-            self._publish_link_status()
-
-    def link_status(self) -> DiagnosticStatus:
-        """Return the ``rig: udp link`` status (WARN after rejected datagrams or resends)."""
-        d = self.backend.diagnostics()
-        st = DiagnosticStatus()
-        st.name = f'{self.get_fully_qualified_name()}: udp link'
-        c = self.backend.config
-        st.hardware_id = f'udp://{c.target_host}:{c.target_port}'
-        if d['timeouts']:
-            st.level, st.message = DiagnosticStatus.ERROR, 'target timed out'
-        elif d['rx_rejected'] or d['resends'] or d['rx_lost']:
-            st.level = DiagnosticStatus.WARN
-            st.message = (f"{d['rx_rejected']} malformed datagrams rejected, {d['resends']} "
-                          f"resends, {d['rx_lost']} lost")
-        else:
-            st.level, st.message = DiagnosticStatus.OK, 'link ok'
-        st.values = [KeyValue(key=k, value=(f'{v:.6g}' if isinstance(v, float) else str(v)))
-                     for k, v in d.items()]
-        return st
-
-    def _publish_link_status(self) -> None:
-        arr = DiagnosticArray()
-        arr.header.stamp.sec, arr.header.stamp.nanosec = divmod(
-            contract.stamp_to_ns(self.k, self.dt_s), 1_000_000_000)
-        arr.status = [self.link_status()]
-        self._pub_diag.publish(arr)
-
 
 def main(args: Optional[List[str]] = None) -> None:
     """Run the real-rig driver (the Jazzy talker idiom); exit with the rig's exit code."""
+    quiet_sigint()                      # SIGINT: exit 0 at the next spin, no traceback
     rclpy.init(args=args)
     node: Optional[RigDriverNode] = None
     rc = 0

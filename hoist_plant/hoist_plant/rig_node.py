@@ -24,6 +24,7 @@ that a step never waits on a timer: the loop wakes on the command and steps at o
 from __future__ import annotations
 
 import math
+import signal
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, List, Optional, Tuple, Union
@@ -33,16 +34,16 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from hoist_msgs_py import contract
-from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,
-                                    VALVE_COMMAND, QosSpec)
+from hoist_msgs_py.contract import CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
 from hoist_msgs_py.records import RecordError, from_msg, sample_of, to_msg
+from hoist_msgs_py.ros_qos import qos_profile
 from hoist_plant.backend import RigBackend, RigBackendError
 from hoist_plant.safety import SafetyConfigError, SafetyLimits, SafetySupervisor
 
@@ -59,18 +60,24 @@ WARMUP_WATCHDOG_S = 2.0
 EXECUTORS = ('events', 'single_threaded')
 
 
+def quiet_sigint() -> None:
+    """Make SIGINT end the rig loop at its next spin instead of raising in a callback.
+
+    Call before ``rclpy.init``. rclpy's own handler (installed by ``init``) shuts the context
+    down and then chains to the Python handler installed here, which does nothing: the
+    default one raises KeyboardInterrupt wherever Python happens to be, often inside a
+    subscription callback, where the executor logs it as a FATAL error with a traceback. The
+    loop instead sees the shut-down context in :meth:`RigNode._spin` and the process exits 0.
+    """
+    signal.signal(signal.SIGINT, _on_sigint)
+
+
+def _on_sigint(signum: int, frame: Any) -> None:
+    """Python-level SIGINT handler of the rig: rclpy has already shut the context down."""
+
+
 class RigParameterError(ValueError):
     """A rig parameter is invalid; the message names it."""
-
-
-def qos_from_spec(spec: QosSpec) -> QoSProfile:
-    """Return the rclpy QoS profile of a contract :class:`QosSpec`."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
-        reliability=(ReliabilityPolicy.RELIABLE if spec.reliability == 'reliable'
-                     else ReliabilityPolicy.BEST_EFFORT),
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == 'transient_local'
-                    else DurabilityPolicy.VOLATILE))
 
 
 @dataclass(frozen=True)
@@ -168,18 +175,17 @@ class RigNode(Node):
         except RigParameterError:
             self.destroy_node()
             raise
-        n = self.backend.n_steps
-        if self.params.max_steps > 0:
-            n = self.params.max_steps if n is None else min(n, self.params.max_steps)
-        self.n_steps: Optional[int] = n
+        # Provisional until run() has opened the backend (a driver learns both from its
+        # target's handshake): see _read_backend_timing.
+        self.n_steps: Optional[int] = self._profile_length()
         self.safety = SafetySupervisor(self.params.limits, clock)
 
-        sample_qos = qos_from_spec(contract.SAMPLE_QOS)
+        sample_qos = qos_profile(contract.SAMPLE_QOS)
         self._pub_y = self.create_publisher(JointState, RIG_MEASUREMENT.name, sample_qos)
         self._pub_applied = self.create_publisher(JointState, RIG_APPLIED.name, sample_qos)
-        self._pub_clock = self.create_publisher(Clock, CLOCK.name, qos_from_spec(CLOCK.qos))
+        self._pub_clock = self.create_publisher(Clock, CLOCK.name, qos_profile(CLOCK.qos))
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
-                                               qos_from_spec(DIAGNOSTICS.qos))
+                                               qos_profile(DIAGNOSTICS.qos))
         self._sub_cmd = self.create_subscription(JointState, VALVE_COMMAND.name,
                                                  self._on_command, sample_qos)
         self.create_service(Trigger, contract.RESET_FAULT_SERVICE, self._on_reset)
@@ -207,6 +213,26 @@ class RigNode(Node):
         self._rt_from = (0, 0)          # real time: statistics from the end of the warm-up
         self._reset_requested = False
         self.executor_: Optional[Any] = None
+
+    def _profile_length(self) -> Optional[int]:
+        n = self.backend.n_steps
+        if self.params.max_steps > 0:
+            n = self.params.max_steps if n is None else min(n, self.params.max_steps)
+        return n
+
+    def _read_backend_timing(self) -> None:
+        """Take ``dt_s`` and ``n_steps`` from the backend once it is open.
+
+        Raises
+        ------
+        RigBackendError
+            If the opened backend's ``dt_s`` is not a finite number > 0.
+        """
+        dt_s = float(self.backend.dt_s)
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise RigBackendError(f'backend dt_s must be > 0 after open(), got {dt_s!r}')
+        self.dt_s = dt_s
+        self.n_steps = self._profile_length()
 
     # ------------------------------------------------------------ parameters
     def declare_rig_parameters(self) -> RigNodeParams:
@@ -327,9 +353,18 @@ class RigNode(Node):
             for old in sorted(self._t_pub)[:2048]:
                 del self._t_pub[old]
 
-    def _publish_applied(self, k: int, u: np.ndarray) -> None:
+    def _publish_applied(self, k: int, u: np.ndarray, lockstep: bool = False) -> None:
+        """Publish RIG_APPLIED of sample k.
+
+        ``command_latency_s`` is NaN for a sample stepped lock-step (the rig waited for the
+        command, so the latency is a wall-clock fact of no meaning for the sample, and a bag of
+        a lock-step run stays bit-identical run to run); the latency statistics are kept for
+        ``/diagnostics`` in both modes.
+        """
         age = -1 if self._cmd_stamp is None else k - self._cmd_stamp
         lat = self._lat_of_k.pop(k, math.nan)
+        if lockstep:
+            lat = math.nan
         self._ages.append(age)
         m = self._msg_applied
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(contract.stamp_to_ns(k, self.dt_s),
@@ -389,6 +424,8 @@ class RigNode(Node):
                   'rejected_malformed': self.malformed, 'clamped': c.clamped,
                   'stale': c.stale, 'faults': sum(c.faults.values())}
         values.update(self.timing_stats())
+        for key, val in self.backend.diagnostics().items():   # the backend's own counters
+            values[key if key not in values else f'backend.{key}'] = val
         st.values = [KeyValue(key=key, value=(f'{val:.6g}' if isinstance(val, float)
                                               else str(val))) for key, val in values.items()]
         arr = DiagnosticArray()
@@ -416,6 +453,7 @@ class RigNode(Node):
         self.executor_ = executor
         try:
             y = self.backend.open()
+            self._read_backend_timing()
             if not self._wait_for_start():
                 return EXIT_START_TIMEOUT
             self._t_run0 = self._wall()                     # lock-step: reset at k = 0's command
@@ -432,17 +470,41 @@ class RigNode(Node):
             self.state = 'backend error'
             self._publish_diagnostics(force=True, message=f'backend error: {exc}')
             return EXIT_BACKEND_ERROR
+        except RuntimeError:
+            if rclpy.ok(context=self.context):
+                raise
+            raise KeyboardInterrupt from None     # SIGINT shut the context down mid-call
         finally:
             self.backend.close()
         if rc != EXIT_OK or self.params.exit_at_end:
             return rc
-        while rclpy.ok(context=self.context):                     # idle after the profile
-            executor.spin_once(timeout_sec=self.params.diagnostics_period_s)
-            self._publish_diagnostics(message='profile complete')
-        return EXIT_OK
+        try:
+            while True:                         # idle after the profile, until SIGINT
+                self._spin(self.params.diagnostics_period_s)
+                self._publish_diagnostics(message='profile complete')
+        except RuntimeError:
+            if rclpy.ok(context=self.context):
+                raise
+            raise KeyboardInterrupt from None
 
     def _spin(self, timeout_s: float) -> None:
-        self.executor_.spin_once(timeout_sec=max(timeout_s, 0.0))
+        """Take one ready callback, waiting up to ``timeout_s``.
+
+        Raises
+        ------
+        KeyboardInterrupt
+            If the context is shut down (SIGINT, SIGTERM): the executor then raises
+            RuntimeError ("Unable to convert call argument") or ExternalShutdownException,
+            and the process must exit 0, as the talker idiom does.
+        """
+        if not rclpy.ok(context=self.context):
+            raise KeyboardInterrupt
+        try:
+            self.executor_.spin_once(timeout_sec=max(timeout_s, 0.0))
+        except (RuntimeError, ExternalShutdownException):
+            if rclpy.ok(context=self.context):
+                raise
+            raise KeyboardInterrupt from None
 
     def _wait_for_start(self) -> bool:
         p = self.params
@@ -540,7 +602,7 @@ class RigNode(Node):
             # Wait for the command stamped k (or a fault).
             while self._cmd_stamp != k or self.safety.faulted:
                 if self.safety.faulted or self.safety.check_watchdog():
-                    self._publish_applied(k, np.zeros(2))
+                    self._publish_applied(k, np.zeros(2), lockstep=True)
                     rc = self._handle_fault()
                     if rc is not None:
                         return rc, y
@@ -578,7 +640,7 @@ class RigNode(Node):
                 self._publish_sample(k, y)                  # y[N] is not published at the end
             t4 = perf()
             prof[0] += t4 - t3
-            self._publish_applied(k - 1, u)
+            self._publish_applied(k - 1, u, lockstep=True)
             if not done:
                 self.safety.check_measurement(y)            # a crossing faults sample k
             prof[2] += perf() - t4
@@ -636,6 +698,11 @@ class RigNode(Node):
                 return self._finish()
             self.safety.check_measurement(y)
             self._publish_diagnostics()
+            if self._wall() >= t_next:
+                # Behind schedule the loop above never waits, so take one ready callback
+                # (command, service call) per tick; else a slow tick (a UDP round trip, a
+                # loaded machine) starves them and the watchdog trips on commands that came.
+                self._spin(0.0)
         raise KeyboardInterrupt
 
     def _linger_and_exit(self) -> int:

@@ -24,7 +24,7 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 
 from hoist_plant.backend import SimBackend
-from hoist_plant.rig_node import EXIT_BAD_PARAMETER, RigNode, RigParameterError
+from hoist_plant.rig_node import EXIT_BAD_PARAMETER, RigNode, RigParameterError, quiet_sigint
 
 
 def _declare(node: RigNode, name: str, default: Any, description: str) -> Any:
@@ -83,6 +83,7 @@ def build_sim_backend(node: RigNode) -> SimBackend:
 
 def main(args: Optional[List[str]] = None) -> None:
     """Run the simulated rig (the Jazzy talker idiom); exit with the rig's exit code."""
+    quiet_sigint()                      # SIGINT: exit 0 at the next spin, no traceback
     rclpy.init(args=args)
     node: Optional[RigNode] = None
     rc = 0

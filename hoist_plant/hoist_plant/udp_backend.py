@@ -173,7 +173,8 @@ class UdpBackend(RigBackend):
         ------
         RigBackendError
             If the target does not answer RESET within ``open_timeout_s``, or its INFO
-            disagrees with the graph (sample period, channel count).
+            disagrees with the graph (sample period, channel count). ``dt_s`` and ``n_steps``
+            are the target's from then on (the rig node reads them after this call).
         """
         self.close()
         c = self.config
@@ -211,19 +212,6 @@ class UdpBackend(RigBackend):
                     return pkt.values
         raise RigBackendError(f'target {self._target()} did not answer RESET within '
                               f'{c.open_timeout_s} s')
-
-    def connect(self) -> None:
-        """Handshake once to learn the target's ``dt_s`` and ``n_steps`` before :meth:`open`.
-
-        The rig node reads ``dt_s`` and ``n_steps`` when it is built, before it opens the
-        backend; the rig driver calls this first. :meth:`open` starts a fresh session again.
-
-        Raises
-        ------
-        RigBackendError
-            As :meth:`open`.
-        """
-        self.open()
 
     def _check_info(self, pkt: up.Packet) -> None:
         if pkt.n_channels != up.N_MEASUREMENT:
@@ -309,7 +297,8 @@ class UdpBackend(RigBackend):
         ``skipped_samples``, ``target_safe`` (measurements flagged by the target's interlock),
         ``rx_accepted``, ``rx_lost`` (sequence gaps), ``rx_rejected`` and
         ``rx_rejected_<reason>`` for each :class:`~hoist_plant.udp_protocol.Reject` reason,
-        ``rtt_last_s``, ``rtt_mean_s``, ``rtt_max_s``.
+        ``rtt_last_s``, ``rtt_mean_s``, ``rtt_max_s``. The rig node merges them into its
+        ``/diagnostics`` status (:meth:`hoist_plant.backend.RigBackend.diagnostics`).
         """
         out: Dict[str, Union[int, float]] = dict(self.counts)
         out.update(self.validator.diagnostics('rx_'))

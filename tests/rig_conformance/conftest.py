@@ -42,12 +42,12 @@ from hoist_msgs_py.contract import (DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,  
                                     VALVE_COMMAND)
 
 RIGS = ('rig_sim', 'rig_driver')
-#: ROS_DOMAIN_ID of each session (H6's range is 70-79).
-DOMAIN = {('rig_sim', 'lockstep'): 70, ('rig_sim', 'realtime'): 71,
-          ('rig_driver', 'lockstep'): 72, ('rig_driver', 'realtime'): 73}
+#: ROS_DOMAIN_ID of each session (the range of the system tests is 80-89, see tests/conftest.py).
+DOMAIN = {('rig_sim', 'lockstep'): 86, ('rig_sim', 'realtime'): 87,
+          ('rig_driver', 'lockstep'): 88, ('rig_driver', 'realtime'): 89}
 #: The fake target sends a malformed datagram before every INJECT_EVERY-th measurement.
 INJECT_EVERY = 50
-#: Scenario of every session: the packaged short scenario if H1 ships it, else the paper rig
+#: Scenario of every session: the packaged short scenario if it ships, else the paper rig
 #: (the sessions are bounded by max_steps anyway).
 SCENARIO_OVERRIDES = ''
 BIN = Path(sys.executable).parent
@@ -215,7 +215,7 @@ class Commander:
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
 
-        from hoist_plant.rig_node import qos_from_spec
+        from hoist_msgs_py.ros_qos import qos_profile
 
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain)
@@ -223,14 +223,14 @@ class Commander:
         self.seen = Seen()
         self.spurious: List[Tuple[int, str]] = []
         self.policy: Callable[[int], List[Tuple[float, float]]] = lambda k: [normal_v(k)]
-        q = qos_from_spec(contract.SAMPLE_QOS)
+        q = qos_profile(contract.SAMPLE_QOS)
         self.pub = self.node.create_publisher(JointState, VALVE_COMMAND.name, q)
         self.node.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_y, q)
         self.node.create_subscription(JointState, RIG_APPLIED.name, self._on_applied, q)
         self.node.create_subscription(Clock, contract.CLOCK.name, self._on_clock,
-                                      qos_from_spec(contract.CLOCK.qos))
+                                      qos_profile(contract.CLOCK.qos))
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS.name, self._on_diag,
-                                      qos_from_spec(DIAGNOSTICS.qos))
+                                      qos_profile(DIAGNOSTICS.qos))
         self.reset_client = self.node.create_client(Trigger, contract.RESET_FAULT_SERVICE)
         self.estop_client = self.node.create_client(Trigger, contract.ESTOP_SERVICE)
         self._trigger = Trigger
@@ -483,7 +483,6 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
         time.sleep(0.25)                                  # one more diagnostics period
         _check_alive(proc, target)
         ev['final_status_t'], ev['final_status'] = rig_statuses(cmd.seen)[-1]
-        ev['final_link'] = [st for _, st in rig_statuses(cmd.seen, ': udp link')]
     finally:
         cmd.policy = lambda k: []
         rc = proc.stop()

@@ -293,13 +293,12 @@ def test_diagnostics_present_periodic_and_meaningful(lockstep_run):
     assert sent_before <= int(v['commands']) <= sent_all  # every command counted
     gaps = np.diff([t for t, _ in statuses])
     assert np.median(gaps) < 0.3                        # diagnostics_period_s = 0.1 s
-    link = lockstep_run.events['final_link']
+    # The backend's counters are merged into the rig's status (RigBackend.diagnostics).
     if lockstep_run.rig == 'rig_driver':
-        lv = status_values(link[-1])
-        assert int(lv['timeouts']) == 0 and int(lv['rx_accepted']) > END_AT
-        assert (int(lv['rx_rejected']) > 0) != bool(EXTERNAL_TARGET)   # injected faults seen
+        assert int(v['timeouts']) == 0 and int(v['rx_accepted']) > END_AT
+        assert (int(v['rx_rejected']) > 0) != bool(EXTERNAL_TARGET)   # injected faults seen
     else:
-        assert link == []
+        assert 'rx_rejected' not in v and 'timeouts' not in v     # the simulation has no link
 
 
 # ------------------------------------------------------------------- 13. the bag and exit
@@ -313,6 +312,9 @@ def test_bag_holds_the_rig_topics_and_every_process_exits_cleanly(realtime_run, 
         assert run.rig_rc == 0, run.rig_log[-2000:]
         if run.rig == 'rig_driver':
             assert run.events['target_rc'] == 0, run.target_log[-2000:]
+            if not EXTERNAL_TARGET:                     # one handshake (session) per run
+                sessions = set(re.findall(r'RESET session (0x[0-9a-f]+)', run.target_log))
+                assert len(sessions) == 1, run.target_log[-2000:]
     assert realtime_run.events['recorder_rc'] == 0
 
 
@@ -330,20 +332,17 @@ def test_bad_parameters_are_refused_by_name(rig, tmp_path):
 
 
 def test_driver_counts_the_targets_malformed_datagrams_by_reason(lockstep_run):
-    link = lockstep_run.events['final_link']
+    v = status_values(lockstep_run.events['final_status'])     # link counters merged in
     if lockstep_run.rig == 'rig_sim':
-        assert link == []                                # no link, no link status
+        assert 'rx_accepted' not in v                    # no link, no link counters
         return
-    st = link[-1]
-    v = status_values(st)
     if EXTERNAL_TARGET:                                  # a real target injects nothing
         assert int(v['rx_rejected']) == 0 and int(v['timeouts']) == 0, v
         return
-    assert st.level == st.WARN and 'malformed' in st.message
     n_meas = int(v['rx_accepted'])
     for reason in ('checksum', 'length', 'version', 'sequence', 'session', 'magic'):
         assert int(v[f'rx_rejected_{reason}']) >= 1, reason
-    # one injected datagram per INJECT_EVERY measurements (both handshakes included)
+    # one injected datagram per INJECT_EVERY measurements (the one handshake included)
     from .conftest import INJECT_EVERY
     assert abs(int(v['rx_rejected']) - n_meas // INJECT_EVERY) <= 2
     assert int(v['timeouts']) == 0 and int(v['skipped_samples']) == 0
