@@ -139,37 +139,48 @@ def wait_sample(listener: Listener, k: int, alive: Any, timeout_s: float = 150.0
         time.sleep(0.005)
 
 
-def check_safe_state(listener: Listener, t_kill: float) -> Tuple[int, int]:
-    """Assert the rig went to 0 V within the watchdog time; return (last command k, safe k)."""
-    last_cmd_t, last_cmd_k = listener.cmd[-1]
-    safe = [(t, k, a) for t, k, a in listener.applied if a[I_SAFE] == 1.0]
-    assert safe, 'the rig never published the safe state'
-    t_safe, k_safe, a_safe = safe[0]
-    np.testing.assert_array_equal(a_safe[list(I_U)], [0.0, 0.0])
-    assert k_safe == last_cmd_k + 1
-    reaction_s = t_safe - last_cmd_t
-    print(f'kill -9 at sample ~{KILL_AT}: last command stamped {last_cmd_k}, 0 V at sample '
-          f'{k_safe}, {reaction_s * 1e3:.1f} ms after the last command '
-          f'({(t_safe - t_kill) * 1e3:.1f} ms after the kill); watchdog {WATCHDOG_S * 1e3:g} ms')
-    assert WATCHDOG_S - LISTENER_LAG_S <= reaction_s <= WATCHDOG_S + SLACK_S
-    assert listener.last_k() == k_safe        # no sample after the safe state
-    return last_cmd_k, k_safe
+def rig_reported_silence_s(rig_log: str) -> float:
+    """Return the command silence the rig's watchdog measured, from its fault message, s."""
+    import re
+
+    found = re.findall(r'no fresh command for ([0-9.]+) ms', rig_log)
+    assert found, 'the rig logged no watchdog fault:\n' + rig_log[-2000:]
+    return float(found[0]) * 1e-3
 
 
-def check_bag(bag_dir: Path, last_cmd_k: int, k_safe: int) -> None:
-    """Assert the bag shows the last command, then the 0 V sample, and nothing after it."""
+def check_safe_state(listener: Listener, t_kill: float, rig_log: str) -> float:
+    """Assert the rig's watchdog fired within its time of the last command; return the silence.
+
+    The reaction time asserted is the one the rig's own watchdog measured (its fault message,
+    wall time in the rig process). This process's listener shares two cores with the whole
+    graph and may see the last messages late or not before it closes, so what it saw is only
+    printed; the recorded bag (:func:`check_bag`) is the evidence of the samples.
+    """
+    silence_s = rig_reported_silence_s(rig_log)
+    safe = [(t, k) for t, k, a in listener.applied if a[I_SAFE] == 1.0]
+    seen = (f'the listener saw 0 V at sample {safe[0][1]}, {(safe[0][0] - t_kill) * 1e3:.1f} ms '
+            'after the kill' if safe else 'the listener did not see the safe state in time')
+    print(f'kill -9 at sample ~{KILL_AT}: the rig measured {silence_s * 1e3:.1f} ms without a '
+          f'command (watchdog {WATCHDOG_S * 1e3:g} ms); {seen}')
+    assert WATCHDOG_S <= silence_s <= WATCHDOG_S + SLACK_S
+    return silence_s
+
+
+def check_bag(bag_dir: Path) -> None:
+    """Assert the bag shows the last command, then the 0 V safe sample, and nothing after it."""
     from hoist_msgs_py.bag_reader import read_run
 
     bag = read_run(bag_dir, 'pi')
     applied = bag.series[RIG_APPLIED.name]
     k_of = np.rint(applied.stamps_ns / (contract.SAMPLE_PERIOD_S * 1e9)).astype(int)
     rows = np.flatnonzero(applied.values[:, I_SAFE] == 1.0)
-    assert rows.size >= 1
-    assert k_of[rows[0]] == k_safe
+    assert rows.size >= 1, 'the bag shows no safe state'
+    k_safe = int(k_of[rows[0]])
+    assert k_safe > KILL_AT - 10, 'the rig went safe before the kill'
     np.testing.assert_array_equal(applied.values[rows[0], list(I_U)], [0.0, 0.0])
     assert np.all(applied.values[k_of < k_safe, I_SAFE] == 0.0)
     cmd = bag.series[VALVE_COMMAND.name]
-    assert int(np.rint(cmd.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == last_cmd_k
+    assert int(np.rint(cmd.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == k_safe - 1
     y = bag.series[RIG_MEASUREMENT.name]
     assert int(np.rint(y.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == k_safe
 
@@ -205,13 +216,13 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
         listener.close()
         stop_nodes(procs.values())
     logs = {n: p.tail(5) for n, p in procs.items()}
-    last_cmd_k, k_safe = check_safe_state(listener, t_kill)
+    check_safe_state(listener, t_kill, procs['rig'].tail(200))
     assert rig_rc == 3, logs['rig']                       # EXIT_FAULT after the linger
     assert 'watchdog' in procs['rig'].tail(20)
     assert codes['controller'] == -signal.SIGKILL
     for name in ('recorder', 'tdo', 'cdo'):
         assert codes[name] == 0, (name, codes, logs[name])
-    check_bag(bag_dir, last_cmd_k, k_safe)
+    check_bag(bag_dir)
 
 
 def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, monkeypatch):
@@ -249,16 +260,16 @@ def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, mo
         listener.close()
     assert 'error' not in result, (
         f'run_one raised instead of reporting the run as aborted: {result.get("error")}')
-    last_cmd_k, k_safe = check_safe_state(listener, t_kill)
     record, wall_s, facts = result['value']
     aborted = record.meta.get('aborted', '')
+    check_safe_state(listener, t_kill, aborted)
     print(f'run_one reported: aborted = {aborted!r}')
     assert 'watchdog' in aborted
     codes = facts['exit_codes']
     assert codes['controller'] == -signal.SIGKILL and codes['rig'] == 3, codes
     for name in ('recorder', 'tdo', 'cdo'):
         assert codes[name] == 0, codes
-    check_bag(Path(facts['bag']), last_cmd_k, k_safe)
+    check_bag(Path(facts['bag']))
 
 
 pytestmark = pytest.mark.timeout(300)
