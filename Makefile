@@ -4,7 +4,8 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 PKGS := hoist_msgs_py hoist_plant hoist_observers hoist_control
-OUT ?= bags/demo
+# Each demo run lands in its own directory: recorded bags are never overwritten.
+OUT ?= bags/demo/$(shell date +%Y%m%d-%H%M%S)
 
 .PHONY: venv demo offline test lint bench colcon clean
 

@@ -47,3 +47,14 @@ def test_params_file_layout(tmp_path, tiny_scenario):
     path = write_params_file(tmp_path / 'rig.yaml', '/hoist/rig', params['rig'])
     data = yaml.safe_load(path.read_text())
     assert data['/hoist/rig']['ros__parameters']['timing'] == 'lockstep'
+
+
+def test_an_existing_bag_is_never_overwritten(tmp_path, tiny_scenario, ros_env):
+    from hoist_control.graph import GraphError, run_graph
+
+    old = tmp_path / 'bags' / 'pi'
+    old.mkdir(parents=True)
+    (old / 'metadata.yaml').write_text('the only copy of an earlier run\n')
+    with pytest.raises(GraphError, match='exists already'):
+        run_graph(tiny_scenario, ['pi'], tmp_path, progress=False, env=dict(os.environ))
+    assert (old / 'metadata.yaml').read_text() == 'the only copy of an earlier run\n'

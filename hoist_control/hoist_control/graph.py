@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -389,12 +388,14 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     from hoist_msgs_py.bag_reader import read_run
 
     out_dir = Path(out_dir)
-    env = dict(graph_environment() if env is None else env)
-    domain_id = int(env['ROS_DOMAIN_ID'])
     gdir = out_dir / 'graph' / controller
     bag_dir = out_dir / 'bags' / controller
     if bag_dir.exists():
-        shutil.rmtree(bag_dir)
+        # Never overwrite a recorded run: that bag may be the only copy of it.
+        raise GraphError(f'{bag_dir} exists already: choose another --out directory or move '
+                         'the old run away (recorded bags are never overwritten)')
+    env = dict(graph_environment() if env is None else env)
+    domain_id = int(env['ROS_DOMAIN_ID'])
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
     scen_file = _scenario_yaml(scenario, out_dir / 'graph' / 'scenario.yaml')
     params = node_parameters(controller, scenario, scen_file, bag_dir, seed, timing, executor,
