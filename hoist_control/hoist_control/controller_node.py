@@ -33,11 +33,9 @@ import time
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -47,9 +45,9 @@ from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS
                                     TDO_ESTIMATE, VALVE_COMMAND, Topic)
 from hoist_msgs_py.records import RecordError, to_msg
 from hoist_msgs_py.ros_qos import qos_profile
-from hoist_observers.design_params import (EXIT_BAD_PARAMETER, ParameterRuleError, SampleOrder,
+from hoist_observers.design_params import (ParameterRuleError, SampleOrder,
                                            declare, declare_design, declare_dt, declare_executor,
-                                           finite_rule, read_record, spin,
+                                           finite_rule, read_record, run_node,
                                            status,
                                            warn_unknown_overrides)
 
@@ -602,21 +600,7 @@ class ControllerNode(Node):
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``controller`` console script (the Jazzy talker idiom)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        spin(node, node.executor_name)
-    except ParameterRuleError as exc:
-        print(f'controller: {exc}', file=sys.stderr)
-        return EXIT_BAD_PARAMETER
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('controller', ControllerNode, args)
 
 
 if __name__ == '__main__':

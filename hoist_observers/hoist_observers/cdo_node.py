@@ -12,12 +12,9 @@ import sys
 from typing import Any, Optional, Sequence
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
-
 from hoist_msgs_py.contract import CDO_ESTIMATE
-from hoist_observers.design_params import (EXIT_BAD_PARAMETER, ParameterRuleError, array_rule,
-                                           declare, spin)
+from hoist_observers.design_params import (ParameterRuleError, array_rule, declare,
+                                           run_node)
 from hoist_observers.tdo_node import ObserverNode
 
 
@@ -63,21 +60,7 @@ class CdoNode(ObserverNode):
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``cdo`` console script (the Jazzy talker idiom); the exit status."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = CdoNode()
-        spin(node, node.executor_name)
-    except ParameterRuleError as exc:
-        print(f'cdo: {exc}', file=sys.stderr)
-        return EXIT_BAD_PARAMETER
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('cdo', CdoNode, args)
 
 
 if __name__ == '__main__':

@@ -375,6 +375,38 @@ def spin(node: Any, executor: str = 'events', timeout_s: float = 0.1) -> None:
         ex.shutdown()
 
 
+def run_node(label: str, factory: Callable[[], Any],
+             args: Optional[Sequence[str]] = None) -> int:
+    """Run a node in the Jazzy talker idiom and return the process's exit status.
+
+    ``rclpy.init``; build the node (a :class:`ParameterRuleError` is printed as
+    ``<label>: <message>`` and gives :data:`EXIT_BAD_PARAMETER`); spin it on its chosen
+    executor; ``KeyboardInterrupt`` and ``ExternalShutdownException`` end it cleanly;
+    ``finally``: ``destroy_node`` and ``rclpy.try_shutdown``. The ``tdo``, ``cdo`` and
+    ``controller`` entry points are this call.
+    """
+    import sys
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        spin(node, node.executor_name)
+    except ParameterRuleError as exc:
+        print(f'{label}: {exc}', file=sys.stderr)
+        return EXIT_BAD_PARAMETER
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 def read_record(topic: Any, msg: Any) -> Tuple[int, np.ndarray]:
     """Read a channel record like ``from_msg(topic, msg, require_finite=True)``, faster.
 

@@ -14,10 +14,8 @@ import time
 from typing import Any, Optional, Sequence
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -25,9 +23,9 @@ from hoist_msgs_py.contract import (DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREM
                                     Topic)
 from hoist_msgs_py.records import RecordError, to_msg
 from hoist_msgs_py.ros_qos import qos_profile
-from hoist_observers.design_params import (EXIT_BAD_PARAMETER, ParameterRuleError, SampleOrder,
+from hoist_observers.design_params import (ParameterRuleError, SampleOrder,
                                            array_rule, declare, declare_design, declare_dt,
-                                           declare_executor, read_record, spin,
+                                           declare_executor, read_record, run_node,
                                            status,
                                            warn_unknown_overrides)
 
@@ -202,21 +200,7 @@ class TdoNode(ObserverNode):
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``tdo`` console script (the Jazzy talker idiom); the exit status."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TdoNode()
-        spin(node, node.executor_name)
-    except ParameterRuleError as exc:
-        print(f'tdo: {exc}', file=sys.stderr)
-        return EXIT_BAD_PARAMETER
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('tdo', TdoNode, args)
 
 
 if __name__ == '__main__':
