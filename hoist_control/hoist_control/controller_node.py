@@ -47,7 +47,8 @@ from hoist_msgs_py.records import RecordError, to_msg
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.design_params import (ParameterRuleError, SampleOrder,
                                            declare, declare_design, declare_dt, declare_executor,
-                                           finite_rule, read_record, run_node,
+                                           finite_rule, log_irregular_sample, read_record,
+                                           run_node,
                                            status,
                                            warn_unknown_overrides)
 
@@ -340,15 +341,9 @@ class ControllerNode(Node):
     def _book(self, verdict: str, k: int) -> bool:
         """Handle a sample that is not the successor of the last; return True to use it."""
         log = self.get_logger()
-        if verdict == 'old':
-            log.warning(f'refused sample {k}: not after the last sample {self._order.last} '
-                        f'({self._order.out_of_order} refused so far)',
-                        throttle_duration_sec=WARN_THROTTLE_S)
+        if not log_irregular_sample(log, self._order, verdict, k, WARN_THROTTLE_S):
             return False
-        if verdict == 'gap':
-            log.warning(f'gap before sample {k}: {self._order.missed} samples missed in '
-                        f'{self._order.gaps} gaps so far', throttle_duration_sec=WARN_THROTTLE_S)
-        elif verdict == 'restart':
+        if verdict == 'restart':
             log.info('sample 0 after later samples: new run, controller state reset')
             self._pending.clear()
             self._rebuild(ramp=False)

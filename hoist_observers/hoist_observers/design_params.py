@@ -375,6 +375,24 @@ def spin(node: Any, executor: str = 'events', timeout_s: float = 0.1) -> None:
         ex.shutdown()
 
 
+def log_irregular_sample(log: Any, order: 'SampleOrder', verdict: str, k: int,
+                         throttle_s: float = 1.0) -> bool:
+    """Warn about a sample that is not the successor of the last; return False to refuse it.
+
+    ``verdict`` is what :meth:`SampleOrder.accept` said of sample ``k``: ``'old'`` (not after the
+    last: refused), ``'gap'`` (samples were missed: used, counted); anything else is used
+    silently here (the caller handles ``'first'`` and ``'restart'``).
+    """
+    if verdict == 'old':
+        log.warning(f'refused sample {k}: not after the last sample {order.last} '
+                    f'({order.out_of_order} refused so far)', throttle_duration_sec=throttle_s)
+        return False
+    if verdict == 'gap':
+        log.warning(f'gap before sample {k}: {order.missed} samples missed in '
+                    f'{order.gaps} gaps so far', throttle_duration_sec=throttle_s)
+    return True
+
+
 def run_node(label: str, factory: Callable[[], Any],
              args: Optional[Sequence[str]] = None) -> int:
     """Run a node in the Jazzy talker idiom and return the process's exit status.
