@@ -205,7 +205,8 @@ class ControllerNode(Node):
     Raises
     ------
     ParameterRuleError
-        If a parameter breaks its rule at start (the node is destroyed first).
+        If a parameter breaks its rule at start (the node is left to the caller: see
+        ``hoist_msgs_py.process.refuse_and_exit``).
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -238,7 +239,7 @@ class ControllerNode(Node):
             self.core.update(np.zeros(len(RIG_MEASUREMENT.channels)), np.zeros(2), np.zeros(2))
             self.core.reset()
         except ParameterRuleError:
-            self.destroy_node()
+            # Not destroyed here: see hoist_msgs_py.process.refuse_and_exit.
             raise
         self._tdo = _Link('tdo', TDO_ESTIMATE)
         self._cdo = _Link('cdo', CDO_ESTIMATE)

@@ -403,10 +403,10 @@ def run_node(label: str, factory: Callable[[], Any],
     ``finally``: ``destroy_node`` and ``rclpy.try_shutdown``. The ``tdo``, ``cdo`` and
     ``controller`` entry points are this call.
     """
-    import sys
-
     import rclpy
     from rclpy.executors import ExternalShutdownException
+
+    from hoist_msgs_py.process import refuse_and_exit
 
     rclpy.init(args=args)
     node = None
@@ -414,8 +414,7 @@ def run_node(label: str, factory: Callable[[], Any],
         node = factory()
         spin(node, node.executor_name)
     except ParameterRuleError as exc:
-        print(f'{label}: {exc}', file=sys.stderr)
-        return EXIT_BAD_PARAMETER
+        refuse_and_exit(label, str(exc), EXIT_BAD_PARAMETER)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

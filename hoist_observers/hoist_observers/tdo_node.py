@@ -54,7 +54,8 @@ class ObserverNode(Node):
     Raises
     ------
     ParameterRuleError
-        If a parameter breaks its rule (the node is destroyed first).
+        If a parameter breaks its rule (the node is left to the caller: see
+        ``hoist_msgs_py.process.refuse_and_exit``).
     """
 
     def __init__(self, node_name: str, out_topic: Topic, **kwargs: Any) -> None:
@@ -70,7 +71,7 @@ class ObserverNode(Node):
             self.core.update(np.zeros(len(RIG_MEASUREMENT.channels)))
             self.core.reset()
         except ParameterRuleError:
-            self.destroy_node()
+            # Not destroyed here: see hoist_msgs_py.process.refuse_and_exit.
             raise
         self._out_topic = out_topic
         self._order = SampleOrder()

@@ -32,6 +32,7 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 
 from hoist_msgs_py import contract
+from hoist_msgs_py.process import refuse_and_exit
 from hoist_plant.backend import RigBackendError
 from hoist_plant.rig_node import (EXIT_BACKEND_ERROR, EXIT_BAD_PARAMETER, RigNode,
                                   RigParameterError, quiet_sigint)
@@ -103,8 +104,7 @@ def main(args: Optional[List[str]] = None) -> None:
         node = RigDriverNode()
         rc = node.run()
     except RigParameterError as exc:
-        print(f'rig_driver: {exc}', file=sys.stderr)
-        rc = EXIT_BAD_PARAMETER
+        refuse_and_exit('rig_driver', str(exc), EXIT_BAD_PARAMETER)
     except RigBackendError as exc:
         print(f'rig_driver: {exc}', file=sys.stderr)
         rc = EXIT_BACKEND_ERROR

@@ -173,7 +173,7 @@ class RigNode(Node):
             if not (math.isfinite(self.dt_s) and self.dt_s > 0):
                 raise RigParameterError(f'backend dt_s must be > 0, got {self.dt_s!r}')
         except RigParameterError:
-            self.destroy_node()
+            # Not destroyed here: see hoist_msgs_py.process.refuse_and_exit.
             raise
         # Provisional until run() has opened the backend (a driver learns both from its
         # target's handshake): see _read_backend_timing.

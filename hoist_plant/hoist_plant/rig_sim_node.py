@@ -23,6 +23,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 
+from hoist_msgs_py.process import refuse_and_exit
 from hoist_plant.backend import SimBackend
 from hoist_plant.rig_node import EXIT_BAD_PARAMETER, RigNode, RigParameterError, quiet_sigint
 
@@ -91,8 +92,7 @@ def main(args: Optional[List[str]] = None) -> None:
         node = RigNode(build_sim_backend)
         rc = node.run()
     except RigParameterError as exc:
-        print(f'rig_sim: {exc}', file=sys.stderr)
-        rc = EXIT_BAD_PARAMETER
+        refuse_and_exit('rig_sim', str(exc), EXIT_BAD_PARAMETER)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
