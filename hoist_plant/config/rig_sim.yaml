@@ -20,9 +20,11 @@
     exit_linger_s: 0.3           # keep the node up this long before exiting (last messages)
     diagnostics_period_s: 0.5    # /diagnostics status period, wall seconds
     # --- start of the run: wait for the graph before sample 0
-    start.measurement_subscribers: 0   # the graph runner uses 4 (tdo, cdo, controller, recorder)
-    start.command_publishers: 0        # the graph runner uses 1 (controller)
-    start.settle_s: 0.0
+    # Lock-step: sample 0 goes out only once the graph is there (a sample published before
+    # its subscribers exist is lost, and the rig would wait for its command for ever).
+    start.measurement_subscribers: 4   # tdo, cdo, controller, recorder (3 without a recorder)
+    start.command_publishers: 1        # the controller
+    start.settle_s: 0.5
     start.timeout_s: 0.0               # 0 = wait for ever; else exit 5 after this long
     first_command_timeout_s: 0.0       # lock-step: fault if command 0 has not come (0 = never)
     # --- safety (docs/timing.md): clamp, NaN rejection, watchdog, limits
