@@ -324,6 +324,10 @@ def _scenario_yaml(scenario: Any, path: Path) -> Path:
     return path
 
 
+#: Seconds the rig waits after its own matches before sample 0 (discovery of the other pairs).
+START_SETTLE_S = 2.0
+
+
 def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir: Path,
                     seed: Optional[int], timing: str, executor: str = 'events',
                     max_steps: int = 0) -> Dict[str, Dict[str, Any]]:
@@ -335,7 +339,10 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
         'overrides': '', 'exit_at_end': True, 'exit_on_fault': True, 'publish_clock': True,
         'command_timeout_s': LOCKSTEP_WATCHDOG_S if lockstep else 0.020,
         'start.measurement_subscribers': 4, 'start.command_publishers': 1,
-        'start.settle_s': 0.5, 'start.timeout_s': CONNECT_TIMEOUT_S,
+        # Settle after the rig's own matches: the other pairs (recorder <-> controller above
+        # all) may still be discovering on a loaded machine; once a recorder matched the
+        # controller's commands only after 1.6 s of running (0.5 s settle).
+        'start.settle_s': START_SETTLE_S, 'start.timeout_s': CONNECT_TIMEOUT_S,
         'first_command_timeout_s': 30.0 if lockstep else 0.0,
         'max_steps': int(max_steps), 'executor': executor,
         'realtime_warmup_samples': 0 if lockstep else REALTIME_WARMUP_SAMPLES,

@@ -24,7 +24,7 @@
     # its subscribers exist is lost, and the rig would wait for its command for ever).
     start.measurement_subscribers: 4   # tdo, cdo, controller, recorder (3 without a recorder)
     start.command_publishers: 1        # the controller
-    start.settle_s: 0.5
+    start.settle_s: 2.0                # let the other pairs (recorder <-> controller) match too
     start.timeout_s: 0.0               # 0 = wait for ever; else exit 5 after this long
     first_command_timeout_s: 0.0       # lock-step: fault if command 0 has not come (0 = never)
     # --- safety (docs/timing.md): clamp, NaN rejection, watchdog, limits
