@@ -15,15 +15,14 @@ import tempfile
 import time
 
 from hoist_control.graph import run_one
-from hoist_plant.scenario import load_scenario
+from hoist_plant.scenario import load_scenario, packaged_scenario_path
 
 
 def load(name: str):
     if name == 'paper':
         return load_scenario()
     if name == 'short':
-        from importlib import resources
-        return load_scenario(str(resources.files('hoist_plant') / 'scenarios' / 'short.yaml'))
+        return load_scenario(packaged_scenario_path('short.yaml'))
     return load_scenario(name)
 
 

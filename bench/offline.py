@@ -11,12 +11,10 @@ start warm anyway). Target: >= 50x real time.
 
 import argparse
 import time
-from pathlib import Path
 
 from hoist_control.controllers import CONTROLLERS
 from hoist_control.offline import run_offline
-from hoist_plant import scenario as scenario_module
-from hoist_plant.scenario import load_scenario
+from hoist_plant.scenario import load_scenario, packaged_scenario_path
 
 
 def main() -> None:
@@ -24,9 +22,9 @@ def main() -> None:
     parser.add_argument('--scenario', default=None)
     parser.add_argument('--seed', type=int, default=None)
     args = parser.parse_args()
-    short = Path(scenario_module.__file__).parent / 'scenarios' / 'short.yaml'
+    short = packaged_scenario_path('short.yaml')
     t0 = time.perf_counter()
-    run_offline(load_scenario(str(short)), 'mdobc')          # warm-up: compile
+    run_offline(load_scenario(short), 'mdobc')          # warm-up: compile
     print(f'warm-up (compile or load the numba cache): {time.perf_counter() - t0:.2f} s')
     scen = load_scenario(args.scenario)
     print(f'scenario {scen.name}, seed {scen.seed if args.seed is None else args.seed}')

@@ -19,15 +19,14 @@ import numpy as np
 
 from hoist_control.graph import REALTIME_WARMUP_SAMPLES, run_one
 from hoist_msgs_py.contract import RIG_APPLIED
-from hoist_plant.scenario import load_scenario
+from hoist_plant.scenario import load_scenario, packaged_scenario_path
 
 
 def load(name: str):
     if name == 'paper':
         return load_scenario()
     if name == 'short':
-        from importlib import resources
-        return load_scenario(str(resources.files('hoist_plant') / 'scenarios' / 'short.yaml'))
+        return load_scenario(packaged_scenario_path('short.yaml'))
     return load_scenario(name)
 
 

@@ -124,10 +124,9 @@ def find_pid(marker: str) -> Optional[int]:
 
 
 def short_scenario() -> Tuple[Any, Path]:
-    import hoist_plant.scenario
-    from hoist_plant.scenario import load_scenario
+    from hoist_plant.scenario import load_scenario, packaged_scenario_path
 
-    path = Path(hoist_plant.scenario.__file__).resolve().parent / 'scenarios' / 'short.yaml'
+    path = Path(packaged_scenario_path('short.yaml'))
     return load_scenario(path), path
 
 

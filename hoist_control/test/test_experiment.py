@@ -1,6 +1,5 @@
 import json
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -35,7 +34,7 @@ def test_bad_scenario_file_is_named(tmp_path, capsys):
 def test_offline_run_writes_results(tmp_path, capsys, monkeypatch):
     scenario = pytest.importorskip('hoist_plant.scenario')
     monkeypatch.setitem(sys.modules, 'hoist_control.figures', None)
-    short = Path(scenario.__file__).parent / 'scenarios' / 'short.yaml'
+    short = scenario.packaged_scenario_path('short.yaml')
     with pytest.warns(RuntimeWarning):
         rc = experiment.main(['--mode', 'offline', '--controllers', 'none,mdobc',
                               '--scenario', str(short), '--seed', '1',
@@ -65,7 +64,7 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, 'hoist_control.graph',
                         types.SimpleNamespace(run_graph=run_graph, GraphError=RuntimeError))
     monkeypatch.setitem(sys.modules, 'hoist_control.figures', None)
-    short = Path(scenario.__file__).parent / 'scenarios' / 'short.yaml'
+    short = scenario.packaged_scenario_path('short.yaml')
     with pytest.warns(RuntimeWarning):
         rc = experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
                               str(short), '--out', str(tmp_path), '--seed', '2'])
@@ -97,7 +96,7 @@ def test_aborted_graph_run_is_reported_and_its_results_kept(tmp_path, capsys, mo
         return records, {n: 1.0 for n in names}
 
     _fake_graph(monkeypatch, run_graph)
-    short = Path(scenario.__file__).parent / 'scenarios' / 'short.yaml'
+    short = scenario.packaged_scenario_path('short.yaml')
     with pytest.warns(RuntimeWarning):
         rc = experiment.main(['--mode', 'graph', '--controllers', 'none,pi', '--scenario',
                               str(short), '--out', str(tmp_path)])

@@ -106,9 +106,7 @@ def test_unknown_controller_is_refused():
 def short_scenario():
     scenario = pytest.importorskip('hoist_plant.scenario')
     pytest.importorskip('hoist_plant.rig')
-    from pathlib import Path
-    path = Path(scenario.__file__).parent / 'scenarios' / 'short.yaml'
-    return scenario.load_scenario(str(path))
+    return scenario.load_scenario(scenario.packaged_scenario_path('short.yaml'))
 
 
 def test_on_the_rig_model_the_loop_equals_the_rig_class_in_lock_step(short_scenario):

@@ -458,13 +458,25 @@ def _apply_overrides(data: Dict[str, Any], overrides: Mapping[str, Any]) -> None
         data[sec][par] = list(value) if isinstance(value, tuple) else value
 
 
-def _default_path() -> str:
-    ref = resources.files('hoist_plant') / 'scenarios' / DEFAULT_SCENARIO
+def packaged_scenario_path(name: str) -> str:
+    """Return the path of a scenario file shipped with the package.
+
+    Parameters
+    ----------
+    name : str
+        File name under ``hoist_plant/scenarios``, e.g. ``'short.yaml'`` or
+        ``'sensitivity/tension_lag_20hz.yaml'``.
+    """
+    ref = resources.files('hoist_plant') / 'scenarios' / name
     if not ref.is_file():
         # Run from the repository root, ``hoist_plant`` can resolve to the ament package
         # directory (a namespace package); the module's own directory is the same data.
-        ref = Path(__file__).resolve().parent / 'scenarios' / DEFAULT_SCENARIO
+        ref = Path(__file__).resolve().parent / 'scenarios' / name
     return str(ref)
+
+
+def _default_path() -> str:
+    return packaged_scenario_path(DEFAULT_SCENARIO)
 
 
 def load_scenario(path: Optional[Union[str, os.PathLike]] = None,

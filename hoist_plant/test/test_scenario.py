@@ -129,3 +129,11 @@ def test_missing_key_and_bad_files(tmp_path):
     p.write_text('a: [1, 2\n')
     with pytest.raises(ScenarioError, match='not valid YAML'):
         load_scenario(p)
+
+
+def test_packaged_scenario_path_finds_the_shipped_files():
+    from hoist_plant.scenario import load_scenario, packaged_scenario_path
+
+    assert load_scenario(packaged_scenario_path('short.yaml')).name == 'short'
+    assert os.path.isfile(packaged_scenario_path('sensitivity/tension_lag_20hz.yaml'))
+    assert not os.path.isfile(packaged_scenario_path('no_such.yaml'))

@@ -81,9 +81,9 @@ def normal_v(k: int) -> Tuple[float, float]:
 
 def scenario_path() -> str:
     """Return the short scenario's path if it exists, else '' (the paper rig)."""
-    import hoist_plant.scenario
+    from hoist_plant.scenario import packaged_scenario_path
 
-    p = Path(hoist_plant.scenario.__file__).resolve().parent / 'scenarios' / 'short.yaml'
+    p = Path(packaged_scenario_path('short.yaml'))
     return str(p) if p.is_file() else ''
 
 
