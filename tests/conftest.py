@@ -21,7 +21,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
-#: 80-83 here; 84-85 tests/test_fault_injection.py, 86-89 tests/rig_conformance.
+#: 80-83 here; 84-85 and 90-92 tests/test_fault_injection.py, 86-89 tests/rig_conformance.
 DOMAIN_RANGE = (80, 84)
 _counter = itertools.count()
 

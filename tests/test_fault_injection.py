@@ -27,11 +27,15 @@ import pytest
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
 
-#: ROS_DOMAIN_IDs of these tests: DOMAIN_ID and DOMAIN_ID + 1 (see tests/conftest.py).
+#: ROS_DOMAIN_IDs of these tests: DOMAIN_ID and DOMAIN_ID + 1 (see tests/conftest.py), and
+#: PEER_DOMAIN_ID + 0..2 for the other peers.
 DOMAIN_ID = 84
-#: The rig's watchdog in this run, s (lock-step graph runs default to 2 s, see graph.py).
-WATCHDOG_S = 0.1
-#: Kill the controller once the rig has published this sample (the short profile hoists).
+PEER_DOMAIN_ID = 90
+#: The rig's watchdog in this run, s (lock-step graph runs default to 2 s, see graph.py). Not
+#: the rig's 20 ms: in lock-step the controller answers each sample as fast as it can, and on a
+#: loaded 2-core machine one answer took 128 ms, which a 100 ms watchdog took for a death.
+WATCHDOG_S = 0.25
+#: Kill the controller once this test has seen the rig publish this sample (hoisting).
 KILL_AT = 1200
 #: Slack on top of the watchdog for the two transport hops and scheduling, s.
 SLACK_S = 0.05
@@ -123,17 +127,22 @@ def find_pid(marker: str) -> Optional[int]:
     return None
 
 
-def short_scenario() -> Tuple[Any, Path]:
+def long_scenario() -> Tuple[Any, Path]:
+    """The paper's 30 s profile: the kill ends the run, so its length costs nothing, and the
+    run cannot end before this process's listener (which may lag the lock-stepped graph by
+    thousands of samples on a loaded machine) has seen sample :data:`KILL_AT`."""
     from hoist_plant.scenario import load_scenario, packaged_scenario_path
 
-    path = Path(packaged_scenario_path('short.yaml'))
+    path = Path(packaged_scenario_path('paper_rig.yaml'))
     return load_scenario(path), path
 
 
-def wait_sample(listener: Listener, k: int, alive: Any, timeout_s: float = 150.0) -> None:
+def wait_sample(listener: Listener, k: int, alive: Any, timeout_s: float = 150.0,
+                why: Any = lambda: '') -> None:
     t_end = time.monotonic() + timeout_s
     while listener.last_k() < k:
-        assert alive(), f'the run ended before sample {k}'
+        assert alive(), (f'the run ended before the listener saw sample {k} (it saw '
+                         f'{listener.last_k()}): {why()}')
         assert time.monotonic() < t_end, f'the rig never reached sample {k}'
         time.sleep(0.005)
 
@@ -179,7 +188,11 @@ def check_bag(bag_dir: Path) -> None:
     np.testing.assert_array_equal(applied.values[rows[0], list(I_U)], [0.0, 0.0])
     assert np.all(applied.values[k_of < k_safe, I_SAFE] == 0.0)
     cmd = bag.series[VALVE_COMMAND.name]
-    assert int(np.rint(cmd.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == k_safe - 1
+    # The rig applied commands up to k_safe - 1. The dying controller may have sent its command
+    # of k_safe to the recorder and been killed before the datagram to the rig left (one
+    # publish, one send per reader): that one is in the bag but never reached the rig.
+    k_cmd = int(np.rint(cmd.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9)))
+    assert k_cmd in (k_safe - 1, k_safe), (k_cmd, k_safe)
     y = bag.series[RIG_MEASUREMENT.name]
     assert int(np.rint(y.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == k_safe
 
@@ -190,7 +203,7 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
                                      node_parameters, start_node, stop_nodes,
                                      write_params_file)
 
-    scenario, path = short_scenario()
+    scenario, path = long_scenario()
     env = graph_environment(DOMAIN_ID, base={k: v for k, v in os.environ.items()
                                              if k != 'ROS_DOMAIN_ID'})
     bag_dir = tmp_path / 'bag'
@@ -205,7 +218,9 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
             pfile = write_params_file(tmp_path / f'{name}.yaml', f'{ns}/{name}', params[name])
             procs[name] = start_node(name, find_executable(package, exe), ns, pfile,
                                      tmp_path / f'{name}.log', env)
-        wait_sample(listener, KILL_AT, lambda: procs['rig'].popen.poll() is None)
+        wait_sample(listener, KILL_AT, lambda: procs['rig'].popen.poll() is None,
+                    why=lambda: (f"rig exit {procs['rig'].popen.poll()}: "
+                                 f"{procs['rig'].tail(30)}"))
         procs['controller'].popen.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         rig_rc = procs['rig'].popen.wait(10.0)            # the rig exits on its own fault
@@ -230,7 +245,7 @@ def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, mo
 
     monkeypatch.setenv('ROS_DOMAIN_ID', str(DOMAIN_ID + 1))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    scenario, _ = short_scenario()
+    scenario, _ = long_scenario()
     out = tmp_path / 'run'
     controller_params = out / 'graph' / 'pi' / 'controller.yaml'
     listener = Listener(DOMAIN_ID + 1)
@@ -247,7 +262,7 @@ def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, mo
     runner = threading.Thread(target=run, daemon=True)
     runner.start()
     try:
-        wait_sample(listener, KILL_AT, runner.is_alive)
+        wait_sample(listener, KILL_AT, runner.is_alive, why=lambda: result)
         pid = find_pid(str(controller_params))
         assert pid is not None, 'controller process not found'
         os.kill(pid, signal.SIGKILL)
@@ -272,3 +287,56 @@ def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, mo
 
 
 pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.mark.parametrize('victim', ['tdo', 'cdo', 'recorder'])
+def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypatch):
+    """kill -9 of a reader of the rig's samples other than the controller: the run goes on.
+
+    Over Fast DDS's shared-memory transport a reader killed at the wrong moment held its port's
+    lock and every ``publish()`` to it blocked for 1 s (docs/real-rig.md), so the rig's
+    watchdog fired on a living controller. With the graph's UDP transport the rig must finish
+    the run: exit 0, no fault, its watchdog (250 ms, lock-step) never tripped; the controller
+    carries on without the dead observer (zero estimates, a warning).
+    """
+    from hoist_control.graph import (NODES, find_executable, graph_environment,
+                                     node_parameters, start_node, stop_nodes,
+                                     write_params_file)
+
+    scenario, path = long_scenario()
+    domain = PEER_DOMAIN_ID + ['tdo', 'cdo', 'recorder'].index(victim)
+    env = graph_environment(domain, base={k: v for k, v in os.environ.items()
+                                          if k != 'ROS_DOMAIN_ID'})
+    params = node_parameters('mdobc', scenario, path, tmp_path / 'bag', None, 'lockstep',
+                             max_steps=KILL_AT + 2500)
+    params['rig']['command_timeout_s'] = WATCHDOG_S
+    params['controller']['estimate_timeout_s'] = 0.05     # < the watchdog: go on without it
+    ns = contract.DEFAULT_NAMESPACE
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    listener = Listener(domain)
+    procs = {}
+    try:
+        for name, package, exe in NODES:
+            pfile = write_params_file(tmp_path / f'{name}.yaml', f'{ns}/{name}', params[name])
+            procs[name] = start_node(name, find_executable(package, exe), ns, pfile,
+                                     tmp_path / f'{name}.log', env)
+        wait_sample(listener, KILL_AT, lambda: procs['rig'].popen.poll() is None,
+                    why=lambda: (f"rig exit {procs['rig'].popen.poll()}: "
+                                 f"{procs['rig'].tail(30)}"))
+        procs[victim].popen.send_signal(signal.SIGKILL)
+        rig_rc = procs['rig'].popen.wait(120.0)           # the rig exits at the profile's end
+        codes = stop_nodes([p for n, p in procs.items() if n not in ('rig', victim)])
+    finally:
+        time.sleep(0.2)
+        listener.close()
+        stop_nodes(procs.values())
+    rig_log = procs['rig'].tail(200)
+    print(f'kill -9 of {victim} at sample ~{KILL_AT}: rig exit {rig_rc}; '
+          f'{rig_log.strip().splitlines()[-1][:200]}')
+    assert 'fault' not in rig_log and rig_rc == 0, rig_log[-3000:]
+    assert 'profile complete' in rig_log
+    assert procs[victim].popen.returncode == -signal.SIGKILL
+    for name, rc in codes.items():
+        assert rc == 0, (name, codes, procs[name].tail(10))
+    if victim != 'recorder':
+        assert victim in procs['controller'].tail(200)      # the silent observer is named

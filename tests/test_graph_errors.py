@@ -21,13 +21,19 @@ def test_domain_and_discovery_kept_or_set(monkeypatch):
 
     monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
     monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
+    for k in ('HOIST_DDS_TRANSPORT', 'FASTRTPS_DEFAULT_PROFILES_FILE',
+              'FASTDDS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS', 'ROS_STATIC_PEERS'):
+        monkeypatch.delenv(k, raising=False)
     env = graph_environment()
     assert 100 <= int(env['ROS_DOMAIN_ID']) < 200
-    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    # LOCALHOST, spelled as the packaged UDP loopback profile (no shared memory).
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'].endswith('localhost_udp.xml')
     monkeypatch.setenv('ROS_DOMAIN_ID', '7')
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
     env = graph_environment()
     assert env['ROS_DOMAIN_ID'] == '7' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    assert env['FASTDDS_BUILTIN_TRANSPORTS'] == 'UDPv4'
 
 
 def test_params_file_layout(tmp_path, tiny_scenario):

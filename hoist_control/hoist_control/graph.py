@@ -17,7 +17,8 @@ declares). Every generated params file is kept in
 ``OUT/graph/<controller>/`` and every node's output in ``OUT/logs/<controller>/<node>.log``.
 
 Discovery: the processes get ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
-unless the caller's environment sets them (see :func:`graph_environment`).
+unless the caller's environment sets them, and UDP instead of Fast DDS's shared-memory
+transport (:mod:`hoist_msgs_py.dds_transport`; see :func:`graph_environment`).
 """
 
 from __future__ import annotations
@@ -35,8 +36,11 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 import yaml
 
-from hoist_msgs_py import contract
+from hoist_msgs_py import contract, dds_transport
 
+#: The environment variables by which a process joins the graph's DDS domain.
+DDS_ENV = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', dds_transport.PROFILE_ENV,
+           'FASTDDS_BUILTIN_TRANSPORTS')
 #: Wall-clock watchdog of the rig in a lock-step experiment, s. The rig's default (20 ms) is
 #: for a real rig; a lock-stepped simulation on a loaded machine must not abort a run for a
 #: scheduler hiccup, and the sim time does not advance while it waits. See docs/timing.md.
@@ -96,13 +100,17 @@ def graph_environment(domain_id: Optional[int] = None,
 
     ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` are kept if ``base`` (default
     ``os.environ``) sets them; otherwise ``domain_id`` (or :func:`pick_domain_id`) and
-    ``LOCALHOST``. ``PYTHONUNBUFFERED`` is set so that node logs reach the log files at once.
+    ``LOCALHOST``. Then :func:`hoist_msgs_py.dds_transport.configure` replaces Fast DDS's
+    shared-memory transport by UDP (``LOCALHOST`` becomes the packaged loopback profile under
+    ``SYSTEM_DEFAULT``): a reader killed with SIGKILL can block every writer to it for 1 s on
+    shared memory. ``PYTHONUNBUFFERED`` is set so that node logs reach the log files at once.
     """
     env = dict(os.environ if base is None else base)
     if not env.get('ROS_DOMAIN_ID', '').strip():
         env['ROS_DOMAIN_ID'] = str(pick_domain_id() if domain_id is None else domain_id)
     if not env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip():
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    dds_transport.configure(env)
     env['PYTHONUNBUFFERED'] = '1'
     return env
 
@@ -413,8 +421,10 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     procs: List[NodeProcess] = []
     facts: Dict[str, Any] = {'domain_id': domain_id, 'namespace': ns, 'timing': timing}
     t0 = time.monotonic()
-    old_env = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',)}
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+    old_env = {k: os.environ.get(k) for k in DDS_ENV}
+    for k in DDS_ENV:                   # this process's watcher joins the graph the same way
+        if k in env:
+            os.environ[k] = env[k]
     bar = None
     try:
         with _Watcher(domain_id, ns) as watch:

@@ -25,6 +25,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from hoist_msgs_py import dds_transport
 from hoist_msgs_py.bag_writer import BagWriteError, BagWriter, WriterParams
 from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, Topic
 from hoist_msgs_py.ros_qos import qos_profile
@@ -173,6 +174,7 @@ class Recorder(Node):
 
 def main(args: Optional[List[str]] = None) -> int:
     """Run the recorder until SIGINT or SIGTERM, then close the bag."""
+    dds_transport.configure()
     rclpy.init(args=args)
     node = None
     try:

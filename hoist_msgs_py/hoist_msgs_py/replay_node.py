@@ -25,6 +25,7 @@ import sys
 import time
 from typing import Dict, List, Optional, Sequence
 
+from hoist_msgs_py import dds_transport
 from hoist_msgs_py.bag_reader import BagError, BagSource
 from hoist_msgs_py.bag_writer import encode_clock
 from hoist_msgs_py.contract import ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, RECORD_TOPICS, Topic
@@ -133,6 +134,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'hoist-replay: {err}', file=sys.stderr)
         return EXIT_BAD_INPUT
     replayed = [t for t in topics if t is not CLOCK]
+    dds_transport.configure()
     rclpy.init(args=argv)
     node = None
     try:

@@ -406,8 +406,10 @@ def run_node(label: str, factory: Callable[[], Any],
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from hoist_msgs_py import dds_transport
     from hoist_msgs_py.process import refuse_and_exit
 
+    dds_transport.configure()
     rclpy.init(args=args)
     node = None
     try:

@@ -31,7 +31,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 
-from hoist_msgs_py import contract
+from hoist_msgs_py import contract, dds_transport
 from hoist_msgs_py.process import refuse_and_exit
 from hoist_plant.backend import RigBackendError
 from hoist_plant.rig_node import (EXIT_BACKEND_ERROR, EXIT_BAD_PARAMETER, RigNode,
@@ -97,6 +97,7 @@ class RigDriverNode(RigNode):
 def main(args: Optional[List[str]] = None) -> None:
     """Run the real-rig driver (the Jazzy talker idiom); exit with the rig's exit code."""
     quiet_sigint()                      # SIGINT: exit 0 at the next spin, no traceback
+    dds_transport.configure()           # UDP, never shared memory (a dead reader stalls it)
     rclpy.init(args=args)
     node: Optional[RigDriverNode] = None
     rc = 0

@@ -23,6 +23,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 
+from hoist_msgs_py import dds_transport
 from hoist_msgs_py.process import refuse_and_exit
 from hoist_plant.backend import SimBackend
 from hoist_plant.rig_node import EXIT_BAD_PARAMETER, RigNode, RigParameterError, quiet_sigint
@@ -85,6 +86,7 @@ def build_sim_backend(node: RigNode) -> SimBackend:
 def main(args: Optional[List[str]] = None) -> None:
     """Run the simulated rig (the Jazzy talker idiom); exit with the rig's exit code."""
     quiet_sigint()                      # SIGINT: exit 0 at the next spin, no traceback
+    dds_transport.configure()           # UDP, never shared memory (a dead reader stalls it)
     rclpy.init(args=args)
     node: Optional[RigNode] = None
     rc = 0
