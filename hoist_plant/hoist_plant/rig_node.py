@@ -178,7 +178,7 @@ class RigNode(Node):
         # Provisional until run() has opened the backend (a driver learns both from its
         # target's handshake): see _read_backend_timing.
         self.n_steps: Optional[int] = self._profile_length()
-        self.safety = SafetySupervisor(self.params.limits, clock)
+        self.safety = SafetySupervisor(self.params.limits, clock, self._command_window())
 
         sample_qos = qos_profile(contract.SAMPLE_QOS)
         self._pub_y = self.create_publisher(JointState, RIG_MEASUREMENT.name, sample_qos)
@@ -233,6 +233,11 @@ class RigNode(Node):
             raise RigBackendError(f'backend dt_s must be > 0 after open(), got {dt_s!r}')
         self.dt_s = dt_s
         self.n_steps = self._profile_length()
+        self.safety.max_lag_samples = self._command_window()
+
+    def _command_window(self) -> int:
+        """Return how many samples old a command may be: the watchdog time, at least one."""
+        return max(1, math.ceil(self.params.limits.command_timeout_s / self.dt_s))
 
     # ------------------------------------------------------------ parameters
     def declare_rig_parameters(self) -> RigNodeParams:
@@ -308,7 +313,7 @@ class RigNode(Node):
                 self.get_logger().warning(f'malformed valve command rejected: {exc}')
             return
         j = sample_of(msg, self.dt_s)
-        if not self.safety.command(u, j):
+        if not self.safety.command(u, j, now_k=self.k):
             return
         self._cmd_stamp = j
         t_pub = self._t_pub.pop(j, None)
@@ -422,7 +427,7 @@ class RigNode(Node):
                   'fault_kind': self.safety.fault_kind or '',
                   'commands': c.commands, 'rejected_nonfinite': c.rejected_nonfinite,
                   'rejected_malformed': self.malformed, 'clamped': c.clamped,
-                  'stale': c.stale, 'faults': sum(c.faults.values())}
+                  'stale': c.stale, 'future': c.future, 'faults': sum(c.faults.values())}
         values.update(self.timing_stats())
         for key, val in self.backend.diagnostics().items():   # the backend's own counters
             values[key if key not in values else f'backend.{key}'] = val

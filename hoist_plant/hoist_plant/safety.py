@@ -10,6 +10,11 @@ The supervisor's rules (see ``docs/timing.md``):
   never applied, and does not feed the watchdog.
 - A valid command is clamped to ``+-voltage_max_v`` (counted when it had to be).
 - A valid command with a newer sample stamp than the last one is *fresh*: it feeds the watchdog.
+- A command must be stamped within a plausible window around the rig's own sample ``k`` (when the
+  caller says which sample that is): never after ``k`` (no command can be computed from a
+  sample not yet published: counted *future*), and not more than ``max_lag_samples`` before it
+  (counted *stale*). Without the window one command stamped hours ahead was taken as fresh and
+  made every later, correct command stale: the watchdog then tripped on a living controller.
 - The watchdog is armed by the first fresh command (or :meth:`SafetySupervisor.arm`). When
   armed and no fresh command came for ``command_timeout_s`` of wall time, it latches a fault.
 - A measurement beyond a limit (tension, tension difference, chamber or load pressure,
@@ -133,6 +138,7 @@ class SafetyCounters:
     rejected_nonfinite: int = 0
     clamped: int = 0
     stale: int = 0
+    future: int = 0
     faults: Dict[str, int] = field(default_factory=dict)
 
 
@@ -145,10 +151,19 @@ class SafetySupervisor:
         What to enforce.
     clock : callable
         Wall clock, seconds (``time.monotonic`` in the node, a fake in tests).
+    max_lag_samples : int, optional
+        Oldest command accepted, in samples before the rig's own sample (see
+        :meth:`command`); None: no lower bound but the last command's stamp.
     """
 
-    def __init__(self, limits: SafetyLimits, clock: Callable[[], float]) -> None:
+    def __init__(self, limits: SafetyLimits, clock: Callable[[], float],
+                 max_lag_samples: Optional[int] = None) -> None:
+        if max_lag_samples is not None and not (isinstance(max_lag_samples, int)
+                                                and max_lag_samples >= 0):
+            raise SafetyConfigError(f'max_lag_samples must be an int >= 0, got '
+                                    f'{max_lag_samples!r}')
         self.limits = limits
+        self.max_lag_samples = max_lag_samples
         #: The watchdog time in force (``limits.command_timeout_s`` unless :meth:`set_timeout`).
         self.timeout_s = limits.command_timeout_s
         self._clock = clock
@@ -192,8 +207,19 @@ class SafetySupervisor:
         return None if self._last_fresh_s is None else self._clock() - self._last_fresh_s
 
     # ----------------------------------------------------------------- inputs
-    def command(self, u_v: Sequence[float], stamp_k: int) -> bool:
+    def command(self, u_v: Sequence[float], stamp_k: int, now_k: Optional[int] = None) -> bool:
         """Take a valve command stamped with sample ``stamp_k``.
+
+        Parameters
+        ----------
+        u_v : sequence of float
+            The two valve voltages, V.
+        stamp_k : int
+            The sample the command was computed from.
+        now_k : int, optional
+            The newest sample the rig has published; with it, a command stamped after ``now_k``
+            is refused as *future* and one stamped before ``now_k - max_lag_samples`` as
+            *stale*.
 
         Returns
         -------
@@ -205,7 +231,12 @@ class SafetySupervisor:
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             self.counters.rejected_nonfinite += 1
             return False
-        if self._u_stamp is not None and stamp_k <= self._u_stamp:
+        if now_k is not None and stamp_k > now_k:
+            self.counters.future += 1
+            return False
+        if ((self._u_stamp is not None and stamp_k <= self._u_stamp)
+                or (now_k is not None and self.max_lag_samples is not None
+                    and stamp_k < now_k - self.max_lag_samples)):
             self.counters.stale += 1
             return False
         c, clamped = clamp_command(u, self.limits.voltage_max_v)

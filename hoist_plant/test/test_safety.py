@@ -209,3 +209,46 @@ def test_set_timeout_and_back(sup):
     assert sup.check_watchdog()
     with pytest.raises(SafetyConfigError):
         sup.set_timeout(0.0)
+
+
+def windowed() -> SafetySupervisor:
+    clock = FakeClock()
+    s = SafetySupervisor(SafetyLimits(command_timeout_s=0.020), clock, max_lag_samples=20)
+    s.clock = clock
+    return s
+
+
+@pytest.mark.parametrize('ahead', [1, 10_000, 28 * 3600 * 1000, 2 ** 31 * 1000])
+def test_a_command_from_the_future_is_refused_and_does_not_lock_out_later_ones(ahead):
+    s = windowed()
+    assert s.command([1.0, 1.0], 100, now_k=100)
+    assert not s.command([5.0, 5.0], 100 + ahead, now_k=100)
+    assert s.counters.future == 1 and s.command_stamp == 100
+    np.testing.assert_array_equal(s.output(), [1.0, 1.0])      # never applied
+    s.clock.t += 0.001
+    assert s.command([2.0, 2.0], 101, now_k=101)               # the controller goes on
+    s.clock.t += 0.015
+    assert not s.check_watchdog()
+
+
+def test_a_command_older_than_the_window_is_stale_even_after_a_reset():
+    s = windowed()
+    assert s.command([1.0, 1.0], 500, now_k=500)
+    s.estop()
+    assert s.reset()[0]
+    assert not s.command([3.0, 3.0], 479, now_k=500)           # 21 samples old
+    assert s.counters.stale == 1 and s.command_stamp is None
+    assert s.command([3.0, 3.0], 480, now_k=500)               # 20: inside the window
+    assert s.counters.future == 0
+
+
+def test_without_the_rigs_sample_only_the_order_is_checked(sup):
+    assert sup.command([1.0, 1.0], 10 ** 12)
+    assert not sup.command([1.0, 1.0], 5)
+    assert sup.counters.stale == 1 and sup.counters.future == 0
+
+
+@pytest.mark.parametrize('bad', [-1, 1.5, '3'])
+def test_bad_window_named(bad):
+    with pytest.raises(SafetyConfigError, match='max_lag_samples'):
+        SafetySupervisor(SafetyLimits(), FakeClock(), max_lag_samples=bad)
