@@ -45,6 +45,14 @@ class BagTruncatedWarning(UserWarning):
     """A bag was cut short; its messages were recovered up to the cut."""
 
 
+class BagSkippedWarning(UserWarning):
+    """Messages of a bag that break the contract were left out (an incident's recording)."""
+
+
+#: How far outside the run's measurement stamps another topic's stamp may lie, ns.
+ROGUE_STAMP_SLACK_NS = 10_000_000_000
+
+
 @dataclass
 class BagInfo:
     """What :class:`BagSource` found out about a bag.
@@ -330,13 +338,27 @@ def _parse_record(data: bytes) -> Tuple[int, Tuple[str, ...], np.ndarray, int]:
     return sec * 1_000_000_000 + nsec, tuple(names), values, pos
 
 
-def decode_records(topic: Topic, datas: Sequence[bytes], where: str = '') -> TopicSeries:
+def decode_records(topic: Topic, datas: Sequence[bytes], where: str = '',
+                   skipped: Optional[List[str]] = None) -> TopicSeries:
     """Decode the raw messages of one channel-record topic into a :class:`TopicSeries`.
+
+    Parameters
+    ----------
+    topic : Topic
+        The contract topic.
+    datas : sequence of bytes
+        The CDR messages.
+    where : str
+        Prefix of error messages (the bag).
+    skipped : list of str, optional
+        If given, a malformed message (not a JointState record, other channels) is left out
+        and its reason appended here instead of raising.
 
     Raises
     ------
     BagError
-        If a message is malformed or its channel names differ from the contract.
+        If a message is malformed or its channel names differ from the contract (and
+        ``skipped`` is None).
     """
     n_ch = len(topic.channels)
     n = len(datas)
@@ -345,21 +367,35 @@ def decode_records(topic: Topic, datas: Sequence[bytes], where: str = '') -> Top
     if not n:
         return TopicSeries(stamps, values)
 
+    bad = np.zeros(n, dtype=bool)
+
+    def refuse(i: int, why: str) -> None:
+        if skipped is None:
+            raise BagError(why)
+        bad[i] = True
+        skipped.append(why)
+
     def slow(i: int) -> None:
         try:
             stamp, names, vals, _ = _parse_record(datas[i])
         except (ValueError, struct.error, UnicodeDecodeError) as err:
-            raise BagError(f'{where}{topic.name}: message {i} is not a JointState record '
-                           f'({err})') from None
+            return refuse(i, f'{where}{topic.name}: message {i} is not a JointState record '
+                             f'({err})')
         if names != topic.channel_names or vals.shape != (n_ch,):
-            raise BagError(f'{where}{topic.name}: message {i} has channels {list(names)} '
-                           f'({vals.size} values), the contract says '
-                           f'{list(topic.channel_names)}')
+            return refuse(i, f'{where}{topic.name}: message {i} has channels {list(names)} '
+                             f'({vals.size} values), the contract says '
+                             f'{list(topic.channel_names)}')
         stamps[i] = stamp
         values[i] = vals
 
-    first = datas[0]
+    first_good = 0
     slow(0)
+    while bad[first_good]:              # a template for the fast path: the first good message
+        first_good += 1
+        if first_good == n:
+            return TopicSeries(stamps[:0], values[:0])
+        slow(first_good)
+    first = datas[first_good]
     _, _, _, off = _parse_record(first)
     size = len(first)
     end = off + 8 * n_ch
@@ -380,8 +416,11 @@ def decode_records(topic: Topic, datas: Sequence[bytes], where: str = '') -> Top
     if len(fast) != n:
         done = np.zeros(n, dtype=bool)
         done[fast] = True
+        done[:first_good + 1] = True
         for i in np.flatnonzero(~done):
             slow(int(i))
+    if bad.any():
+        return TopicSeries(stamps[~bad], values[~bad])
     return TopicSeries(stamps, values)
 
 
@@ -407,18 +446,23 @@ def read_run(bag_path: Any, controller: Optional[str] = None, *,
     RunRecord
         One series per channel-record topic found, sorted by stamp. ``meta`` holds ``source``
         (``'bag'``), ``bag``, ``namespace``, ``custom_data``, ``truncated``, ``messages``
-        (counts per topic), ``end_stamp_ns`` and ``missing_samples`` (gaps in
-        ``sample_index`` of ``rig/measurement``).
+        (counts per topic), ``end_stamp_ns``, ``missing_samples`` (gaps in
+        ``sample_index`` of ``rig/measurement``) and ``skipped`` (per topic, the messages left
+        out because they break the contract).
 
     Raises
     ------
     BagError
-        If the path is no bag, or holds no contract topic, or a record breaks the contract.
+        If the path is no bag, or holds no contract topic.
 
     Warns
     -----
     BagTruncatedWarning
         For a bag cut short: how many messages were recovered and the stamp it ends at.
+    BagSkippedWarning
+        For messages left out (not a record, other channels, or a stamp outside the run by
+        more than :data:`ROGUE_STAMP_SLACK_NS`): how many per topic and the first reason. The
+        recording of an incident (a faulty client's commands) is read, not refused.
     """
     source = BagSource(bag_path, namespace=namespace,
                        topics=[t for t in ALL_TOPICS if t is not DIAGNOSTICS])
@@ -429,11 +473,13 @@ def read_run(bag_path: Any, controller: Optional[str] = None, *,
     where = f'{str(info.path)!r}: '
     series: Dict[str, TopicSeries] = {}
     counts: Dict[str, int] = {}
+    skipped: Dict[str, List[str]] = {}
     end_ns = -1
     for topic in RECORD_TOPICS:
         if topic not in raw:
             continue
-        s = decode_records(topic, raw[topic], where)
+        skipped[topic.name] = []
+        s = decode_records(topic, raw[topic], where, skipped[topic.name])
         if len(s) and np.any(np.diff(s.stamps_ns) < 0):
             order = np.argsort(s.stamps_ns, kind='stable')
             s = TopicSeries(s.stamps_ns[order], s.values[order])
@@ -441,8 +487,28 @@ def read_run(bag_path: Any, controller: Optional[str] = None, *,
         counts[topic.name] = len(s)
         if len(s):
             end_ns = max(end_ns, int(s.stamps_ns.max()))
+    if RIG_MEASUREMENT.name in series and len(series[RIG_MEASUREMENT.name]):
+        # Stamps no sample of the run can have (a faulty client's sec = -1, hours ahead): left
+        # out, so that they neither stretch the time axis nor enter the metrics.
+        ys = series[RIG_MEASUREMENT.name].stamps_ns
+        lo, hi = int(ys.min()), int(ys.max()) + ROGUE_STAMP_SLACK_NS
+        for name, s in list(series.items()):
+            rogue = (s.stamps_ns < max(lo, 0) - ROGUE_STAMP_SLACK_NS) | (s.stamps_ns > hi)
+            if rogue.any():
+                skipped[name].extend(f'{where}{name}: stamp {int(v)} ns outside the run'
+                                     for v in s.stamps_ns[rogue])
+                series[name] = TopicSeries(s.stamps_ns[~rogue], s.values[~rogue])
+                counts[name] = len(series[name])
+        end_ns = max(int(s.stamps_ns.max()) for s in series.values() if len(s))
     if CLOCK in raw:
         counts[CLOCK.name] = len(raw[CLOCK])
+    n_skipped = {k: len(v) for k, v in skipped.items() if v}
+    if n_skipped:
+        first = next(v[0] for v in skipped.values() if v)
+        warnings.warn(BagSkippedWarning(
+            f'{str(info.path)!r}: left out {sum(n_skipped.values())} message(s) that break the '
+            f'contract ({", ".join(f"{k} {v}" for k, v in n_skipped.items())}); first: '
+            f'{first}'), stacklevel=2)
     missing = 0
     if RIG_MEASUREMENT.name in series and len(series[RIG_MEASUREMENT.name]):
         k = series[RIG_MEASUREMENT.name].values[:, RIG_MEASUREMENT.index('sample_index')]
@@ -458,7 +524,8 @@ def read_run(bag_path: Any, controller: Optional[str] = None, *,
             f'{end}. {info.note}'), stacklevel=2)
     meta = {'source': 'bag', 'bag': str(info.path), 'namespace': info.namespace,
             'custom_data': dict(info.custom), 'truncated': info.truncated,
-            'messages': counts, 'end_stamp_ns': end_ns, 'missing_samples': missing}
+            'messages': counts, 'end_stamp_ns': end_ns, 'missing_samples': missing,
+            'skipped': n_skipped}
     return RunRecord(label, series, SAMPLE_PERIOD_S, meta)
 
 

@@ -102,6 +102,11 @@ class WriterParams:
             raise BagWriteError(f'max_buffered must be >= 100, got {self.max_buffered}')
 
 
+#: How far past the newest sample stamp a sample stream's stamp may lie and still be its log
+#: time, ns (the graph's stamps move by one sample period; a new run starts again at 0).
+FUTURE_SLACK_NS = 10_000_000_000
+
+
 def check_output_path(path: os.PathLike | str) -> Path:
     """Return ``path`` as a bag directory that may be created, never overwriting data.
 
@@ -261,6 +266,10 @@ class BagWriter:
             self.custom[key] = value
         self.received: Dict[str, int] = {t.name: 0 for t in self.topics}
         self.written: Dict[str, int] = {t.name: 0 for t in self.topics}
+        #: Messages whose stamp could not be their log time (unreadable, negative, or more than
+        #: :data:`FUTURE_SLACK_NS` ahead of the newest sample): logged at the newest sample
+        #: time, their bytes (and so their own stamp) recorded unchanged.
+        self.relogged: Dict[str, int] = {t.name: 0 for t in self.topics}
         self.chunks_closed = 0
         self._writer = None
         self._conns: Dict[str, object] = {}
@@ -332,11 +341,19 @@ class BagWriter:
         name = topic.name
         if name not in self._conns:
             raise BagWriteError(f'topic {name!r} is not recorded in this bag')
-        stamp = header_stamp_ns(data)
         self.received[name] += 1
+        try:
+            stamp = header_stamp_ns(data)
+        except BagWriteError:
+            stamp = -1                                  # too short: recorded as it came
         if topic is DIAGNOSTICS:
             if not 0 <= stamp <= self._newest_ns + 1_000_000_000:
                 stamp = self._newest_ns
+        elif stamp < 0 or (self._newest_ns > 0 and stamp > self._newest_ns + FUTURE_SLACK_NS):
+            # A rogue stamp (a faulty client's sec = -1, or hours ahead) cannot be a log time
+            # (MCAP's is unsigned) nor move the bag's clock: the message is still recorded.
+            self.relogged[name] += 1
+            stamp = self._newest_ns
         else:
             if stamp > self._newest_ns:
                 self._newest_ns = stamp
@@ -408,9 +425,11 @@ class BagWriter:
         return dict(self.written)
 
     def summary(self) -> str:
-        """Return one line per topic: resolved name, received and written counts."""
+        """Return one line per topic: resolved name, received, written (and relogged) counts."""
         return '\n'.join(f'{self.resolved[t]}: received {self.received[t.name]}, written '
-                         f'{self.written[t.name]}' for t in self.topics)
+                         f'{self.written[t.name]}'
+                         + (f', {self.relogged[t.name]} at the newest sample time (bad stamp)'
+                            if self.relogged[t.name] else '') for t in self.topics)
 
 
 def write_run(path: os.PathLike | str, record, namespace: str = DEFAULT_NAMESPACE,

@@ -145,6 +145,8 @@ class Recorder(Node):
                   for t in self._topics}
         values.update({f'written {self.writer.resolved[t]}': str(self.writer.written[t.name])
                        for t in self._topics})
+        values.update({f'bad stamp {self.writer.resolved[t]}': str(self.writer.relogged[t.name])
+                       for t in self._topics if self.writer.relogged[t.name]})
         values['buffered'] = str(self.writer.buffered)
         values['chunks'] = str(self.writer.chunks_closed)
         values['bag'] = str(self.writer.path)

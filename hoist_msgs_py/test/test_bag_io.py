@@ -203,12 +203,31 @@ def test_two_namespaces_need_a_choice(tmp_path):
         read_run(path, namespace='/rig3')
 
 
-def test_record_breaking_the_contract_is_refused(tmp_path):
-    names = list(c.VALVE_COMMAND.channel_names)[::-1]
-    with BagWriter(tmp_path / 'b', topics=(c.VALVE_COMMAND,)) as w:
-        w.write(c.VALVE_COMMAND, encode_record(0, names, [1.0, 2.0]))
+def test_records_breaking_the_contract_are_left_out_with_a_warning(tmp_path):
+    """An incident's bag (a faulty client's commands) is read: bad messages skipped, counted."""
+    from hoist_msgs_py.bag_reader import BagSkippedWarning, decode_records
+
+    names = list(c.VALVE_COMMAND.channel_names)
+    y_names = c.RIG_MEASUREMENT.channel_names
+    with BagWriter(tmp_path / 'b', topics=(c.RIG_MEASUREMENT, c.VALVE_COMMAND)) as w:
+        for k in range(4):
+            w.write(c.RIG_MEASUREMENT, encode_record(k * 1_000_000, y_names,
+                                                     np.zeros(len(y_names))))
+            w.write(c.VALVE_COMMAND, encode_record(k * 1_000_000, names, [1.0, 2.0]))
+            if k == 1:
+                w.write(c.VALVE_COMMAND, encode_record(k * 1_000_000, names[::-1], [3.0, 4.0]))
+                w.write(c.VALVE_COMMAND, encode_record((2 ** 31 - 1) * 10 ** 9, names, [5.0, 6.0]))
+                w.write(c.VALVE_COMMAND, b'\x00\x01\x00\x00' + bytes(12))
+    with pytest.warns(BagSkippedWarning, match=r'left out 3 message\(s\).*valve_command 3'):
+        run = read_run(tmp_path / 'b')
+    cmd = run.series[c.VALVE_COMMAND.name]
+    np.testing.assert_array_equal(cmd.stamps_ns, np.arange(4) * 1_000_000)
+    np.testing.assert_array_equal(cmd.values, [[1.0, 2.0]] * 4)
+    assert run.meta['skipped'] == {c.VALVE_COMMAND.name: 3}
+    assert run.meta['end_stamp_ns'] == 3_000_000
+    # The decoder itself stays strict unless asked to skip.
     with pytest.raises(BagError, match='controller/valve_command: message 0 has channels'):
-        read_run(tmp_path / 'b')
+        decode_records(c.VALVE_COMMAND, [encode_record(0, names[::-1], [1.0, 2.0])])
 
 
 def test_output_path_is_never_overwritten(tmp_path):
@@ -261,3 +280,38 @@ def test_a_topic_that_never_comes_costs_only_the_horizon(tmp_path):
                 writer.write(topic, data)
             assert writer.buffered <= 5 * 52
     assert writer.written[c.RIG_MEASUREMENT.name] == 300
+
+
+def test_rogue_stamps_are_recorded_at_the_newest_sample_time(tmp_path):
+    """A faulty client's stamps (sec = -1, hours ahead, no stamp at all) never lose the bag."""
+    from rosbags.rosbag2 import Reader
+
+    ts = _ts()
+    js, hdr, tm = (ts.types[n] for n in ('sensor_msgs/msg/JointState', 'std_msgs/msg/Header',
+                                         'builtin_interfaces/msg/Time'))
+
+    def command(sec: int, nanosec: int = 0) -> bytes:
+        msg = js(header=hdr(stamp=tm(sec=sec, nanosec=nanosec), frame_id=''),
+                 name=list(c.VALVE_COMMAND.channel_names), position=np.array([1.0, 2.0]),
+                 velocity=np.zeros(0), effort=np.zeros(0))
+        return bytes(ts.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
+
+    rogue = [command(-1), command(28 * 3600), command(2 ** 31 - 1), b'\x00\x01\x00\x00']
+    w = BagWriter(tmp_path / 'bag', topics=[c.RIG_MEASUREMENT, c.VALVE_COMMAND]).open()
+    names = c.RIG_MEASUREMENT.channel_names
+    for k in range(5):
+        stamp = k * 1_000_000
+        w.write(c.RIG_MEASUREMENT, encode_record(stamp, names, np.zeros(len(names))))
+        w.write(c.VALVE_COMMAND, encode_record(stamp, c.VALVE_COMMAND.channel_names, [0, 0]))
+        if k == 2:
+            for data in rogue:
+                w.write(c.VALVE_COMMAND, data)
+    w.close()
+    assert w.relogged[c.VALVE_COMMAND.name] == 4 and w.relogged[c.RIG_MEASUREMENT.name] == 0
+    assert '4 at the newest sample time' in w.summary()
+    with Reader(tmp_path / 'bag') as reader:
+        got = [(conn.topic, t, data) for conn, t, data in reader.messages()]
+        assert reader.duration < 10_000_000                # the rogue stamps did not stretch it
+    commands = [(t, data) for topic, t, data in got if topic.endswith(c.VALVE_COMMAND.name)]
+    assert len(commands) == 9
+    assert [bytes(d) for t, d in commands if t == 2_000_000][1:] == rogue   # bytes as received
