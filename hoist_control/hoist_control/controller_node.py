@@ -246,6 +246,7 @@ class ControllerNode(Node):
         self._set_links()
         self._order = SampleOrder()
         self._pending: collections.deque = collections.deque()
+        self._k_done: Optional[int] = None      # the last sample computed (gap length)
         self._zeros = np.zeros(2)
         self._u_last = np.zeros(2)
         self._ramp_step_v = 0.0
@@ -405,7 +406,9 @@ class ControllerNode(Node):
                 self._waiting = False
                 self._wait_timer.cancel()
             pending.popleft()
-            u = self.core.update(y, prev[0], prev[1])
+            gap = 1 if first or self._k_done is None or k <= self._k_done else k - self._k_done
+            u = self.core.update(y, prev[0], prev[1], samples=gap)
+            self._k_done = k
             self._publish(k, stamp, u)
             cost = time.perf_counter_ns() - t0
             self._cost_ns_sum += cost

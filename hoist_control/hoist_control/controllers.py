@@ -50,8 +50,10 @@ P_KP, P_KI, P_WC, P_AF, P_DT, P_TH0 = 6, 7, 8, 9, 10, 11
 P_DESIGN = 12
 N_PARAMS = P_DESIGN + N_DESIGN
 # state vector
-S_I1, S_I2, S_XPF1, S_XPF2, S_APF1, S_APF2, S_STARTED = range(7)
-N_STATE = 7
+# S_GAP: samples since the previous update, set by the caller before a step after a gap (0 or
+# 1: one sample); the acceleration difference quotient and the PI integral span that time.
+S_I1, S_I2, S_XPF1, S_XPF2, S_APF1, S_APF2, S_STARTED, S_GAP = range(8)
+N_STATE = 8
 
 
 def mode_of(name: str) -> int:
@@ -121,13 +123,14 @@ def controller_step_kernel(mode: int, state: np.ndarray, params: np.ndarray, y: 
     d = params[P_DESIGN:]
     t_s = params[P_DT]
     u_max = d[D_UMAX]
+    h_s = t_s * max(state[S_GAP], 1.0)                    # time since the previous sample
     started = state[S_STARTED] != 0.0
     # head-sheave acceleration: filtered difference of the encoder-derived velocity
     a_f = params[P_AF]
     for i in range(2):
         x_pf = sheave_velocity_i(d, y, i)
         if started:
-            raw = (x_pf - state[S_XPF1 + i]) / t_s
+            raw = (x_pf - state[S_XPF1 + i]) / h_s
             state[S_APF1 + i] = a_f * state[S_APF1 + i] + (1.0 - a_f) * raw
         state[S_XPF1 + i] = x_pf
     state[S_STARTED] = 1.0
@@ -146,7 +149,7 @@ def controller_step_kernel(mode: int, state: np.ndarray, params: np.ndarray, y: 
             p_l = y[Y_PL1] if i == 0 else y[Y_PL2]
             e = x_r - f                                    # tension tracking error
             u_c = flow_to_voltage(d, q_c, p_l)             # common-mode (centring) voltage
-            integral = state[S_I1 + i] + e * t_s
+            integral = state[S_I1 + i] + e * h_s
             u_try = params[P_KP] * e + params[P_KI] * integral + u_c
             if abs(u_try) <= u_max or u_try * e < 0.0:     # anti-windup: conditional
                 state[S_I1 + i] = integral
@@ -251,13 +254,23 @@ class Controller:
         """Forget the past (integrators, filters)."""
         self.state[:] = 0.0
 
-    def update(self, y: np.ndarray, delta_hat: np.ndarray, d_hat: np.ndarray) -> np.ndarray:
-        """Return the voltages (2,), V, for measurement ``y`` and the previous estimates."""
+    def update(self, y: np.ndarray, delta_hat: np.ndarray, d_hat: np.ndarray,
+               samples: int = 1) -> np.ndarray:
+        """Return the voltages (2,), V, for measurement ``y`` and the previous estimates.
+
+        ``samples`` is how many sample periods passed since the previous update (more than one
+        after a gap in the sample stream): the sheave-acceleration difference quotient and the
+        PI integral span that time, not one period.
+        """
         y = np.asarray(y, dtype=np.float64)
         if y.shape != (N_Y,):
             raise ValueError(f'controller: measurement must have shape ({N_Y},), got {y.shape}')
         dl = np.asarray(delta_hat, dtype=np.float64).reshape(2)
         dh = np.asarray(d_hat, dtype=np.float64).reshape(2)
+        if samples < 1:
+            raise ValueError(f'controller: samples since the previous update must be >= 1, '
+                             f'got {samples}')
+        self.state[S_GAP] = samples
         controller_step_kernel(self.mode, self.state, self.kernel_params, y, dl, dh, self._u)
         return self._u.copy()
 

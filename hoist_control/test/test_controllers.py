@@ -169,3 +169,41 @@ def test_class_calls_the_kernel(design):
         a = ctrl.update(y, dl, dh)
         controller_step_kernel(5, state, ctrl.kernel_params, y, dl, dh, out)
         np.testing.assert_array_equal(a, out)
+
+
+def test_after_a_gap_the_pi_integral_spans_the_missed_samples(design):
+    """n samples missed: the integral adds e * n * T, not e * T (docs/nodes.md, gaps)."""
+    y = np.zeros(N_Y)
+    y[IDX('tension_1')], y[IDX('tension_2')] = 1010.0, 990.0      # e_1 = -10 N, e_2 = +10 N
+    dense, gap = make_controller('pi', design), make_controller('pi', design)
+    for _ in range(4):
+        dense.update(y, np.zeros(2), np.zeros(2))
+    gap.update(y, np.zeros(2), np.zeros(2))
+    u_gap = gap.update(y, np.zeros(2), np.zeros(2), samples=3)
+    np.testing.assert_allclose(gap.state[S_I1:S_I1 + 2], dense.state[S_I1:S_I1 + 2], rtol=1e-12)
+    np.testing.assert_allclose(gap.state[S_I1:S_I1 + 2], [-10 * 4 * DT, 10 * 4 * DT])
+    np.testing.assert_allclose(u_gap, dense.update(y, np.zeros(2), np.zeros(2), samples=1)
+                               - (dense.state[S_I1:S_I1 + 2] - gap.state[S_I1:S_I1 + 2])
+                               * dense.gains.ki_v_per_n_s, rtol=1e-9)
+    with pytest.raises(ValueError, match='samples since the previous update'):
+        gap.update(y, np.zeros(2), np.zeros(2), samples=0)
+
+
+def test_after_a_gap_the_acceleration_quotient_divides_by_the_time_it_spans(design):
+    """Drums winding at constant acceleration: the same raw quotient with or without a gap."""
+    from hoist_control.controllers import S_APF1
+
+    def y_at(k):
+        y = np.zeros(N_Y)
+        y[IDX('tension_1')] = y[IDX('tension_2')] = 1000.0
+        y[IDX('drum_rope_velocity_1')] = 0.5 * k * DT        # drum 1 ahead: the sheaves move
+        return y
+
+    dense, gap = make_controller('bc', design), make_controller('bc', design)
+    dense.update(y_at(0), np.zeros(2), np.zeros(2))
+    dense.update(y_at(1), np.zeros(2), np.zeros(2))
+    gap.update(y_at(0), np.zeros(2), np.zeros(2))
+    gap.update(y_at(3), np.zeros(2), np.zeros(2), samples=3)
+    assert abs(dense.state[S_APF1]) > 0
+    np.testing.assert_allclose(gap.state[S_APF1:S_APF1 + 2], dense.state[S_APF1:S_APF1 + 2],
+                               rtol=1e-9)
