@@ -31,9 +31,9 @@ import numba as nb
 import numpy as np
 
 from hoist_control.gains import Gains, GainError, check_stability_conditions
+from hoist_msgs_py.channels import N_Y, Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2, Y_XP1, Y_XP2
 from hoist_observers.design_model import (D_AP, D_CTL, D_TH1, D_TH2, D_TH3, D_TH4, D_TH5,
-                                          D_TH6, D_UMAX, DesignModel, N_DESIGN, N_Y, Y_F1, Y_F2,
-                                          Y_PL1, Y_PL2, Y_V1, Y_V2, Y_XP1, Y_XP2,
+                                          D_TH6, D_UMAX, DesignModel, N_DESIGN,
                                           flow_to_voltage, sheave_velocity_i, theta_i,
                                           theta_rate_i)
 

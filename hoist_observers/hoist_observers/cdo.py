@@ -44,8 +44,8 @@ import numba as nb
 import numpy as np
 from scipy.linalg import expm
 
-from hoist_observers.design_model import (D_TH1, D_TH2, D_TH3, DesignModel, N_DESIGN, N_Y,
-                                          Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2)
+from hoist_msgs_py.channels import N_Y, Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2
+from hoist_observers.design_model import D_TH1, D_TH2, D_TH3, DesignModel, N_DESIGN
 
 # state vector of cdo_step_kernel
 S_XHAT1, S_XHAT2, S_DHAT1, S_DHAT2, S_F1, S_F2, S_STARTED = range(7)

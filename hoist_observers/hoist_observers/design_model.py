@@ -23,8 +23,8 @@ How the paper's symbols map onto what the rig measures (agreed with the rig mode
   :math:`F_{zi}(1 + \sin\gamma)`), so gravity :math:`-g` is part of :math:`d_{hi}`.
 
 Everything a numba kernel needs is packed in one float64 vector (:meth:`DesignModel.as_array`,
-offsets ``D_*``); the measurement channels are read through the ``Y_*`` offsets below, the one
-place that turns contract channel names into indices.
+offsets ``D_*``); the measurement channels are read through the ``Y_*`` indices of
+:mod:`hoist_msgs_py.channels`, the one place that turns contract channel names into indices.
 """
 
 from __future__ import annotations
@@ -36,29 +36,10 @@ from typing import Mapping
 import numba as nb
 import numpy as np
 
-from hoist_msgs_py.contract import RIG_MEASUREMENT
-
-# --- measurement channels (the only place channel names become indices) -----------------------
-Y_F1 = RIG_MEASUREMENT.index('tension_1')
-Y_F2 = RIG_MEASUREMENT.index('tension_2')
-Y_XP1 = RIG_MEASUREMENT.index('cylinder_position_1')
-Y_XP2 = RIG_MEASUREMENT.index('cylinder_position_2')
-Y_V1 = RIG_MEASUREMENT.index('cylinder_velocity_1')
-Y_V2 = RIG_MEASUREMENT.index('cylinder_velocity_2')
-Y_PA1 = RIG_MEASUREMENT.index('chamber_pressure_1a')
-Y_PB1 = RIG_MEASUREMENT.index('chamber_pressure_1b')
-Y_PA2 = RIG_MEASUREMENT.index('chamber_pressure_2a')
-Y_PB2 = RIG_MEASUREMENT.index('chamber_pressure_2b')
-Y_PL1 = RIG_MEASUREMENT.index('load_pressure_1')
-Y_PL2 = RIG_MEASUREMENT.index('load_pressure_2')
-Y_SD1 = RIG_MEASUREMENT.index('drum_rope_position_1')
-Y_SD2 = RIG_MEASUREMENT.index('drum_rope_position_2')
-Y_VD1 = RIG_MEASUREMENT.index('drum_rope_velocity_1')
-Y_VD2 = RIG_MEASUREMENT.index('drum_rope_velocity_2')
-Y_VREF = RIG_MEASUREMENT.index('hoist_velocity_reference')
-Y_PHASE = RIG_MEASUREMENT.index('hoist_phase')
-Y_K = RIG_MEASUREMENT.index('sample_index')
-N_Y = len(RIG_MEASUREMENT.channels)
+# --- measurement channels: the one table, hoist_msgs_py.channels (re-exported here) -----------
+from hoist_msgs_py.channels import (N_Y, Y_F1, Y_F2, Y_K, Y_PA1, Y_PA2, Y_PB1,  # noqa: F401
+                                    Y_PB2, Y_PHASE, Y_PL1, Y_PL2, Y_SD1, Y_SD2, Y_V1, Y_V2,
+                                    Y_VD1, Y_VD2, Y_VREF, Y_XP1, Y_XP2)
 
 # --- offsets in DesignModel.as_array() -------------------------------------------------------
 D_AP, D_M, D_BP, D_CTL, D_VT, D_BETA, D_PS, D_DPR, D_QR, D_UMAX = range(10)

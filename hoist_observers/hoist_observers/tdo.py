@@ -42,8 +42,8 @@ from typing import Tuple
 import numba as nb
 import numpy as np
 
-from hoist_observers.design_model import (DesignModel, N_DESIGN, N_Y, Y_F1, Y_F2, Y_V1, Y_V2,
-                                          sheave_velocity_i, theta_i)
+from hoist_msgs_py.channels import N_Y, Y_F1, Y_F2, Y_V1, Y_V2
+from hoist_observers.design_model import DesignModel, N_DESIGN, sheave_velocity_i, theta_i
 
 # state vector of tdo_step_kernel
 S_ZETA1, S_ZETA2, S_F1, S_F2, S_G1, S_G2, S_STARTED = range(7)

@@ -78,7 +78,9 @@ from typing import Dict, Optional
 import numba
 import numpy as np
 
-from hoist_msgs_py.contract import RIG_MEASUREMENT
+# measurement channels: the one table (contract order)
+from hoist_msgs_py.channels import (N_Y, Y_F1, Y_K, Y_PA1, Y_PA2, Y_PB1, Y_PB2, Y_PHASE, Y_PL1,
+                                    Y_SD1, Y_V1, Y_VD1, Y_VREF, Y_XP1)
 
 from .profile import HoistProfile, N_PROFILE, profile_pack, profile_phase, profile_velocity
 from .scenario import _MAX_INPUT_DELAY, Scenario
@@ -132,22 +134,6 @@ N_TRUTH = 32
 # ---- auxiliary outputs of the derivative ------------------------------------------------
 A_FV, A_FC, A_FDOT, A_ACC, A_SDOT, A_FCYL, A_EV, A_EDV, A_LV = range(0, 18, 2)
 N_AUX = 18
-
-# ---- measurement channels (contract order) ----------------------------------------------
-_M = RIG_MEASUREMENT.index
-Y_T1, Y_T2 = _M('tension_1'), _M('tension_2')
-Y_X1, Y_X2 = _M('cylinder_position_1'), _M('cylinder_position_2')
-Y_V1, Y_V2 = _M('cylinder_velocity_1'), _M('cylinder_velocity_2')
-Y_P1A, Y_P1B = _M('chamber_pressure_1a'), _M('chamber_pressure_1b')
-Y_P2A, Y_P2B = _M('chamber_pressure_2a'), _M('chamber_pressure_2b')
-Y_PL1, Y_PL2 = _M('load_pressure_1'), _M('load_pressure_2')
-Y_D1, Y_D2 = _M('drum_rope_position_1'), _M('drum_rope_position_2')
-Y_DV1, Y_DV2 = _M('drum_rope_velocity_1'), _M('drum_rope_velocity_2')
-Y_VREF = _M('hoist_velocity_reference')
-Y_PHASE = _M('hoist_phase')
-Y_K = _M('sample_index')
-N_Y = len(RIG_MEASUREMENT.channels)
-del _M
 
 #: Truth names returned by :meth:`RigModel.truth`: name -> (first index, count).
 TRUTH_FIELDS = {
@@ -495,7 +481,7 @@ def _measure(state: np.ndarray, params: np.ndarray, noise_row: np.ndarray, aux: 
             else:
                 f_chain = state[S_TF + i] + p[P_ALPHA_T] * (aux[A_FV + i] - state[S_TF + i])
             state[S_TF + i] = f_chain
-        y_out[Y_T1 + i] = quantise(f_chain + p[P_SIG_T] * noise_row[N_TENSION + i],
+        y_out[Y_F1 + i] = quantise(f_chain + p[P_SIG_T] * noise_row[N_TENSION + i],
                                    p[P_LSB_T], 0.0, p[P_FS_T])
         xm = quantise(state[S_XP + i] + p[P_SIG_X] * noise_row[N_POSITION + i],
                       p[P_LSB_X], -p[P_HX], p[P_HX])
@@ -516,17 +502,17 @@ def _measure(state: np.ndarray, params: np.ndarray, noise_row: np.ndarray, aux: 
         state[S_VM + i] = vm
         state[S_EM + i] = em
         state[S_EVM + i] = evm
-        y_out[Y_X1 + i] = xm
+        y_out[Y_XP1 + i] = xm
         y_out[Y_V1 + i] = vm
-        y_out[Y_D1 + i] = em
-        y_out[Y_DV1 + i] = evm
+        y_out[Y_SD1 + i] = em
+        y_out[Y_VD1 + i] = evm
         y_out[Y_PL1 + i] = pa - pb
         if i == 0:
-            y_out[Y_P1A] = pa
-            y_out[Y_P1B] = pb
+            y_out[Y_PA1] = pa
+            y_out[Y_PB1] = pb
         else:
-            y_out[Y_P2A] = pa
-            y_out[Y_P2B] = pb
+            y_out[Y_PA2] = pa
+            y_out[Y_PB2] = pb
     t = state[S_T]
     y_out[Y_VREF] = profile_velocity(t, p[P_PROF:])
     y_out[Y_PHASE] = profile_phase(t, p[P_PROF:])

@@ -28,15 +28,8 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from hoist_msgs_py.channels import Y_CHAMBER, Y_LOAD, Y_POSITION, Y_TENSION
 from hoist_msgs_py.contract import RIG_MEASUREMENT
-
-# Channel positions, read from the contract once (never spelled as numbers).
-_I_TENSION = (RIG_MEASUREMENT.index('tension_1'), RIG_MEASUREMENT.index('tension_2'))
-_I_STROKE = (RIG_MEASUREMENT.index('cylinder_position_1'),
-             RIG_MEASUREMENT.index('cylinder_position_2'))
-_I_CHAMBER = tuple(RIG_MEASUREMENT.index(n) for n in (
-    'chamber_pressure_1a', 'chamber_pressure_1b', 'chamber_pressure_2a', 'chamber_pressure_2b'))
-_I_LOAD = (RIG_MEASUREMENT.index('load_pressure_1'), RIG_MEASUREMENT.index('load_pressure_2'))
 
 
 class SafetyConfigError(ValueError):
@@ -106,19 +99,19 @@ def limit_violation(y: np.ndarray, limits: SafetyLimits) -> Optional[str]:
     if not np.all(np.isfinite(y)):
         bad = [RIG_MEASUREMENT.channels[j].name for j in np.flatnonzero(~np.isfinite(y))]
         return f'measurement not finite: {", ".join(bad)}'
-    for i, j in enumerate(_I_TENSION, start=1):
+    for i, j in enumerate(Y_TENSION, start=1):
         if abs(y[j]) > limits.tension_max_n:
             return (f'tension_{i} = {y[j]:.1f} N beyond tension_max_n '
                     f'= {limits.tension_max_n:.1f} N')
-    diff = y[_I_TENSION[0]] - y[_I_TENSION[1]]
+    diff = y[Y_TENSION[0]] - y[Y_TENSION[1]]
     if abs(diff) > limits.tension_difference_max_n:
         return (f'tension difference = {diff:.1f} N beyond tension_difference_max_n '
                 f'= {limits.tension_difference_max_n:.1f} N')
-    for j in _I_CHAMBER + _I_LOAD:
+    for j in Y_CHAMBER + Y_LOAD:
         if abs(y[j]) > limits.pressure_max_pa:
             return (f'{RIG_MEASUREMENT.channels[j].name} = {y[j]:.4g} Pa beyond '
                     f'pressure_max_pa = {limits.pressure_max_pa:.4g} Pa')
-    for i, j in enumerate(_I_STROKE, start=1):
+    for i, j in enumerate(Y_POSITION, start=1):
         if abs(y[j]) > limits.stroke_max_m:
             return (f'cylinder_position_{i} = {y[j]:.4f} m beyond stroke_max_m '
                     f'= {limits.stroke_max_m:.4f} m')
