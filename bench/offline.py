@@ -12,7 +12,7 @@ start warm anyway). Target: >= 50x real time.
 import argparse
 import time
 
-from hoist_control.controllers import CONTROLLERS
+from hoist_control.registry import CONTROLLERS
 from hoist_control.offline import run_offline
 from hoist_plant.scenario import load_scenario, packaged_scenario_path
 

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from hoist_control.controllers import CONTROLLERS
+from hoist_control.registry import CONTROLLERS
 from hoist_control.metrics import compute_metrics
 from hoist_control.offline import run_offline
 from hoist_control.results import PAPER_TABLE3

@@ -30,7 +30,7 @@ import dataclasses
 import re
 import sys
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -40,7 +40,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from hoist_control.controllers import CONTROLLERS
+from hoist_control.registry import BACKSTEPPING, CONTROLLERS, OBSERVERS_USED
 from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT,
                                     TDO_ESTIMATE, VALVE_COMMAND, Topic)
 from hoist_msgs_py.records import RecordError, to_msg
@@ -64,12 +64,6 @@ MAX_PENDING = 1000
 #: one are dropped (only the estimate of k-1 is ever used).
 MAX_ESTIMATES = 64
 
-#: The observers whose estimates each controller uses.
-OBSERVERS_USED: Dict[str, Tuple[str, ...]] = {
-    'none': (), 'pi': (), 'bc': (), 'tdo_bc': ('tdo',), 'cdo_bc': ('cdo',),
-    'mdobc': ('tdo', 'cdo')}
-#: Controllers the stability conditions after (19) apply to.
-BACKSTEPPING: Tuple[str, ...] = ('bc', 'tdo_bc', 'cdo_bc', 'mdobc')
 #: Prefix of the gain parameters: ``gains.<field of hoist_control.gains.Gains>``.
 GAIN_PREFIX = 'gains.'
 

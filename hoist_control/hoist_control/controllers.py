@@ -31,18 +31,16 @@ import numba as nb
 import numpy as np
 
 from hoist_control.gains import Gains, GainError, check_stability_conditions
+from hoist_control.registry import CONTROLLERS, LABELS, controller_spec  # noqa: F401
 from hoist_msgs_py.channels import N_Y, Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2, Y_XP1, Y_XP2
 from hoist_observers.design_model import (D_AP, D_CTL, D_TH1, D_TH2, D_TH3, D_TH4, D_TH5,
                                           D_TH6, D_UMAX, DesignModel, N_DESIGN,
                                           flow_to_voltage, sheave_velocity_i, theta_i,
                                           theta_rate_i)
 
-#: Controller names, in the order of the paper's Table 3.
-CONTROLLERS = ('none', 'pi', 'bc', 'tdo_bc', 'cdo_bc', 'mdobc')
-MODE_NONE, MODE_PI, MODE_BC, MODE_TDO_BC, MODE_CDO_BC, MODE_MDOBC = range(6)
-#: Labels as the paper's Table 3 names the controllers.
-LABELS = {'none': 'none', 'pi': 'PI', 'bc': 'BC', 'tdo_bc': 'TDO-based BC',
-          'cdo_bc': 'CDO-based BC', 'mdobc': 'MDOBC'}
+#: Kernel modes: the index of the controller in :data:`hoist_control.registry.CONTROLLERS`.
+MODE_NONE, MODE_PI, MODE_BC, MODE_TDO_BC, MODE_CDO_BC, MODE_MDOBC = (
+    CONTROLLERS.index(n) for n in ('none', 'pi', 'bc', 'tdo_bc', 'cdo_bc', 'mdobc'))
 
 # parameter vector of controller_step_kernel
 P_K1, P_K2, P_K3 = 0, 2, 4              # two values each
@@ -62,11 +60,7 @@ def mode_of(name: str) -> int:
     ValueError
         If the name is not one of :data:`CONTROLLERS`.
     """
-    try:
-        return CONTROLLERS.index(name)
-    except ValueError:
-        raise ValueError(f'unknown controller {name!r}; choose from '
-                         f'{", ".join(CONTROLLERS)}') from None
+    return CONTROLLERS.index(controller_spec(name).name)
 
 
 def controller_params_array(design: DesignModel, gains: Gains, dt_s: float) -> np.ndarray:

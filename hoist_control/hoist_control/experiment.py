@@ -20,7 +20,7 @@ import sys
 import time
 from typing import Dict, List, Optional, Sequence
 
-from hoist_control.controllers import CONTROLLERS
+from hoist_control.registry import CONTROLLERS
 
 MODES = ('offline', 'graph')
 

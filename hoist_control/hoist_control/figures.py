@@ -22,13 +22,11 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from hoist_control.registry import DISPLAY_NAMES, display_name  # noqa: F401 (re-export)
 from hoist_msgs_py.contract import (CDO_ESTIMATE, RIG_APPLIED, RIG_MEASUREMENT, TDO_ESTIMATE,
                                     VALVE_COMMAND, HoistPhase, Topic)
 from hoist_msgs_py.run_record import RunRecord
 
-#: Display names of the controllers, as the paper calls them.
-DISPLAY_NAMES = {'none': 'No controller', 'pi': 'PI controller', 'bc': 'BC',
-                 'tdo_bc': 'TDO-based BC', 'cdo_bc': 'CDO-based BC', 'mdobc': 'MDOBC'}
 #: Shading of the phases of the hoisting profile.
 PHASE_COLOURS = {HoistPhase.HOIST: ('#cfe3f7', 'hoist'), HoistPhase.STOP: ('#e6e6e6', 'stop'),
                  HoistPhase.LOWER: ('#d9f0d3', 'lower')}
@@ -36,11 +34,6 @@ PHASE_COLOURS = {HoistPhase.HOIST: ('#cfe3f7', 'hoist'), HoistPhase.STOP: ('#e6e
 MAX_POINTS = 3000
 
 Phases = Sequence[Tuple[float, float, int]]
-
-
-def display_name(name: str) -> str:
-    """Return the paper's name of a controller (or ``name`` itself for another label)."""
-    return DISPLAY_NAMES.get(name, name)
 
 
 def phase_spans(record: RunRecord) -> List[Tuple[float, float, int]]:

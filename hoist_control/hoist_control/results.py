@@ -22,8 +22,8 @@ import warnings
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Union
 
-from hoist_control.controllers import CONTROLLERS, LABELS
 from hoist_control.metrics import RunMetrics, compute_metrics
+from hoist_control.registry import CONTROLLERS, LABELS
 from hoist_msgs_py.run_record import RunRecord
 
 #: The paper's Table 3 (peak error / N, RMSE / N) on the physical rig.
