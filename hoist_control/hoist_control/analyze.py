@@ -25,10 +25,12 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from hoist_msgs_py.bag_reader import BagError, BagTruncatedWarning, read_run
+from hoist_msgs_py.contract import SCENARIO_METADATA_KEY, SCENARIO_NAME_METADATA_KEY
 from hoist_msgs_py.run_record import RunRecord
 
-SCENARIO_KEY = 'hoist.scenario'
-SCENARIO_NAME_KEY = 'scenario'
+#: The bag custom_data keys of the contract (written by the graph runner).
+SCENARIO_KEY = SCENARIO_METADATA_KEY
+SCENARIO_NAME_KEY = SCENARIO_NAME_METADATA_KEY
 WALL_KEY = 'hoist.wall_s'
 EXIT_BAD_INPUT = 2
 

@@ -36,6 +36,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 import yaml
 
 from hoist_msgs_py import contract
+from hoist_msgs_py.contract import SCENARIO_METADATA_KEY, SCENARIO_NAME_METADATA_KEY
 
 #: Wall-clock watchdog of the rig in a lock-step experiment, s. The rig's default (20 ms) is
 #: for a real rig; a lock-stepped simulation on a loaded machine must not abort a run for a
@@ -61,8 +62,6 @@ NODES: Tuple[Tuple[str, str, str], ...] = (
     ('controller', 'hoist_control', 'controller'),
     ('rig', 'hoist_plant', 'rig_sim'),
 )
-#: ``custom_data`` key of the scenario (JSON) in a graph bag; what hoist-analyze reads.
-SCENARIO_METADATA_KEY = 'hoist.scenario'
 #: Default domain ids are picked in [DOMAIN_BASE, DOMAIN_BASE + DOMAIN_SPAN).
 DOMAIN_BASE = 100
 DOMAIN_SPAN = 100
@@ -354,7 +353,7 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
     recorder = {'use_sim_time': True, 'output': str(bag_dir), 'label': controller,
                 'metadata': [f'controller={controller}', 'mode=graph', f'timing={timing}',
                              f'seed={"scenario" if seed is None else seed}',
-                             f'scenario={getattr(scenario, "name", "")}',
+                             f'{SCENARIO_NAME_METADATA_KEY}={getattr(scenario, "name", "")}',
                              f'{SCENARIO_METADATA_KEY}={scenario_json(scenario)}']}
     return {'recorder': recorder, 'tdo': observer, 'cdo': dict(observer), 'controller': ctrl,
             'rig': rig}

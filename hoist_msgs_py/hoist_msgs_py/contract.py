@@ -246,6 +246,12 @@ RECORD_TOPICS: Tuple[Topic, ...] = (RIG_MEASUREMENT, RIG_APPLIED, TDO_ESTIMATE, 
 #: Everything a graph run records.
 ALL_TOPICS: Tuple[Topic, ...] = RECORD_TOPICS + (CLOCK, DIAGNOSTICS)
 
+#: Bag ``custom_data`` key of the whole scenario (JSON) a graph run records; what
+#: ``hoist-analyze`` reads back.
+SCENARIO_METADATA_KEY = 'hoist.scenario'
+#: Bag ``custom_data`` key of the scenario's name.
+SCENARIO_NAME_METADATA_KEY = 'scenario'
+
 #: Services of the rig (std_srvs/srv/Trigger), relative names.
 RESET_FAULT_SERVICE = 'rig/reset_fault'
 ESTOP_SERVICE = 'rig/estop'

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numba as nb
 import numpy as np
@@ -72,6 +72,21 @@ def _as_matrix(gain_matrix: Sequence[Sequence[float]]) -> Tuple[Tuple[float, flo
     return ((float(a[0, 0]), float(a[0, 1])), (float(a[1, 0]), float(a[1, 1])))
 
 
+def hurwitz_violation(gain_matrix: Sequence[Sequence[float]]) -> Optional[str]:
+    r"""Return why :math:`-\mathbf A` is not Hurwitz, or None if it is (the rule of (16)).
+
+    The estimation error obeys :math:`\dot{\tilde{\mathbf d}}_h = -\mathbf A \tilde{\mathbf d}_h
+    + \dot{\mathbf d}_h` (NOTES), so every eigenvalue of :math:`\mathbf A` needs a positive
+    real part. ``gain_matrix`` is 2x2 or 4 values row by row. The one spelling of the rule:
+    :class:`CdoParams` and the ``cdo`` node's ``gain_matrix`` parameter both call it.
+    """
+    eig = np.linalg.eigvals(np.asarray(gain_matrix, dtype=np.float64).reshape(2, 2))
+    if np.all(eig.real > 0.0):
+        return None
+    return (f'must make -A Hurwitz (every eigenvalue of A with a positive real part); '
+            f'eigenvalues are {", ".join(f"{e:.4g}" for e in eig)}')
+
+
 @dataclass(frozen=True)
 class CdoParams:
     r"""Parameters of the CDO.
@@ -90,10 +105,9 @@ class CdoParams:
     def __post_init__(self) -> None:
         a = _as_matrix(self.gain_matrix)
         object.__setattr__(self, 'gain_matrix', a)
-        eig = np.linalg.eigvals(np.array(a))
-        if not np.all(eig.real > 0.0):
-            raise ValueError(f'CDO parameter gain_matrix: -A must be Hurwitz (the eigenvalues '
-                             f'of A must have positive real parts), eigenvalues {eig}')
+        broken = hurwitz_violation(a)
+        if broken:
+            raise ValueError(f'CDO parameter gain_matrix {broken}')
         for i in range(2):
             if not a[i][i] > abs(a[i][1 - i]):
                 raise ValueError(f'CDO parameter gain_matrix: A must be diagonally dominant, '

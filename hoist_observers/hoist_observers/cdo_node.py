@@ -11,7 +11,6 @@ from __future__ import annotations
 import sys
 from typing import Any, Optional, Sequence
 
-import numpy as np
 from hoist_msgs_py.contract import CDO_ESTIMATE
 from hoist_observers.design_params import (ParameterRuleError, array_rule, declare,
                                            run_node)
@@ -21,17 +20,11 @@ from hoist_observers.tdo_node import ObserverNode
 def hurwitz_rule(values: Any) -> Optional[str]:
     """Rule of ``gain_matrix``: 4 finite values whose matrix A makes -A Hurwitz.
 
-    The estimation error of (13)-(15) obeys d(d~)/dt = -A d~ + d(d_h)/dt (NOTES.md), so every
-    eigenvalue of A needs a positive real part.
+    The rule itself is :func:`hoist_observers.cdo.hurwitz_violation` (one spelling).
     """
-    broken = array_rule(4, None)(values)
-    if broken:
-        return broken
-    eig = np.linalg.eigvals(np.asarray(values, dtype=float).reshape(2, 2))
-    if not np.all(eig.real > 0.0):
-        return (f'must make -A Hurwitz (every eigenvalue of A with a positive real part); '
-                f'eigenvalues are {", ".join(f"{e:.4g}" for e in eig)}')
-    return None
+    from hoist_observers.cdo import hurwitz_violation
+
+    return array_rule(4, None)(values) or hurwitz_violation(values)
 
 
 class CdoNode(ObserverNode):

@@ -30,8 +30,8 @@ offsets ``D_*``); the measurement channels are read through the ``Y_*`` indices 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Callable, Dict, Mapping, Tuple
 
 import numba as nb
 import numpy as np
@@ -60,6 +60,21 @@ TABLE2_DESIGN = {
 
 #: Smallest valve pressure drop the map (7) divides by, as a share of the supply pressure.
 MIN_DROP_SHARE = 0.01
+
+
+#: Rules a design value can keep: name -> (test, text). Every value must also be finite.
+DESIGN_RULES: Dict[str, Tuple[Callable[[float], bool], str]] = {
+    'positive': (lambda v: v > 0.0, '> 0'),
+    'nonnegative': (lambda v: v >= 0.0, '>= 0'),
+    'unit_interval': (lambda v: 0.0 <= v < 1.0, 'in [0, 1)'),
+}
+
+
+def _key(unit: str, description: str, rule: str = 'positive') -> Dict[str, str]:
+    """Return the metadata of a :class:`DesignModel` field: its SI unit, text and rule."""
+    if rule not in DESIGN_RULES:
+        raise ValueError(f'unknown design rule {rule!r}')
+    return {'unit': unit, 'description': description, 'rule': rule}
 
 
 @dataclass(frozen=True)
@@ -100,24 +115,35 @@ class DesignModel:
         :math:`g`.
     nominal_drum_radius_m : float
         Drum radius the encoders assume.
+
+    Every field carries its SI unit, description and rule in its dataclass metadata
+    (``unit``, ``description``, ``rule`` of :data:`DESIGN_RULES`): the one table of the design
+    keys, which the nodes' ``design.<key>`` parameters
+    (:data:`hoist_observers.design_params.DESIGN_KEYS`) are read from.
     """
 
-    piston_area_m2: float
-    moving_mass_kg: float
-    damping_n_s_per_m: float
-    leakage_m3_per_s_pa: float
-    total_volume_m3: float
-    bulk_modulus_pa: float
-    supply_pressure_pa: float
-    rated_pressure_drop_pa: float
-    rated_flow_m3_per_s: float
-    max_voltage_v: float
-    sin_gamma: float
-    rope_ea_n: float
-    rope_free_length_m: float
-    stroke_m: float
-    gravity_mps2: float
-    nominal_drum_radius_m: float
+    piston_area_m2: float = field(metadata=_key('m^2', 'A_p, piston area (Table 2)'))
+    moving_mass_kg: float = field(
+        metadata=_key('kg', 'm_i, moving mass of cylinder and head sheave (Table 2)'))
+    damping_n_s_per_m: float = field(metadata=_key('N s/m', 'B_p, viscous damping (Table 2)'))
+    leakage_m3_per_s_pa: float = field(
+        metadata=_key('m^3/(s Pa)', 'C_tl, total leakage coefficient (Table 2)', 'nonnegative'))
+    total_volume_m3: float = field(metadata=_key('m^3', 'V_t, total chamber volume (Table 2)'))
+    bulk_modulus_pa: float = field(metadata=_key('Pa', 'beta_e, effective bulk modulus (Table 2)'))
+    supply_pressure_pa: float = field(metadata=_key('Pa', 'p_s, supply pressure (Table 2)'))
+    rated_pressure_drop_pa: float = field(
+        metadata=_key('Pa', 'Delta p_r, rated valve pressure drop (Table 2)'))
+    rated_flow_m3_per_s: float = field(metadata=_key('m^3/s', 'Q_r, rated valve flow (Table 2)'))
+    max_voltage_v: float = field(metadata=_key('V', 'u_max, valve voltage limit (Table 2)'))
+    sin_gamma: float = field(
+        metadata=_key('1', 'sin(gamma_i), rope angle at the head sheave', 'unit_interval'))
+    rope_ea_n: float = field(metadata=_key('N', 'EA of the rope (stiffness k_f = EA / L)'))
+    rope_free_length_m: float = field(
+        metadata=_key('m', 'L, free rope length the design model assumes'))
+    stroke_m: float = field(metadata=_key('m', 'cylinder stroke'))
+    gravity_mps2: float = field(metadata=_key('m/s^2', 'g, gravitational acceleration'))
+    nominal_drum_radius_m: float = field(
+        metadata=_key('m', 'nominal drum radius (encoder to rope length)'))
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -126,15 +152,9 @@ class DesignModel:
                 raise ValueError(f'design parameter {f.name!r} must be a finite number '
                                  f'(got {value!r})')
             object.__setattr__(self, f.name, float(value))
-            if f.name == 'leakage_m3_per_s_pa':
-                if value < 0.0:
-                    raise ValueError(f'design parameter {f.name!r} must be >= 0 (got {value})')
-            elif f.name == 'sin_gamma':
-                if not 0.0 <= value < 1.0:
-                    raise ValueError(f'design parameter {f.name!r} must be in [0, 1) '
-                                     f'(got {value})')
-            elif value <= 0.0:
-                raise ValueError(f'design parameter {f.name!r} must be > 0 (got {value})')
+            test, text = DESIGN_RULES[f.metadata['rule']]
+            if not test(value):
+                raise ValueError(f'design parameter {f.name!r} must be {text} (got {value})')
 
     @classmethod
     def from_scenario_dict(cls, d: Mapping[str, float]) -> 'DesignModel':

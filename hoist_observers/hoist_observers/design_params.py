@@ -23,13 +23,14 @@ No rclpy import at module level: the science cores stay importable without ROS.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
 from hoist_msgs_py.contract import SAMPLE_PERIOD_S
 from hoist_msgs_py.records import from_msg
+from hoist_observers.design_model import DesignModel
 
 #: Exit status of a node whose parameters were refused at start.
 EXIT_BAD_PARAMETER = 2
@@ -46,7 +47,7 @@ class DesignKey:
     Parameters
     ----------
     key : str
-        Key of ``DesignModel.from_scenario_dict``.
+        Key of ``DesignModel.from_scenario_dict`` (a field of :class:`DesignModel`).
     unit : str
         SI unit.
     description : str
@@ -61,26 +62,11 @@ class DesignKey:
     rule: str = 'positive'
 
 
-#: The design-model keys, in the order of ``DesignModel.from_scenario_dict``.
-DESIGN_KEYS: Tuple[DesignKey, ...] = (
-    DesignKey('piston_area_m2', 'm^2', 'A_p, piston area (Table 2)'),
-    DesignKey('moving_mass_kg', 'kg', 'm_i, moving mass of cylinder and head sheave (Table 2)'),
-    DesignKey('damping_n_s_per_m', 'N s/m', 'B_p, viscous damping (Table 2)'),
-    DesignKey('leakage_m3_per_s_pa', 'm^3/(s Pa)', 'C_tl, total leakage coefficient (Table 2)',
-              'nonnegative'),
-    DesignKey('total_volume_m3', 'm^3', 'V_t, total chamber volume (Table 2)'),
-    DesignKey('bulk_modulus_pa', 'Pa', 'beta_e, effective bulk modulus (Table 2)'),
-    DesignKey('supply_pressure_pa', 'Pa', 'p_s, supply pressure (Table 2)'),
-    DesignKey('rated_pressure_drop_pa', 'Pa', 'Delta p_r, rated valve pressure drop (Table 2)'),
-    DesignKey('rated_flow_m3_per_s', 'm^3/s', 'Q_r, rated valve flow (Table 2)'),
-    DesignKey('max_voltage_v', 'V', 'u_max, valve voltage limit (Table 2)'),
-    DesignKey('sin_gamma', '1', 'sin(gamma_i), rope angle at the head sheave', 'unit_interval'),
-    DesignKey('rope_ea_n', 'N', 'EA of the rope (stiffness k_f = EA / L)'),
-    DesignKey('rope_free_length_m', 'm', 'L, free rope length the design model assumes'),
-    DesignKey('stroke_m', 'm', 'cylinder stroke'),
-    DesignKey('gravity_mps2', 'm/s^2', 'g, gravitational acceleration'),
-    DesignKey('nominal_drum_radius_m', 'm', 'nominal drum radius (encoder to rope length)'),
-)
+#: The design-model keys, in the order of the :class:`DesignModel` fields: read from the
+#: fields' metadata (the one table of unit, description and rule).
+DESIGN_KEYS: Tuple[DesignKey, ...] = tuple(
+    DesignKey(f.name, f.metadata['unit'], f.metadata['description'], f.metadata['rule'])
+    for f in fields(DesignModel))
 
 _RULES: Dict[str, Tuple[Callable[[float], bool], str]] = {
     'positive': (lambda v: v > 0.0, 'must be finite and > 0'),
@@ -212,8 +198,6 @@ def declare_design(node: Any, defaults: Optional[Mapping[str, float]] = None) ->
     ParameterRuleError
         If a value breaks its rule or the design model refuses the set.
     """
-    from hoist_observers.design_model import DesignModel
-
     if defaults is None:
         scenario_file = declare(
             node, 'scenario_file', '',

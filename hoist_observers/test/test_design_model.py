@@ -112,3 +112,25 @@ def test_design_plant_sinks_at_the_leakage_rate_with_closed_valves():
         y = plant.step(np.zeros(2))
     v_leak = -m.leakage_m3_per_s_pa * y0[IDX('load_pressure_1')] / m.piston_area_m2
     assert y[IDX('cylinder_velocity_1')] == pytest.approx(v_leak, rel=0.1)
+
+
+def test_the_design_keys_are_the_model_fields_once():
+    import dataclasses
+    import re
+    from pathlib import Path
+
+    from hoist_observers.design_model import DESIGN_RULES
+    from hoist_observers.design_params import DESIGN_KEYS
+    from hoist_plant.scenario import load_scenario
+
+    names = [f.name for f in dataclasses.fields(DesignModel)]
+    assert [k.key for k in DESIGN_KEYS] == names
+    assert all(k.rule in DESIGN_RULES and k.unit and k.description for k in DESIGN_KEYS)
+    assert set(load_scenario().design) == set(names)
+    # docs/nodes.md lists every key with its unit (and its rule where it is not > 0)
+    doc = (Path(__file__).resolve().parents[2] / 'docs' / 'nodes.md').read_text()
+    for k in DESIGN_KEYS:
+        m = re.search(rf'\| `{k.key}` \| ([^|]*)\|', doc)
+        assert m and m.group(1).strip().startswith(k.unit), k.key
+        if k.rule != 'positive':
+            assert DESIGN_RULES[k.rule][1].replace('in ', '') in m.group(1), k.key
