@@ -58,3 +58,25 @@ def test_an_existing_bag_is_never_overwritten(tmp_path, tiny_scenario, ros_env):
     with pytest.raises(GraphError, match='exists already'):
         run_graph(tiny_scenario, ['pi'], tmp_path, progress=False, env=dict(os.environ))
     assert (old / 'metadata.yaml').read_text() == 'the only copy of an earlier run\n'
+
+
+def test_the_params_files_carry_one_gain_set_to_the_observers_and_the_controller(
+        tmp_path, tiny_scenario):
+    from hoist_control.gains import Gains, gains_from_parameters
+    from hoist_control.graph import node_parameters
+    from hoist_observers.cdo import CdoParams
+    from hoist_observers.tdo import TdoParams
+
+    g = Gains(k1=(120.0, 130.0), tdo=TdoParams((0.08, 0.12)),
+              cdo=CdoParams(((25.0, 0.2), (0.1, 18.0))))
+    params = node_parameters('mdobc', tiny_scenario, tmp_path / 's.yaml', tmp_path / 'bag',
+                             None, 'lockstep', gains=g)
+    assert TdoParams(tuple(params['tdo']['lambda_s'])) == g.tdo
+    assert CdoParams(tuple(params['cdo']['gain_matrix'])) == g.cdo
+    ctrl = {k[len('gains.'):]: v for k, v in params['controller'].items()
+            if k.startswith('gains.')}
+    assert gains_from_parameters(ctrl) == g
+    # default: the defaults of every node, written out
+    default = node_parameters('pi', tiny_scenario, tmp_path / 's.yaml', tmp_path / 'bag',
+                              None, 'lockstep')
+    assert default['tdo']['lambda_s'] == list(TdoParams().lambda_s)

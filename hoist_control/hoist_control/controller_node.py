@@ -26,7 +26,6 @@ Faults (``docs/nodes.md``):
 from __future__ import annotations
 
 import collections
-import dataclasses
 import re
 import sys
 import time
@@ -89,14 +88,9 @@ def controller_rule(value: str) -> Optional[str]:
 
 def _gain_defaults() -> Dict[str, Any]:
     """Return the default gains as ROS parameter values (tuples flattened to double arrays)."""
-    from hoist_control.gains import Gains
+    from hoist_control.gains import Gains, gains_to_parameters
 
-    g = Gains()
-    out: Dict[str, Any] = {}
-    for f in dataclasses.fields(g):
-        v = getattr(g, f.name)
-        out[f.name] = [float(x) for x in np.ravel(v)] if isinstance(v, tuple) else float(v)
-    return out
+    return gains_to_parameters(Gains())
 
 
 def declare_gains(node: Any) -> Dict[str, Any]:
@@ -122,7 +116,7 @@ def gains_from_values(controller: str, values: Dict[str, Any]) -> Any:
         If a value breaks a rule or (for bc, tdo_bc, cdo_bc, mdobc) a stability condition after
         (19); the message names the parameter or the condition.
     """
-    from hoist_control.gains import Gains, GainError, check_stability_conditions
+    from hoist_control.gains import GainError, check_stability_conditions, gains_from_parameters
 
     defaults = _gain_defaults()
     kwargs: Dict[str, Any] = {}
@@ -137,7 +131,7 @@ def gains_from_values(controller: str, values: Dict[str, Any]) -> Any:
                 v = (v[:2], v[2:])
         kwargs[name] = v
     try:
-        g = Gains(**kwargs)
+        g = gains_from_parameters(kwargs)
         if controller in BACKSTEPPING:
             check_stability_conditions(g)
     except GainError as exc:

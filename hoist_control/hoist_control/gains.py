@@ -4,19 +4,36 @@ The paper's backstepping gains :math:`k_{i1} = 3000, k_{i2} = 1000, k_{i3} = 120
 not stable in the 1 ms loop (``docs/controllers.md``, section *Gains*): the closed loop they
 ask for has poles near 1000-3000 rad/s, beyond what a 1 kHz sampled loop with a servo-valve
 lag can hold. ``Gains()`` is the one gain set shared by BC, TDO-BC, CDO-BC and MDOBC, found
-by the procedure of :func:`stable_gain_scale`: the paper's gains times the largest common scale
-(0.1411) for which BC on the design model (8) in the 1 ms loop, with the scenario's valve
-dynamics (80 Hz, damping 0.7) and velocity filter (50 Hz), is stable at both ends of the rope,
-then halved (a margin of 2 on the common scale): k_i1 = 211.7, k_i2 = 70.6, k_i3 = 84.7 1/s.
+by the procedure of :func:`hoist_control.tuning.stable_gain_scale`: the paper's gains times
+the largest common scale (0.1411) for which BC on the design model (8) in the 1 ms loop, with
+the scenario's valve dynamics (80 Hz, damping 0.7) and velocity filter (50 Hz), is stable at
+both ends of the rope, then halved (a margin of 2 on the common scale): k_i1 = 211.7,
+k_i2 = 70.6, k_i3 = 84.7 1/s.
+
+:class:`Gains` holds the observers' own parameter objects
+(:class:`~hoist_observers.tdo.TdoParams`, :class:`~hoist_observers.cdo.CdoParams`), not copies
+of their fields: the conditions after (19) couple the controller's gains to the observers', and
+they are checked on exactly the objects the observers run with (the graph runner writes the
+``tdo``, ``cdo`` and ``controller`` params files from one ``Gains``, with
+:func:`observer_parameters` and :func:`gains_to_parameters`). This module holds the data and
+the conditions only; the tuning procedure is :mod:`hoist_control.tuning` (so that
+``controllers`` -> ``gains`` has no way back).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Optional, Tuple
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
+
+from hoist_observers.cdo import CdoParams
+from hoist_observers.tdo import TdoParams
+
+__all__ = ['PAPER_K', 'GAIN_MARGIN', 'STABLE_SCALE_LIMIT', 'DEFAULT_SCALE', 'GainError', 'Gains',
+           'paper_gains', 'check_stability_conditions', 'gains_to_parameters',
+           'gains_from_parameters', 'observer_parameters']
 
 #: The paper's backstepping gains (Section 4.2), 1/s.
 PAPER_K = (3000.0, 1000.0, 1200.0)
@@ -68,10 +85,14 @@ class Gains:
     accel_filter_s : float
         Time constant of the first-order filter on the difference quotient of the head-sheave
         velocity (the only derivative not taken analytically), s (> 0).
-    lambda_s : tuple of float
-        TDO :math:`\lambda_i`, s; only for the condition :math:`1/\lambda_i > 1/(4 k_{i1})`.
-    cdo_gain_matrix : tuple
-        CDO :math:`\mathbf A`, 1/s; only for the condition :math:`k_{dii} > 1/(4 k_{i2})`.
+    tdo : TdoParams
+        The TDO's parameters (:math:`\lambda_i`, s), for the condition
+        :math:`1/\lambda_i > 1/(4 k_{i1})`; the very object the TDO is built with. A sequence
+        of two values is taken as ``TdoParams(lambda_s=...)``.
+    cdo : CdoParams
+        The CDO's parameters (:math:`\mathbf A`, 1/s), for the condition
+        :math:`k_{dii} > 1/(4 k_{i2})`; the very object the CDO is built with. A 2x2 (or flat 4)
+        sequence is taken as ``CdoParams(gain_matrix=...)``.
     """
 
     k1: Tuple[float, float] = (PAPER_K[0] * DEFAULT_SCALE,) * 2
@@ -81,12 +102,11 @@ class Gains:
     ki_v_per_n_s: float = 0.05
     centring_rate_per_s: float = 0.5
     accel_filter_s: float = 0.01
-    lambda_s: Tuple[float, float] = (0.1, 0.1)
-    cdo_gain_matrix: Tuple[Tuple[float, float], Tuple[float, float]] = (
-        (20.0, 0.1), (0.1, 20.0))
+    tdo: TdoParams = field(default_factory=TdoParams)
+    cdo: CdoParams = field(default_factory=CdoParams)
 
     def __post_init__(self) -> None:
-        for name in ('k1', 'k2', 'k3', 'lambda_s'):
+        for name in ('k1', 'k2', 'k3'):
             object.__setattr__(self, name, _pair(name, getattr(self, name)))
         for name in ('kp_v_per_n', 'ki_v_per_n_s', 'centring_rate_per_s', 'accel_filter_s'):
             v = getattr(self, name)
@@ -99,12 +119,26 @@ class Gains:
         for name in ('centring_rate_per_s', 'accel_filter_s'):
             if getattr(self, name) <= 0.0:
                 raise GainError(f'gain {name} must be > 0 (got {getattr(self, name)})')
-        a = np.asarray(self.cdo_gain_matrix, dtype=np.float64)
-        if a.size != 4 or not np.all(np.isfinite(a)):
-            raise GainError(f'gain cdo_gain_matrix must be a finite 2x2 matrix '
-                            f'(got {self.cdo_gain_matrix!r})')
-        a = a.reshape(2, 2)
-        object.__setattr__(self, 'cdo_gain_matrix', tuple(tuple(float(v) for v in r) for r in a))
+        if not isinstance(self.tdo, TdoParams):
+            try:
+                object.__setattr__(self, 'tdo', TdoParams(lambda_s=tuple(self.tdo)))
+            except (TypeError, ValueError) as exc:
+                raise GainError(f'gain lambda_s refused by the TDO: {exc}') from None
+        if not isinstance(self.cdo, CdoParams):
+            try:
+                object.__setattr__(self, 'cdo', CdoParams(gain_matrix=self.cdo))
+            except (TypeError, ValueError) as exc:
+                raise GainError(f'gain cdo_gain_matrix refused by the CDO: {exc}') from None
+
+    @property
+    def lambda_s(self) -> Tuple[float, float]:
+        r"""The TDO's :math:`\lambda_1, \lambda_2`, s (``tdo.lambda_s``)."""
+        return self.tdo.lambda_s
+
+    @property
+    def cdo_gain_matrix(self) -> Tuple[Tuple[float, float], Tuple[float, float]]:
+        r"""The CDO's :math:`\mathbf A`, 1/s (``cdo.gain_matrix``)."""
+        return self.cdo.gain_matrix
 
     def scaled(self, scale: float) -> 'Gains':
         """Return these gains with the paper's backstepping gains times ``scale``."""
@@ -131,7 +165,7 @@ def check_stability_conditions(g: Gains) -> None:
             if not v > 0.0:
                 raise GainError(f'stability condition k_{i + 1}{name[1]} > 0 broken '
                                 f'({name}[{i}] = {v})')
-    a = np.array(g.cdo_gain_matrix)
+    a = np.array(g.cdo.gain_matrix)
     sym_min = float(np.linalg.eigvalsh(0.5 * (a + a.T)).min())
     for i in range(2):
         bound = 1.0 / (4.0 * g.k2[i])
@@ -144,7 +178,7 @@ def check_stability_conditions(g: Gains) -> None:
             raise GainError(f'stability condition lambda_min((A + A^T)/2) > 1/(4 k_{i + 1}2) '
                             f'broken ({sym_min} <= {bound})')
     for i in range(2):
-        lam = g.lambda_s[i]
+        lam = g.tdo.lambda_s[i]
         if not lam > 0.0:
             raise GainError(f'stability condition lambda_{i + 1} > 0 broken ({lam})')
         if not 1.0 / lam > 1.0 / (4.0 * g.k1[i]):
@@ -152,59 +186,61 @@ def check_stability_conditions(g: Gains) -> None:
                             f'({1.0 / lam} <= {1.0 / (4.0 * g.k1[i])})')
 
 
-def bc_is_stable(design, scale: float, valve_bandwidth_hz: float, valve_damping: float,
-                 velocity_filter_hz: float, dt_s: float = 1e-3, rope_wound_m: float = 0.0,
-                 loop_gain: float = 1.0, n_steps: int = 1500,
-                 initial_difference_n: float = 10.0) -> bool:
-    """Return whether BC with the paper's gains times ``scale`` is stable on the design model.
+#: Names of the flat parameters that stand for the observer parameter objects.
+_OBSERVER_FIELDS = {'tdo': 'lambda_s', 'cdo': 'cdo_gain_matrix'}
 
-    The design model (8) of both cylinders (:class:`~hoist_observers.design_model.DesignPlant`)
-    with a second-order spool and the rig-side velocity filter, sampled and held at ``dt_s``,
-    starts at rest with a tension difference ``initial_difference_n`` and ``rope_wound_m`` of
-    rope wound in (shorter rope, stiffer loop). The controller's voltages are multiplied by
-    ``loop_gain`` before the valves (a gain perturbation at the plant input: stable with
-    ``loop_gain = 2`` means a gain margin of at least 6 dB). Stable means: every sample finite
-    and the difference over the last third of ``n_steps`` below 5 % of the initial one.
+ParameterValue = Union[float, List[float]]
+
+
+def gains_to_parameters(g: Gains) -> Dict[str, ParameterValue]:
+    """Return ``g`` as flat parameter values: the controller's ``gains.<name>`` parameters.
+
+    Pairs become lists of 2, the TDO's parameters ``lambda_s`` and the CDO's matrix
+    ``cdo_gain_matrix`` (4 values, row-major), in the order of the :class:`Gains` fields.
+    :func:`gains_from_parameters` is the inverse.
     """
-    from hoist_control.controllers import make_controller
-    from hoist_observers.design_model import DesignPlant
-
-    plant = DesignPlant(design, dt_s, valve_bandwidth_hz, valve_damping, velocity_filter_hz)
-    plant.reset()
-    plant.state[12:14] = rope_wound_m
-    plant.state[0] += initial_difference_n
-    y = plant.measure()
-    ctrl = make_controller('bc', design, Gains().scaled(scale), dt_s)
-    zero = np.zeros(2)
-    tail = 0.0
-    for k in range(n_steps):
-        y = plant.step(loop_gain * ctrl.update(y, zero, zero))
-        diff = y[0] - y[1]
-        if not math.isfinite(diff) or abs(diff) > 1e4:
-            return False
-        if k >= 2 * n_steps // 3:
-            tail = max(tail, abs(diff))
-    return tail < 0.05 * initial_difference_n
+    out: Dict[str, ParameterValue] = {}
+    for f in fields(g):
+        if f.name == 'tdo':
+            out['lambda_s'] = [float(v) for v in g.tdo.lambda_s]
+        elif f.name == 'cdo':
+            out['cdo_gain_matrix'] = [float(v) for row in g.cdo.gain_matrix for v in row]
+        else:
+            v = getattr(g, f.name)
+            out[f.name] = [float(x) for x in v] if isinstance(v, tuple) else float(v)
+    return out
 
 
-def stable_gain_scale(design, valve_bandwidth_hz: float, valve_damping: float,
-                      velocity_filter_hz: float, dt_s: float = 1e-3,
-                      rope_wound_m: Tuple[float, ...] = (0.0,), loop_gain: float = 1.0,
-                      grid: Optional[np.ndarray] = None) -> float:
-    """Return the largest common scale of the paper's gains for which BC is stable.
+def gains_from_parameters(values: Mapping[str, Any], base: Optional[Gains] = None) -> Gains:
+    """Return ``base`` (default :class:`Gains()`) with the flat parameter ``values`` applied.
 
-    The procedure of docs/controllers.md: on a geometric grid of scales from 1 (the paper's
-    gains) down to 0.005, the first scale (from the top) at which :func:`bc_is_stable` holds
-    (with the voltages times ``loop_gain``) for every rope length in ``rope_wound_m`` and for
-    the next two grid scales below it. Returns 0.0 if no such scale is found.
+    Raises
+    ------
+    GainError
+        For an unknown name or a value that breaks a rule (the message names it).
     """
-    grid = np.geomspace(1.0, 0.005, 47) if grid is None else np.asarray(grid)
+    base = Gains() if base is None else base
+    known = set(gains_to_parameters(base))
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise GainError(f'unknown gains {", ".join(unknown)}; known: {", ".join(sorted(known))}')
+    kwargs: Dict[str, Any] = {}
+    for name, v in values.items():
+        if name == 'lambda_s':
+            kwargs['tdo'] = tuple(v)
+        elif name == 'cdo_gain_matrix':
+            kwargs['cdo'] = tuple(v)
+        else:
+            kwargs[name] = tuple(v) if isinstance(v, (list, tuple)) else v
+    return replace(base, **kwargs)
 
-    def ok(s: float) -> bool:
-        return all(bc_is_stable(design, s, valve_bandwidth_hz, valve_damping,
-                                velocity_filter_hz, dt_s, w, loop_gain) for w in rope_wound_m)
 
-    for j, s in enumerate(grid):
-        if ok(s) and all(ok(t) for t in grid[j + 1:j + 3]):
-            return float(s)
-    return 0.0
+def observer_parameters(g: Gains) -> Dict[str, Dict[str, List[float]]]:
+    """Return the ``tdo`` and ``cdo`` nodes' own parameters for the observers of ``g``.
+
+    ``{'tdo': {'lambda_s': [...]}, 'cdo': {'gain_matrix': [4 values, row-major]}}``: with these
+    and :func:`gains_to_parameters` for the controller, the nodes run with exactly the
+    parameters the stability conditions were checked on.
+    """
+    return {'tdo': {'lambda_s': [float(v) for v in g.tdo.lambda_s]},
+            'cdo': {'gain_matrix': [float(v) for row in g.cdo.gain_matrix for v in row]}}

@@ -329,8 +329,18 @@ START_SETTLE_S = 2.0
 
 def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir: Path,
                     seed: Optional[int], timing: str, executor: str = 'events',
-                    max_steps: int = 0) -> Dict[str, Dict[str, Any]]:
-    """Return the ROS parameters of every node of one graph run, keyed by node name."""
+                    max_steps: int = 0, gains: Any = None) -> Dict[str, Dict[str, Any]]:
+    """Return the ROS parameters of every node of one graph run, keyed by node name.
+
+    ``gains`` (a :class:`hoist_control.gains.Gains`, default ``Gains()``) is written whole: the
+    observers get their own parameters from ``gains.tdo`` / ``gains.cdo`` and the controller
+    every ``gains.<name>``, so the stability conditions the controller checks at start are
+    checked on exactly what the observers run with.
+    """
+    from hoist_control.gains import Gains, gains_to_parameters, observer_parameters
+
+    gains = Gains() if gains is None else gains
+    own = observer_parameters(gains)
     design = design_parameters(scenario)
     lockstep = timing == 'lockstep'
     rig = {
@@ -348,6 +358,7 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
     }
     observer = dict(design, use_sim_time=True, executor=executor)
     ctrl = dict(design, use_sim_time=True, executor=executor, controller=controller)
+    ctrl.update({f'gains.{k}': v for k, v in gains_to_parameters(gains).items()})
     if lockstep:
         ctrl['estimate_timeout_s'] = LOCKSTEP_ESTIMATE_TIMEOUT_S
     recorder = {'use_sim_time': True, 'output': str(bag_dir), 'label': controller,
@@ -355,8 +366,8 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
                              f'seed={"scenario" if seed is None else seed}',
                              f'{SCENARIO_NAME_METADATA_KEY}={getattr(scenario, "name", "")}',
                              f'{SCENARIO_METADATA_KEY}={scenario_json(scenario)}']}
-    return {'recorder': recorder, 'tdo': observer, 'cdo': dict(observer), 'controller': ctrl,
-            'rig': rig}
+    return {'recorder': recorder, 'tdo': dict(observer, **own['tdo']),
+            'cdo': dict(observer, **own['cdo']), 'controller': ctrl, 'rig': rig}
 
 
 def scenario_json(scenario: Any) -> str:
@@ -381,7 +392,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             max_steps: int = 0, prefer: str = 'venv',
             env: Optional[Mapping[str, str]] = None,
             rig_overrides: Optional[Mapping[str, Any]] = None,
-            niceness: Optional[Mapping[str, int]] = None
+            niceness: Optional[Mapping[str, int]] = None, gains: Any = None
             ) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
@@ -405,7 +416,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
     scen_file = _scenario_yaml(scenario, out_dir / 'graph' / 'scenario.yaml')
     params = node_parameters(controller, scenario, scen_file, bag_dir, seed, timing, executor,
-                             max_steps)
+                             max_steps, gains)
     params['rig'].update(rig_overrides or {})
     ns = '/' + namespace.strip('/')
     n_total = max_steps or None
@@ -564,7 +575,9 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
     **options
         ``namespace``, ``executor`` ('events' or 'single_threaded'), ``max_steps``,
         ``prefer`` ('venv' or 'ament'), ``env`` (full environment of the processes),
-        ``rig_overrides`` (rig parameters to set, e.g. ``{'command_timeout_s': 0.05}``).
+        ``rig_overrides`` (rig parameters to set, e.g. ``{'command_timeout_s': 0.05}``),
+        ``gains`` (a :class:`hoist_control.gains.Gains` with the observers' parameters, written
+        to the ``tdo``, ``cdo`` and ``controller`` params files; default ``Gains()``).
 
     Returns
     -------

@@ -21,6 +21,7 @@ kernels the Python classes (and so the ROS nodes) call: ``tdo_step_kernel``,
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any, Callable, Dict, Optional
 
 import numba as nb
@@ -113,11 +114,13 @@ def run_offline(scenario: Any, controller_name: str, seed: Optional[int] = None,
     seed : int, optional
         Seed of the rig's randomness (``scenario.seed`` if None).
     gains : Gains, optional
-        The gain set (:class:`Gains()` if None).
+        The gain set (:class:`Gains()` if None), with the observers' parameters
+        (``gains.tdo``, ``gains.cdo``).
     progress : callable, optional
         ``progress(samples_done, n_steps)``, called between chunks of :data:`CHUNK` samples.
     tdo_params, cdo_params : optional
-        Observer parameters (the paper's if None).
+        Observer parameters replacing ``gains.tdo`` / ``gains.cdo`` (kept for callers that
+        give them apart; the stability conditions are checked with them).
     rig, rig_kernel : optional
         A prepared rig object and its step kernel (``hoist_plant.rig.RigModel`` and
         ``rig_step_kernel`` if None); for tests on other plants.
@@ -137,8 +140,14 @@ def run_offline(scenario: Any, controller_name: str, seed: Optional[int] = None,
         rig_kernel = rig_module.rig_step_kernel
     dt_s = float(rig.dt_s) if hasattr(rig, 'dt_s') else float(scenario.dt_s)
     design = DesignModel.from_scenario_dict(scenario.design)
-    tdo = Tdo(design, tdo_params or TdoParams(), dt_s)
-    cdo = Cdo(design, cdo_params or CdoParams(), dt_s)
+    gains = Gains() if gains is None else gains
+    if tdo_params is not None:
+        gains = replace(gains, tdo=tdo_params)
+    if cdo_params is not None:
+        gains = replace(gains, cdo=cdo_params)
+    # the observers run with the very parameter objects the controller's conditions checked
+    tdo = Tdo(design, gains.tdo, dt_s)
+    cdo = Cdo(design, gains.cdo, dt_s)
     ctrl = make_controller(controller_name, design, gains, dt_s)
 
     y = np.array(rig.reset(), dtype=np.float64)

@@ -75,7 +75,7 @@ def test_lockstep_graph_of_node_processes_equals_the_offline_protocol(tmp_path):
     design = DesignModel.from_scenario_dict(scenario.design)
     lam = (0.08, 0.12)
     a = ((25.0, 0.2), (0.1, 18.0))
-    gains = Gains(k1=(120.0, 130.0), lambda_s=lam, cdo_gain_matrix=a)
+    gains = Gains(k1=(120.0, 130.0), tdo=TdoParams(lambda_s=lam), cdo=CdoParams(gain_matrix=a))
     common = {'scenario_file': repr(scenario_path), 'executor': 'events'}
     files = {
         'tdo': _params_file(tmp_path, 'tdo', {**common, 'lambda_s': list(lam)}),

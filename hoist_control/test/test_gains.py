@@ -2,8 +2,12 @@ import numpy as np
 import pytest
 
 from hoist_control.gains import (DEFAULT_SCALE, GAIN_MARGIN, PAPER_K, STABLE_SCALE_LIMIT,
-                                 GainError, Gains, bc_is_stable, check_stability_conditions,
-                                 paper_gains, stable_gain_scale)
+                                 GainError, Gains, check_stability_conditions,
+                                 gains_from_parameters, gains_to_parameters,
+                                 observer_parameters, paper_gains)
+from hoist_control.tuning import bc_is_stable, stable_gain_scale
+from hoist_observers.cdo import CdoParams
+from hoist_observers.tdo import TdoParams
 from hoist_observers.design_model import TABLE2_DESIGN, DesignModel
 
 VALVE_HZ, VALVE_ZETA, VEL_HZ = 80.0, 0.7, 50.0
@@ -45,8 +49,8 @@ def test_paper_gains_meet_the_continuous_conditions_after_19():
     (dict(k2=(70.0, -1.0)), 'k_22 > 0'),
     (dict(k1=(0.0, 100.0)), 'k_11 > 0'),
     (dict(k2=(0.001, 0.001)), 'k_d11 > 1/(4 k_12)'),
-    (dict(lambda_s=(0.1, 100.0), k1=(1e-3, 1e-3)), '1/lambda_1 > 1/(4 k_11)'),
-    (dict(cdo_gain_matrix=((20.0, 19.0), (-19.0, 0.001))), 'k_d22 > 1/(4 k_22)'),
+    (dict(tdo=TdoParams((0.1, 100.0)), k1=(1e-3, 1e-3)), '1/lambda_1 > 1/(4 k_11)'),
+    (dict(cdo=CdoParams(((20.0, 0.0005), (0.0005, 0.001)))), 'k_d22 > 1/(4 k_22)'),
 ])
 def test_broken_conditions_are_named(kwargs, words):
     with pytest.raises(GainError) as err:
@@ -55,8 +59,9 @@ def test_broken_conditions_are_named(kwargs, words):
 
 
 def test_nonsymmetric_coupling_needs_a_positive_symmetric_part():
-    # k_dii large enough, but A + A^T indefinite: the cross terms of (44) do not cancel
-    g = Gains(cdo_gain_matrix=((20.0, 100.0), (-59.0, 20.0)))
+    # k_dii large enough (and A diagonally dominant, -A Hurwitz, as the CDO requires), but
+    # A + A^T indefinite: the cross terms of (44) do not cancel
+    g = Gains(cdo=CdoParams(((20.0, 19.9), (0.99, 1.0))))
     with pytest.raises(GainError, match='lambda_min'):
         check_stability_conditions(g)
 
@@ -65,7 +70,9 @@ def test_nonsymmetric_coupling_needs_a_positive_symmetric_part():
     (dict(k1=(1.0, 2.0, 3.0)), 'k1'), (dict(kp_v_per_n=-0.1), 'kp_v_per_n'),
     (dict(centring_rate_per_s=0.0), 'centring_rate_per_s'),
     (dict(accel_filter_s=float('nan')), 'accel_filter_s'),
-    (dict(cdo_gain_matrix=((1.0, 2.0),)), 'cdo_gain_matrix'),
+    (dict(cdo=((1.0, 2.0),)), 'cdo_gain_matrix'),
+    (dict(cdo=((1.0, 2.0), (0.1, 20.0))), 'cdo_gain_matrix'),
+    (dict(tdo=(0.1, -1.0)), 'lambda_s'),
 ])
 def test_bad_gain_values_are_named(kwargs, name):
     with pytest.raises(GainError, match=name):
@@ -89,3 +96,25 @@ def test_the_procedure_on_the_default_scenario_gives_the_same_limit():
     assert limit == pytest.approx(STABLE_SCALE_LIMIT), (
         'the default scenario changed the valve or sensor dynamics: re-run the procedure and '
         'update gains.STABLE_SCALE_LIMIT and docs/controllers.md')
+
+
+def test_gains_hold_the_observer_parameter_objects():
+    tdo, cdo = TdoParams((0.08, 0.12)), CdoParams(((25.0, 0.2), (0.1, 18.0)))
+    g = Gains(tdo=tdo, cdo=cdo)
+    assert g.tdo is tdo and g.cdo is cdo
+    assert g.lambda_s == (0.08, 0.12) and g.cdo_gain_matrix == ((25.0, 0.2), (0.1, 18.0))
+    assert Gains(tdo=(0.08, 0.12)).tdo == tdo and Gains(cdo=(25.0, 0.2, 0.1, 18.0)).cdo == cdo
+    assert Gains().tdo == TdoParams() and Gains().cdo == CdoParams()
+
+
+def test_flat_parameters_round_trip_and_feed_the_observer_nodes():
+    g = Gains(k1=(120.0, 130.0), tdo=TdoParams((0.08, 0.12)),
+              cdo=CdoParams(((25.0, 0.2), (0.1, 18.0))))
+    flat = gains_to_parameters(g)
+    assert flat['k1'] == [120.0, 130.0] and flat['lambda_s'] == [0.08, 0.12]
+    assert flat['cdo_gain_matrix'] == [25.0, 0.2, 0.1, 18.0]
+    assert gains_from_parameters(flat) == g
+    assert observer_parameters(g) == {'tdo': {'lambda_s': [0.08, 0.12]},
+                                      'cdo': {'gain_matrix': [25.0, 0.2, 0.1, 18.0]}}
+    with pytest.raises(GainError, match='unknown gains k4'):
+        gains_from_parameters({'k4': 1.0})
