@@ -29,6 +29,7 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from hoist_msgs_py.cdr import CdrError, decode_joint_states
 from hoist_msgs_py.contract import (ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, DIAGNOSTICS,
                                     RECORD_TOPICS, RIG_MEASUREMENT, SAMPLE_PERIOD_S, Topic)
 from hoist_msgs_py.run_record import RunRecord, TopicSeries
@@ -296,92 +297,20 @@ def _stream_records(files: Sequence[Path], channels_only: bool = False) -> _Reco
 
 
 # -- decoding channel records -------------------------------------------------------------------
-def _parse_record(data: bytes) -> Tuple[int, Tuple[str, ...], np.ndarray, int]:
-    """Parse a JointState CDR message: ``(stamp_ns, names, positions, position offset)``."""
-    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
-        raise ValueError('not a CDR message')
-    end = '<' if data[1] == 1 else '>'
-    u32 = struct.Struct(end + 'I')
-    pos = 4
-
-    def align(n: int) -> None:
-        nonlocal pos
-        pos += (-(pos - 4)) % n
-
-    sec, nsec = struct.unpack_from(end + 'iI', data, pos)
-    pos += 8
-    (flen,) = u32.unpack_from(data, pos)
-    pos += 4 + flen
-    align(4)
-    (count,) = u32.unpack_from(data, pos)
-    pos += 4
-    names = []
-    for _ in range(count):
-        align(4)
-        (slen,) = u32.unpack_from(data, pos)
-        names.append(data[pos + 4:pos + 3 + slen].decode())
-        pos += 4 + slen
-    align(4)
-    (count,) = u32.unpack_from(data, pos)
-    pos += 4
-    if count:
-        align(8)
-    values = np.frombuffer(data, dtype=end + 'f8', count=count, offset=pos).astype(np.float64)
-    return sec * 1_000_000_000 + nsec, tuple(names), values, pos
-
-
 def decode_records(topic: Topic, datas: Sequence[bytes], where: str = '') -> TopicSeries:
     """Decode the raw messages of one channel-record topic into a :class:`TopicSeries`.
+
+    The codec is :func:`hoist_msgs_py.cdr.decode_joint_states`.
 
     Raises
     ------
     BagError
         If a message is malformed or its channel names differ from the contract.
     """
-    n_ch = len(topic.channels)
-    n = len(datas)
-    stamps = np.zeros(n, dtype=np.int64)
-    values = np.zeros((n, n_ch), dtype=np.float64)
-    if not n:
-        return TopicSeries(stamps, values)
-
-    def slow(i: int) -> None:
-        try:
-            stamp, names, vals, _ = _parse_record(datas[i])
-        except (ValueError, struct.error, UnicodeDecodeError) as err:
-            raise BagError(f'{where}{topic.name}: message {i} is not a JointState record '
-                           f'({err})') from None
-        if names != topic.channel_names or vals.shape != (n_ch,):
-            raise BagError(f'{where}{topic.name}: message {i} has channels {list(names)} '
-                           f'({vals.size} values), the contract says '
-                           f'{list(topic.channel_names)}')
-        stamps[i] = stamp
-        values[i] = vals
-
-    first = datas[0]
-    slow(0)
-    _, _, _, off = _parse_record(first)
-    size = len(first)
-    end = off + 8 * n_ch
-    head, tail = first[12:off], first[end:]
-    if first[1] == 1:
-        fast = [i for i, d in enumerate(datas)
-                if len(d) == size and d[12:off] == head and d[end:] == tail]
-    else:
-        fast = []
-    if fast:
-        idx = np.asarray(fast, dtype=np.int64)
-        blob = np.frombuffer(b''.join([datas[i] for i in fast]), dtype=np.uint8)
-        blob = blob.reshape(len(fast), size)
-        sec = np.ascontiguousarray(blob[:, 4:8]).view('<i4').ravel().astype(np.int64)
-        nsec = np.ascontiguousarray(blob[:, 8:12]).view('<u4').ravel().astype(np.int64)
-        stamps[idx] = sec * 1_000_000_000 + nsec
-        values[idx] = np.ascontiguousarray(blob[:, off:end]).view('<f8')
-    if len(fast) != n:
-        done = np.zeros(n, dtype=bool)
-        done[fast] = True
-        for i in np.flatnonzero(~done):
-            slow(int(i))
+    try:
+        stamps, values = decode_joint_states(datas, topic.channel_names)
+    except CdrError as err:
+        raise BagError(f'{where}{topic.name}: {err}') from None
     return TopicSeries(stamps, values)
 
 

@@ -33,12 +33,12 @@ from __future__ import annotations
 
 import heapq
 import os
-import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+from typing import Callable, Dict, Iterable, List, Mapping, Optional, Tuple
 
+from hoist_msgs_py.cdr import CdrError, encode_clock, encode_joint_state, stamp_ns_of
 from hoist_msgs_py.contract import (ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, DIAGNOSTICS,
                                     RECORD_TOPICS, QosSpec, Topic, topics_by_name)
 
@@ -50,10 +50,9 @@ RECORDER_KEY = 'hoist.recorder'
 #: rmw's "infinite" duration as rosbag2 writes it in ``offered_qos_profiles``.
 _INFINITE = (9223372036, 854775807)
 
-_STAMP_LE = struct.Struct('<iI')
-_STAMP_BE = struct.Struct('>iI')
-_U32 = struct.Struct('<I')
-_ENCAPSULATION_LE = b'\x00\x01\x00\x00'
+#: The codec of the records and the clock (re-exported: ``encode_record`` is
+#: :func:`hoist_msgs_py.cdr.encode_joint_state`).
+encode_record = encode_joint_state
 
 
 class BagWriteError(RuntimeError):
@@ -127,20 +126,17 @@ def check_output_path(path: os.PathLike | str) -> Path:
 
 
 def header_stamp_ns(data: bytes) -> int:
-    """Return the first ``builtin_interfaces/Time`` of a CDR message, in nanoseconds.
-
-    That is ``header.stamp`` of a JointState or DiagnosticArray and ``clock`` of a Clock: in all
-    three it is the first field, right after the 4-byte encapsulation header.
+    """Return the first stamp of a CDR message, ns (:func:`hoist_msgs_py.cdr.stamp_ns_of`).
 
     Raises
     ------
     BagWriteError
         If the buffer is too short to hold a stamp.
     """
-    if len(data) < 12:
-        raise BagWriteError(f'serialized message of {len(data)} bytes is too short for a stamp')
-    sec, nsec = (_STAMP_BE if data[1] == 0 else _STAMP_LE).unpack_from(data, 4)
-    return sec * 1_000_000_000 + nsec
+    try:
+        return stamp_ns_of(data)
+    except CdrError as exc:
+        raise BagWriteError(str(exc)) from None
 
 
 def qos_profile(spec: QosSpec):  # -> rosbags.interfaces.Qos
@@ -161,54 +157,6 @@ def _check_rosbags(storage: object) -> None:
             and hasattr(storage, 'bio')):
         raise BagWriteError('this rosbags release has no McapWriter.chunk/close_chunk/bio; '
                             'pin rosbags==0.11.9 (requirements.txt)')
-
-
-def _align(buf: bytearray, n: int) -> None:
-    pad = (-(len(buf) - 4)) % n
-    if pad:
-        buf.extend(b'\x00' * pad)
-
-
-def encode_record(stamp_ns: int, names: Sequence[str], values: Sequence[float]) -> bytes:
-    """Serialize a channel record (``sensor_msgs/JointState``, CDR little endian).
-
-    The bytes rosbags' serializer gives (tested) and rclpy publishers put on the wire (zero
-    padding); used to build bags without ROS (``write_run``, the fixture, benchmarks, tests).
-
-    Parameters
-    ----------
-    stamp_ns : int
-        Header stamp in nanoseconds (>= 0).
-    names : sequence of str
-        ``name[]``, the channel names.
-    values : sequence of float
-        ``position[]``, one per name.
-    """
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    buf = bytearray(_ENCAPSULATION_LE)
-    buf += _STAMP_LE.pack(sec, nsec)
-    buf += _U32.pack(1) + b'\x00'                   # frame_id ''
-    _align(buf, 4)
-    buf += _U32.pack(len(names))
-    for name in names:
-        raw = name.encode()
-        _align(buf, 4)
-        buf += _U32.pack(len(raw) + 1) + raw + b'\x00'
-    _align(buf, 4)
-    buf += _U32.pack(len(values))
-    if len(values):
-        _align(buf, 8)
-        buf += struct.pack(f'<{len(values)}d', *values)
-    _align(buf, 4)
-    buf += _U32.pack(0)                              # velocity []
-    _align(buf, 4)
-    buf += _U32.pack(0)                              # effort []
-    return bytes(buf)
-
-
-def encode_clock(stamp_ns: int) -> bytes:
-    """Serialize a ``rosgraph_msgs/Clock`` (CDR little endian)."""
-    return _ENCAPSULATION_LE + _STAMP_LE.pack(*divmod(int(stamp_ns), 1_000_000_000))
 
 
 class BagWriter:
