@@ -2,11 +2,14 @@
 
 Each check runs in a fresh interpreter whose ``sys.meta_path`` starts with a finder that
 refuses the blocked top-level packages (as on a machine without ROS, or without numba and the
-control stack), so nothing already imported by the test session can hide a dependency.
+control stack), so nothing already imported by the test session can hide a dependency. It
+starts outside the repository, so the installed packages (their ``__init__`` included) are
+imported, not the ament package directories of the repository root as namespace packages.
 """
 
 import json
 import subprocess
+import tempfile
 import sys
 from pathlib import Path
 
@@ -44,10 +47,10 @@ sys.meta_path.insert(0, Blocker())
 """
 
 
-def _run(blocked, body, timeout=300):
+def _run(blocked, body, timeout=300, cwd=None):
     code = _BLOCKER.format(blocked=tuple(blocked)) + body
     return subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT)
+                          timeout=timeout, cwd=cwd or tempfile.gettempdir())
 
 
 def _import_all(blocked, modules):

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Tuple
 
-from hoist_msgs_py.cdr import CdrError, encode_clock, encode_joint_state, stamp_ns_of
+from hoist_msgs_py.cdr import CdrError, cdr_stamp_ns, encode_clock, encode_joint_state
 from hoist_msgs_py.contract import (ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, DIAGNOSTICS,
                                     RECORD_TOPICS, QosSpec, Topic, topics_by_name)
 
@@ -126,7 +126,7 @@ def check_output_path(path: os.PathLike | str) -> Path:
 
 
 def header_stamp_ns(data: bytes) -> int:
-    """Return the first stamp of a CDR message, ns (:func:`hoist_msgs_py.cdr.stamp_ns_of`).
+    """Return the first stamp of a CDR message, ns (:func:`hoist_msgs_py.cdr.cdr_stamp_ns`).
 
     Raises
     ------
@@ -134,7 +134,7 @@ def header_stamp_ns(data: bytes) -> int:
         If the buffer is too short to hold a stamp.
     """
     try:
-        return stamp_ns_of(data)
+        return cdr_stamp_ns(data)
     except CdrError as exc:
         raise BagWriteError(str(exc)) from None
 

@@ -29,7 +29,7 @@ from typing import Sequence, Tuple
 
 import numpy as np
 
-__all__ = ['CdrError', 'ENCAPSULATION_LE', 'encode_joint_state', 'encode_clock', 'stamp_ns_of',
+__all__ = ['CdrError', 'ENCAPSULATION_LE', 'encode_joint_state', 'encode_clock', 'cdr_stamp_ns',
            'decode_joint_state', 'decode_joint_states']
 
 #: Encapsulation header of little-endian plain CDR.
@@ -91,7 +91,7 @@ def encode_clock(stamp_ns: int) -> bytes:
     return ENCAPSULATION_LE + _STAMP_LE.pack(*divmod(int(stamp_ns), _NS))
 
 
-def stamp_ns_of(data: bytes) -> int:
+def cdr_stamp_ns(data: bytes) -> int:
     """Return the first ``builtin_interfaces/Time`` of a CDR message, in nanoseconds.
 
     That is ``header.stamp`` of a JointState or DiagnosticArray and ``clock`` of a Clock: in all

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hoist_msgs_py.cdr import (CdrError, decode_joint_state, decode_joint_states, encode_clock,
-                               encode_joint_state, stamp_ns_of)
+                               encode_joint_state, cdr_stamp_ns)
 from hoist_msgs_py.contract import RECORD_TOPICS, RIG_MEASUREMENT, TDO_ESTIMATE
 
 STAMP_NS = 12_345_000_007
@@ -80,7 +80,7 @@ def test_round_trip_against_rclpy_serialization():
         np.testing.assert_array_equal(got, values)
     clock = Clock(clock=Time(sec=3, nanosec=7))
     assert serialize_message(clock) == encode_clock(3_000_000_007)
-    assert stamp_ns_of(encode_clock(3_000_000_007)) == 3_000_000_007
+    assert cdr_stamp_ns(encode_clock(3_000_000_007)) == 3_000_000_007
 
 
 def test_batch_decoding_equals_one_by_one_and_takes_mixed_layouts():
@@ -107,4 +107,4 @@ def test_malformed_and_foreign_messages_are_named():
     with pytest.raises(CdrError, match='message 0 has channels'):
         decode_joint_states([data], TDO_ESTIMATE.channel_names)
     with pytest.raises(CdrError, match='too short'):
-        stamp_ns_of(b'\x00\x01')
+        cdr_stamp_ns(b'\x00\x01')
