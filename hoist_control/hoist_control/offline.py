@@ -30,6 +30,7 @@ import numpy as np
 from hoist_control.controllers import (N_STATE as C_N_STATE, controller_step_kernel,
                                        make_controller, mode_of)
 from hoist_control.gains import Gains
+from hoist_msgs_py.channels import A_AGE, A_LATENCY, A_SAFE, A_U1, N_A
 from hoist_msgs_py.contract import (CDO_ESTIMATE, RIG_APPLIED, RIG_MEASUREMENT, TDO_ESTIMATE,
                                     VALVE_COMMAND, stamp_to_ns)
 from hoist_msgs_py.run_record import RunRecord, record_from_arrays
@@ -40,10 +41,6 @@ from hoist_observers.tdo import Tdo, TdoParams, tdo_step_kernel
 #: Samples per compiled chunk (the progress callback runs between chunks).
 CHUNK = 1000
 
-_A_VOLT = RIG_APPLIED.index('valve_voltage_1')
-_A_AGE = RIG_APPLIED.index('command_age_samples')
-_A_LAT = RIG_APPLIED.index('command_latency_s')
-_A_SAFE = RIG_APPLIED.index('safe_state')
 
 _LOOPS: Dict[Any, Callable] = {}
 
@@ -179,11 +176,11 @@ def run_offline(scenario: Any, controller_name: str, seed: Optional[int] = None,
     wall_s = time.perf_counter() - t0
     assert ctrl.state.shape == (C_N_STATE,)
 
-    applied = np.zeros((n, len(RIG_APPLIED.channels)))
-    applied[:, _A_VOLT:_A_VOLT + 2] = us
-    applied[:, _A_AGE] = 0.0
-    applied[:, _A_LAT] = np.nan
-    applied[:, _A_SAFE] = 0.0
+    applied = np.zeros((n, N_A))
+    applied[:, A_U1:A_U1 + 2] = us
+    applied[:, A_AGE] = 0.0
+    applied[:, A_LATENCY] = np.nan
+    applied[:, A_SAFE] = 0.0
     stamps = np.round(np.arange(n) * dt_s * 1e9).astype(np.int64)   # = stamp_to_ns(k, dt_s)
     assert n == 0 or stamps[-1] == stamp_to_ns(n - 1, dt_s)
     meta: Dict[str, Any] = {

@@ -30,6 +30,7 @@ from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 import numpy as np
 
 from hoist_msgs_py.cdr import CdrError, decode_joint_states
+from hoist_msgs_py.channels import Y_K
 from hoist_msgs_py.contract import (ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, DIAGNOSTICS,
                                     RECORD_TOPICS, RIG_MEASUREMENT, SAMPLE_PERIOD_S, Topic)
 from hoist_msgs_py.run_record import RunRecord, TopicSeries
@@ -374,7 +375,7 @@ def read_run(bag_path: Any, controller: Optional[str] = None, *,
         counts[CLOCK.name] = len(raw[CLOCK])
     missing = 0
     if RIG_MEASUREMENT.name in series and len(series[RIG_MEASUREMENT.name]):
-        k = series[RIG_MEASUREMENT.name].values[:, RIG_MEASUREMENT.index('sample_index')]
+        k = series[RIG_MEASUREMENT.name].values[:, Y_K]
         missing = int(k.max() - k.min() + 1 - np.unique(k).size)
     label = controller or next((info.custom[k] for k in LABEL_KEYS if info.custom.get(k)),
                                None) or _default_label(info.path)

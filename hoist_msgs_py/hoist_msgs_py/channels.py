@@ -1,4 +1,4 @@
-r"""The index table of the measurement channels: the one place channel names become indices.
+r"""The index table of the record channels: the one place channel names become indices.
 
 Every number a kernel reads from a measurement vector ``y`` (``RIG_MEASUREMENT`` order) is one
 of the constants below, derived from :data:`hoist_msgs_py.contract.RIG_MEASUREMENT` when this
@@ -20,11 +20,12 @@ from __future__ import annotations
 
 from typing import Dict, Tuple
 
-from hoist_msgs_py.contract import RIG_MEASUREMENT
+from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
 
 __all__ = ['Y_F1', 'Y_F2', 'Y_XP1', 'Y_XP2', 'Y_V1', 'Y_V2', 'Y_PA1', 'Y_PB1', 'Y_PA2',
            'Y_PB2', 'Y_PL1', 'Y_PL2', 'Y_SD1', 'Y_SD2', 'Y_VD1', 'Y_VD2', 'Y_VREF', 'Y_PHASE',
-           'Y_K', 'N_Y', 'Y_TENSION', 'Y_POSITION', 'Y_CHAMBER', 'Y_LOAD', 'MEASUREMENT_INDEX']
+           'Y_K', 'N_Y', 'A_U1', 'A_U2', 'A_AGE', 'A_LATENCY', 'A_SAFE', 'N_A', 'Y_TENSION',
+           'Y_POSITION', 'Y_CHAMBER', 'Y_LOAD', 'MEASUREMENT_INDEX']
 
 #: Constant name -> contract channel name, in contract order.
 _TABLE: Tuple[Tuple[str, str], ...] = (
@@ -66,6 +67,16 @@ Y_K = MEASUREMENT_INDEX['sample_index']
 #: Length of the measurement vector.
 N_Y = len(RIG_MEASUREMENT.channels)
 
+#: ``RIG_APPLIED`` channels: the applied voltages (``A_U1 + i``), the command age and latency
+#: and the safe-state flag.
+A_U1 = RIG_APPLIED.index('valve_voltage_1')
+A_U2 = RIG_APPLIED.index('valve_voltage_2')
+A_AGE = RIG_APPLIED.index('command_age_samples')
+A_LATENCY = RIG_APPLIED.index('command_latency_s')
+A_SAFE = RIG_APPLIED.index('safe_state')
+#: Length of the applied-voltage record.
+N_A = len(RIG_APPLIED.channels)
+
 #: Groups the safety layer checks: tensions, strokes, chamber and load pressures.
 Y_TENSION = (Y_F1, Y_F2)
 Y_POSITION = (Y_XP1, Y_XP2)
@@ -79,7 +90,7 @@ def _check() -> None:
         raise ImportError(f'hoist_msgs_py.channels: no index constant for {missing}')
     for a, b in (Y_TENSION, Y_POSITION, (Y_V1, Y_V2), (Y_PL1, Y_PL2), (Y_SD1, Y_SD2),
                  (Y_VD1, Y_VD2)):
-        if b != a + 1:
+        if b != a + 1 or A_U2 != A_U1 + 1:
             raise ImportError('hoist_msgs_py.channels: per-cylinder channels must be '
                               'consecutive in RIG_MEASUREMENT')
 

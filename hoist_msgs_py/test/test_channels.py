@@ -29,3 +29,13 @@ def test_the_kernels_read_the_one_table():
     assert design_model.Y_F1 is channels.Y_F1 and rig.Y_SD1 == channels.Y_SD1
     assert rig.N_Y == channels.N_Y
     assert safety.Y_CHAMBER is channels.Y_CHAMBER
+
+
+def test_the_applied_voltage_constants_name_the_contract_channels():
+    from hoist_msgs_py.contract import RIG_APPLIED
+
+    names = RIG_APPLIED.channel_names
+    assert names[channels.A_U1] == 'valve_voltage_1' and names[channels.A_U2] == 'valve_voltage_2'
+    assert names[channels.A_AGE] == 'command_age_samples'
+    assert names[channels.A_LATENCY] == 'command_latency_s'
+    assert names[channels.A_SAFE] == 'safe_state' and channels.N_A == len(names)
