@@ -31,7 +31,8 @@ import numba as nb
 import numpy as np
 
 from hoist_control.gains import Gains, GainError, check_stability_conditions
-from hoist_control.registry import CONTROLLERS, LABELS, controller_spec  # noqa: F401
+from hoist_control.registry import (CONTROLLERS, LABELS, OBSERVERS_USED,  # noqa: F401
+                                    controller_spec)
 from hoist_msgs_py.channels import N_Y, Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2, Y_XP1, Y_XP2
 from hoist_observers.design_model import (D_AP, D_CTL, D_TH1, D_TH2, D_TH3, D_TH4, D_TH5,
                                           D_TH6, D_UMAX, DesignModel, N_DESIGN,
@@ -41,6 +42,10 @@ from hoist_observers.design_model import (D_AP, D_CTL, D_TH1, D_TH2, D_TH3, D_TH
 #: Kernel modes: the index of the controller in :data:`hoist_control.registry.CONTROLLERS`.
 MODE_NONE, MODE_PI, MODE_BC, MODE_TDO_BC, MODE_CDO_BC, MODE_MDOBC = (
     CONTROLLERS.index(n) for n in ('none', 'pi', 'bc', 'tdo_bc', 'cdo_bc', 'mdobc'))
+#: Per kernel mode: whether the controller uses the TDO's / the CDO's estimates (from
+#: :data:`hoist_control.registry.OBSERVERS_USED`; tuples of bool, constants to numba).
+USES_TDO = tuple('tdo' in OBSERVERS_USED[n] for n in CONTROLLERS)
+USES_CDO = tuple('cdo' in OBSERVERS_USED[n] for n in CONTROLLERS)
 
 # parameter vector of controller_step_kernel
 P_K1, P_K2, P_K3 = 0, 2, 4              # two values each
@@ -147,8 +152,8 @@ def controller_step_kernel(mode: int, state: np.ndarray, params: np.ndarray, y: 
             u = params[P_KP] * e + params[P_KI] * state[S_I1 + i] + u_c   # u = Kp e + KI int e
             u_out[i] = _clamp(u, u_max)
         return
-    use_tdo = mode == MODE_TDO_BC or mode == MODE_MDOBC
-    use_cdo = mode == MODE_CDO_BC or mode == MODE_MDOBC
+    use_tdo = USES_TDO[mode]                               # registry: observers used
+    use_cdo = USES_CDO[mode]
     th1 = d[D_TH1]
     th2 = d[D_TH2]
     th3 = d[D_TH3]
