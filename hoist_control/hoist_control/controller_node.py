@@ -26,11 +26,10 @@ Faults (``docs/nodes.md``):
 from __future__ import annotations
 
 import collections
-import dataclasses
 import re
 import sys
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -40,7 +39,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from hoist_control.controllers import CONTROLLERS
+from hoist_control.registry import BACKSTEPPING, CONTROLLERS, OBSERVERS_USED
 from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT,
                                     TDO_ESTIMATE, VALVE_COMMAND, Topic)
 from hoist_msgs_py.records import RecordError, to_msg
@@ -64,12 +63,6 @@ MAX_PENDING = 1000
 #: one are dropped (only the estimate of k-1 is ever used).
 MAX_ESTIMATES = 64
 
-#: The observers whose estimates each controller uses.
-OBSERVERS_USED: Dict[str, Tuple[str, ...]] = {
-    'none': (), 'pi': (), 'bc': (), 'tdo_bc': ('tdo',), 'cdo_bc': ('cdo',),
-    'mdobc': ('tdo', 'cdo')}
-#: Controllers the stability conditions after (19) apply to.
-BACKSTEPPING: Tuple[str, ...] = ('bc', 'tdo_bc', 'cdo_bc', 'mdobc')
 #: Prefix of the gain parameters: ``gains.<field of hoist_control.gains.Gains>``.
 GAIN_PREFIX = 'gains.'
 
@@ -95,14 +88,9 @@ def controller_rule(value: str) -> Optional[str]:
 
 def _gain_defaults() -> Dict[str, Any]:
     """Return the default gains as ROS parameter values (tuples flattened to double arrays)."""
-    from hoist_control.gains import Gains
+    from hoist_control.gains import Gains, gains_to_parameters
 
-    g = Gains()
-    out: Dict[str, Any] = {}
-    for f in dataclasses.fields(g):
-        v = getattr(g, f.name)
-        out[f.name] = [float(x) for x in np.ravel(v)] if isinstance(v, tuple) else float(v)
-    return out
+    return gains_to_parameters(Gains())
 
 
 def declare_gains(node: Any) -> Dict[str, Any]:
@@ -128,7 +116,7 @@ def gains_from_values(controller: str, values: Dict[str, Any]) -> Any:
         If a value breaks a rule or (for bc, tdo_bc, cdo_bc, mdobc) a stability condition after
         (19); the message names the parameter or the condition.
     """
-    from hoist_control.gains import Gains, GainError, check_stability_conditions
+    from hoist_control.gains import GainError, check_stability_conditions, gains_from_parameters
 
     defaults = _gain_defaults()
     kwargs: Dict[str, Any] = {}
@@ -143,7 +131,7 @@ def gains_from_values(controller: str, values: Dict[str, Any]) -> Any:
                 v = (v[:2], v[2:])
         kwargs[name] = v
     try:
-        g = Gains(**kwargs)
+        g = gains_from_parameters(kwargs)
         if controller in BACKSTEPPING:
             check_stability_conditions(g)
     except GainError as exc:

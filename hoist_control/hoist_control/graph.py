@@ -37,6 +37,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 import yaml
 
 from hoist_msgs_py import contract, dds_transport
+from hoist_msgs_py.contract import SCENARIO_METADATA_KEY, SCENARIO_NAME_METADATA_KEY
 
 #: The environment variables by which a process joins the graph's DDS domain.
 DDS_ENV = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', dds_transport.PROFILE_ENV,
@@ -65,8 +66,6 @@ NODES: Tuple[Tuple[str, str, str], ...] = (
     ('controller', 'hoist_control', 'controller'),
     ('rig', 'hoist_plant', 'rig_sim'),
 )
-#: ``custom_data`` key of the scenario (JSON) in a graph bag; what hoist-analyze reads.
-SCENARIO_METADATA_KEY = 'hoist.scenario'
 #: Default domain ids are picked in [DOMAIN_BASE, DOMAIN_BASE + DOMAIN_SPAN).
 DOMAIN_BASE = 100
 DOMAIN_SPAN = 100
@@ -338,8 +337,18 @@ START_SETTLE_S = 2.0
 
 def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir: Path,
                     seed: Optional[int], timing: str, executor: str = 'events',
-                    max_steps: int = 0) -> Dict[str, Dict[str, Any]]:
-    """Return the ROS parameters of every node of one graph run, keyed by node name."""
+                    max_steps: int = 0, gains: Any = None) -> Dict[str, Dict[str, Any]]:
+    """Return the ROS parameters of every node of one graph run, keyed by node name.
+
+    ``gains`` (a :class:`hoist_control.gains.Gains`, default ``Gains()``) is written whole: the
+    observers get their own parameters from ``gains.tdo`` / ``gains.cdo`` and the controller
+    every ``gains.<name>``, so the stability conditions the controller checks at start are
+    checked on exactly what the observers run with.
+    """
+    from hoist_control.gains import Gains, gains_to_parameters, observer_parameters
+
+    gains = Gains() if gains is None else gains
+    own = observer_parameters(gains)
     design = design_parameters(scenario)
     lockstep = timing == 'lockstep'
     rig = {
@@ -357,15 +366,16 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
     }
     observer = dict(design, use_sim_time=True, executor=executor)
     ctrl = dict(design, use_sim_time=True, executor=executor, controller=controller)
+    ctrl.update({f'gains.{k}': v for k, v in gains_to_parameters(gains).items()})
     if lockstep:
         ctrl['estimate_timeout_s'] = LOCKSTEP_ESTIMATE_TIMEOUT_S
     recorder = {'use_sim_time': True, 'output': str(bag_dir), 'label': controller,
                 'metadata': [f'controller={controller}', 'mode=graph', f'timing={timing}',
                              f'seed={"scenario" if seed is None else seed}',
-                             f'scenario={getattr(scenario, "name", "")}',
+                             f'{SCENARIO_NAME_METADATA_KEY}={getattr(scenario, "name", "")}',
                              f'{SCENARIO_METADATA_KEY}={scenario_json(scenario)}']}
-    return {'recorder': recorder, 'tdo': observer, 'cdo': dict(observer), 'controller': ctrl,
-            'rig': rig}
+    return {'recorder': recorder, 'tdo': dict(observer, **own['tdo']),
+            'cdo': dict(observer, **own['cdo']), 'controller': ctrl, 'rig': rig}
 
 
 def scenario_json(scenario: Any) -> str:
@@ -390,7 +400,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             max_steps: int = 0, prefer: str = 'venv',
             env: Optional[Mapping[str, str]] = None,
             rig_overrides: Optional[Mapping[str, Any]] = None,
-            niceness: Optional[Mapping[str, int]] = None
+            niceness: Optional[Mapping[str, int]] = None, gains: Any = None
             ) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
@@ -414,7 +424,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
     scen_file = _scenario_yaml(scenario, out_dir / 'graph' / 'scenario.yaml')
     params = node_parameters(controller, scenario, scen_file, bag_dir, seed, timing, executor,
-                             max_steps)
+                             max_steps, gains)
     params['rig'].update(rig_overrides or {})
     ns = '/' + namespace.strip('/')
     n_total = max_steps or None
@@ -575,7 +585,9 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
     **options
         ``namespace``, ``executor`` ('events' or 'single_threaded'), ``max_steps``,
         ``prefer`` ('venv' or 'ament'), ``env`` (full environment of the processes),
-        ``rig_overrides`` (rig parameters to set, e.g. ``{'command_timeout_s': 0.05}``).
+        ``rig_overrides`` (rig parameters to set, e.g. ``{'command_timeout_s': 0.05}``),
+        ``gains`` (a :class:`hoist_control.gains.Gains` with the observers' parameters, written
+        to the ``tdo``, ``cdo`` and ``controller`` params files; default ``Gains()``).
 
     Returns
     -------

@@ -38,14 +38,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numba as nb
 import numpy as np
 from scipy.linalg import expm
 
-from hoist_observers.design_model import (D_TH1, D_TH2, D_TH3, DesignModel, N_DESIGN, N_Y,
-                                          Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2)
+from hoist_msgs_py.channels import N_Y, Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2
+from hoist_observers.design_model import D_TH1, D_TH2, D_TH3, DesignModel, N_DESIGN
 
 # state vector of cdo_step_kernel
 S_XHAT1, S_XHAT2, S_DHAT1, S_DHAT2, S_F1, S_F2, S_STARTED = range(7)
@@ -72,6 +72,21 @@ def _as_matrix(gain_matrix: Sequence[Sequence[float]]) -> Tuple[Tuple[float, flo
     return ((float(a[0, 0]), float(a[0, 1])), (float(a[1, 0]), float(a[1, 1])))
 
 
+def hurwitz_violation(gain_matrix: Sequence[Sequence[float]]) -> Optional[str]:
+    r"""Return why :math:`-\mathbf A` is not Hurwitz, or None if it is (the rule of (16)).
+
+    The estimation error obeys :math:`\dot{\tilde{\mathbf d}}_h = -\mathbf A \tilde{\mathbf d}_h
+    + \dot{\mathbf d}_h` (NOTES), so every eigenvalue of :math:`\mathbf A` needs a positive
+    real part. ``gain_matrix`` is 2x2 or 4 values row by row. The one spelling of the rule:
+    :class:`CdoParams` and the ``cdo`` node's ``gain_matrix`` parameter both call it.
+    """
+    eig = np.linalg.eigvals(np.asarray(gain_matrix, dtype=np.float64).reshape(2, 2))
+    if np.all(eig.real > 0.0):
+        return None
+    return (f'must make -A Hurwitz (every eigenvalue of A with a positive real part); '
+            f'eigenvalues are {", ".join(f"{e:.4g}" for e in eig)}')
+
+
 @dataclass(frozen=True)
 class CdoParams:
     r"""Parameters of the CDO.
@@ -90,10 +105,9 @@ class CdoParams:
     def __post_init__(self) -> None:
         a = _as_matrix(self.gain_matrix)
         object.__setattr__(self, 'gain_matrix', a)
-        eig = np.linalg.eigvals(np.array(a))
-        if not np.all(eig.real > 0.0):
-            raise ValueError(f'CDO parameter gain_matrix: -A must be Hurwitz (the eigenvalues '
-                             f'of A must have positive real parts), eigenvalues {eig}')
+        broken = hurwitz_violation(a)
+        if broken:
+            raise ValueError(f'CDO parameter gain_matrix {broken}')
         for i in range(2):
             if not a[i][i] > abs(a[i][1 - i]):
                 raise ValueError(f'CDO parameter gain_matrix: A must be diagonally dominant, '
