@@ -9,27 +9,30 @@ from hoist_msgs_py.contract import RIG_APPLIED, RECORD_TOPICS
 
 @pytest.fixture(scope='module')
 def graph_run(tmp_path_factory, tiny_overrides, new_domain_id):
-    """One lock-step graph run of MDOBC (rig, tdo, cdo, controller, recorder) on 750 samples."""
+    """One lock-step graph run (rig, tdo, cdo, controller, recorder) on 750 samples of each of
+    the six controllers."""
     import os
 
     from hoist_control.graph import run_graph
+    from hoist_control.registry import CONTROLLERS
     from hoist_plant.scenario import load_scenario
 
     out = tmp_path_factory.mktemp('graph')
     scenario = load_scenario(overrides=tiny_overrides)
     env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    records, wall = run_graph(scenario, ['mdobc'], out, progress=False, env=env)
+    records, wall = run_graph(scenario, list(CONTROLLERS), out, progress=False, env=env)
     return scenario, out, records, wall
 
 
-def test_graph_metrics_equal_offline(graph_run):
+@pytest.mark.parametrize('controller', ['none', 'pi', 'bc', 'tdo_bc', 'cdo_bc', 'mdobc'])
+def test_graph_equals_offline_on_every_sample_and_column(graph_run, controller):
     from hoist_control.metrics import compute_metrics
     from hoist_control.offline import run_offline
 
     scenario, _, records, wall = graph_run
-    graph = records['mdobc']
-    offline = run_offline(scenario, 'mdobc')
+    graph = records[controller]
+    offline = run_offline(scenario, controller)
     mg, mo = compute_metrics(graph), compute_metrics(offline)
     assert mg.steps == mo.steps == 750
     for key in ('peak_n', 'rmse_n', 'sim_s'):
@@ -41,7 +44,7 @@ def test_graph_metrics_equal_offline(graph_run):
         assert np.array_equal(g.stamps_ns, o.stamps_ns), topic.name
         cols = slice(0, 2) if topic is RIG_APPLIED else slice(None)
         assert np.array_equal(g.values[:, cols], o.values[:, cols]), topic.name
-    assert wall['mdobc'] > 0
+    assert wall[controller] > 0
     assert 'aborted' not in graph.meta
 
 
