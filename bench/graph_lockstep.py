@@ -7,6 +7,11 @@ as the rig sees it (publish y[k] + /clock, wait for the command, apply, backend 
 sample-to-command latency. Target: >= 1000 steps/s (real time at 1 kHz).
 
     .venv/bin/python bench/graph_lockstep.py [--controllers pi,mdobc] [--executors events]
+        [--transports udp,middleware]
+
+``--transports``: ``udp`` is the project's DDS transport (hoist_msgs_py.dds_transport),
+``middleware`` rmw_fastrtps's own (shared memory and UDP, with the stall after a dead peer of
+docs/real-rig.md): what UDP costs per step.
 """
 
 import argparse
@@ -33,6 +38,7 @@ def main() -> None:
     ap.add_argument('--scenario', default='short', help="'short', 'paper' or a YAML path")
     ap.add_argument('--max-steps', type=int, default=0)
     ap.add_argument('--nice', default='', help='e.g. recorder=10,tdo=5: lower those priorities')
+    ap.add_argument('--transports', default='udp', help="'udp', 'middleware' or both")
     ap.add_argument('--clock-period', type=int, default=1,
                     help='rig publishes /clock every n samples (1: the contract)')
     args = ap.parse_args()
@@ -44,27 +50,31 @@ def main() -> None:
     env['PYTHONUNBUFFERED'] = '1'
     print(f'scenario {scenario.name}, load average before: {os.getloadavg()[0]:.2f}, '
           f'{os.cpu_count()} cpus')
-    print(f'{"controller":<10} {"executor":<16} {"steps":>6} {"steps/s":>8} {"publish":>8} '
+    print(f'{"transport":<10} {"controller":<10} {"executor":<16} {"steps":>6} {"steps/s":>8} '
+          f'{"publish":>8} '
           f'{"wait":>8} {"apply":>8} {"backend":>8} {"lat p50":>8} {"lat p99":>8}  (us, ms)')
-    for ex in args.executors.split(','):
-        for ctrl in args.controllers.split(','):
-            with tempfile.TemporaryDirectory() as out:
-                t0 = time.monotonic()
-                _, wall, facts = run_one(ctrl, scenario, out, progress=False, executor=ex,
-                                         max_steps=args.max_steps, env=env, niceness=nice,
-                                         rig_overrides={'clock_period_samples':
-                                                        args.clock_period})
-                st = facts['rig_status']
-                f = {k: float(st.get(k, 'nan')) for k in (
-                    'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
-                    'step_backend_us', 'latency_p50_ms', 'latency_p99_ms')}
-                print(f'{ctrl:<10} {ex:<16} {facts["steps"]:>6} {f["steps_per_s"]:>8.0f} '
-                      f'{f["step_publish_us"]:>8.1f} {f["step_wait_command_us"]:>8.1f} '
-                      f'{f["step_apply_us"]:>8.1f} {f["step_backend_us"]:>8.1f} '
-                      f'{f["latency_p50_ms"]:>8.3f} {f["latency_p99_ms"]:>8.3f}  '
-                      f'(total {time.monotonic() - t0:.1f} s incl. start-up)')
-                print('    CPU per step, us (while running): ' + ', '.join(
-                    f'{n} {c:.0f}' for n, c in facts.get('cpu_us_per_step', {}).items()))
+    runs = [(tr, ex, ctrl) for tr in args.transports.split(',')
+            for ex in args.executors.split(',') for ctrl in args.controllers.split(',')]
+    for transport, ex, ctrl in runs:
+        env['HOIST_DDS_TRANSPORT'] = transport
+        with tempfile.TemporaryDirectory() as out:
+            t0 = time.monotonic()
+            _, wall, facts = run_one(ctrl, scenario, out, progress=False, executor=ex,
+                                     max_steps=args.max_steps, env=env, niceness=nice,
+                                     rig_overrides={'clock_period_samples':
+                                                    args.clock_period})
+            st = facts['rig_status']
+            f = {k: float(st.get(k, 'nan')) for k in (
+                'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
+                'step_backend_us', 'latency_p50_ms', 'latency_p99_ms')}
+            print(f'{transport:<10} {ctrl:<10} {ex:<16} {facts["steps"]:>6} '
+                  f'{f["steps_per_s"]:>8.0f} '
+                  f'{f["step_publish_us"]:>8.1f} {f["step_wait_command_us"]:>8.1f} '
+                  f'{f["step_apply_us"]:>8.1f} {f["step_backend_us"]:>8.1f} '
+                  f'{f["latency_p50_ms"]:>8.3f} {f["latency_p99_ms"]:>8.3f}  '
+                  f'(total {time.monotonic() - t0:.1f} s incl. start-up)')
+            print('    CPU per step, us (while running): ' + ', '.join(
+                f'{n} {c:.0f}' for n, c in facts.get('cpu_us_per_step', {}).items()))
     print(f'load average after: {os.getloadavg()[0]:.2f}')
 
 
