@@ -131,47 +131,101 @@ def test_bad_topics_and_non_bags_are_refused(tmp_path, capsys):
     assert 'is not a bag' in capsys.readouterr().err
 
 
-def test_rerun_the_tdo_with_another_lambda_on_a_recorded_run(tmp_path, bag):
-    """The README workflow: replay y and u, run tdo with lambda 0.02 s, record, analyse."""
-    procs = Procs(ros_env(57), tmp_path)
-    new = tmp_path / 'relambda'
+def _rerun(tmp_path, domain, bag, node_argv, name, replayed, recorded):
+    """Replay ``replayed`` of ``bag`` into one node and record ``recorded``; return the bag.
+
+    A warm-up pass over the last 0.1 s first: a node's first sample is slow (its numba core
+    loads then) and it would miss the first few hundred samples of a 1 kHz replay.
+    """
+    procs = Procs(ros_env(domain), tmp_path)
+    new = tmp_path / f'rerun_{name}'
     try:
-        tdo = procs.start([BIN / 'tdo', '--ros-args', '-p', 'use_sim_time:=true',
-                           '-p', 'lambda_s:=[0.02, 0.02]'], 'tdo')
-        # Warm-up pass over the last 0.1 s: the tdo node's first sample is slow (its numba
-        # core loads then) and it would miss the first few hundred samples of a 1 kHz replay.
-        warm = procs.start([BIN / 'hoist-replay', bag, '--topics', 'rig/measurement',
+        node = procs.start([BIN / name, '--ros-args', '-p', 'use_sim_time:=true', *node_argv],
+                           name)
+        warm = procs.start([BIN / 'hoist-replay', bag, '--topics', *replayed,
                             '--start-offset', '0.9', '--wait-for-subscribers', '1'], 'warm')
         assert warm.wait(60) == 0, procs.output(warm)
-        rec = procs.recorder(new, 'label:=tdo_lambda_0.02',
-                             'topics:=[rig/measurement, rig/applied_voltage, tdo/estimate, '
-                             '/clock]')
+        rec = procs.recorder(new, f'label:=rerun_{name}',
+                             f'topics:=[{", ".join(recorded)}, /clock]')
         time.sleep(1.0)   # discovery of the recorder
-        # half speed: headroom for the tdo node and the recorder on a loaded 2-core machine
-        rp = procs.start([BIN / 'hoist-replay', bag, '--topics', 'rig/measurement',
-                          'rig/applied_voltage', '--wait-for-subscribers', '2',
-                          '--rate', '0.5'], 'replay')
+        # half speed: headroom for the node and the recorder on a loaded 2-core machine
+        rp = procs.start([BIN / 'hoist-replay', bag, '--topics', *replayed,
+                          '--wait-for-subscribers', '2', '--rate', '0.5'], 'replay')
         assert rp.wait(60) == 0, procs.output(rp)
         wait_for(lambda: 'replayed' in procs.output(rp), 5, 'replay done')
         time.sleep(0.5)
         assert procs.stop(rec) == 0, procs.output(rec)
-        procs.stop(tdo)
+        procs.stop(node)
+        log = procs.output(node)
     finally:
         procs.close()
+    return new, log
+
+
+def _design():
+    """The design model a node started without a params file uses (the paper rig's)."""
+    from hoist_observers.design_model import DesignModel
+    from hoist_observers.design_params import default_design
+    return DesignModel.from_scenario_dict(default_design())
+
+
+def test_rerun_the_tdo_with_another_lambda_on_a_recorded_run(tmp_path, bag):
+    """The README workflow: replay y and u, run tdo with lambda 0.02 s, record, analyse.
+
+    The new estimates are exactly what the TDO core with lambda 0.02 s computes from the
+    replayed samples.
+    """
+    from hoist_observers.tdo import Tdo, TdoParams
+
+    new, log = _rerun(tmp_path, 57, bag, ['-p', 'lambda_s:=[0.02, 0.02]'], 'tdo',
+                      ['rig/measurement', 'rig/applied_voltage'],
+                      ['rig/measurement', 'rig/applied_voltage', 'tdo/estimate'])
     old_run, new_run = read_run(bag), read_run(new)
-    n = len(new_run.series[c.TDO_ESTIMATE.name])
-    assert n == 1000, procs.output(tdo)
-    np.testing.assert_array_equal(new_run.series[c.RIG_MEASUREMENT.name].values,
-                                  old_run.series[c.RIG_MEASUREMENT.name].values)
-    # the new estimates are stamped like the samples they came from ...
-    assert set(new_run.series[c.TDO_ESTIMATE.name].stamps_ns) <= set(
-        old_run.series[c.RIG_MEASUREMENT.name].stamps_ns)
-    # ... and are not the recorded ones
-    assert not np.allclose(new_run.series[c.TDO_ESTIMATE.name].values,
-                           old_run.series[c.TDO_ESTIMATE.name].values[:n])
+    est = new_run.series[c.TDO_ESTIMATE.name]
+    assert len(est) == 1000, log
+    y = old_run.series[c.RIG_MEASUREMENT.name]
+    np.testing.assert_array_equal(new_run.series[c.RIG_MEASUREMENT.name].values, y.values)
+    np.testing.assert_array_equal(est.stamps_ns, y.stamps_ns)  # stamped like their samples
+    core = Tdo(_design(), TdoParams(lambda_s=(0.02, 0.02)), c.SAMPLE_PERIOD_S)
+    want = np.array([core.update(row) for row in y.values])
+    np.testing.assert_array_equal(est.values, want)
+    assert not np.allclose(est.values, old_run.series[c.TDO_ESTIMATE.name].values)
     from hoist_control.analyze import main as analyze_main
     assert analyze_main([str(bag), str(new), '--out', str(tmp_path / 'an'),
                          '--no-figures']) == 0
     metrics = json.loads((tmp_path / 'an' / 'metrics.json').read_text())['controllers']
-    assert set(metrics) == {'tdo_bc', 'tdo_lambda_0.02'}
-    assert metrics['tdo_bc']['peak_n'] == metrics['tdo_lambda_0.02']['peak_n']
+    assert set(metrics) == {'tdo_bc', 'rerun_tdo'}
+    assert metrics['tdo_bc']['peak_n'] == metrics['rerun_tdo']['peak_n']
+
+
+def test_rerun_the_cdo_on_a_recorded_run_gives_what_its_core_computes(tmp_path, bag):
+    from hoist_observers.cdo import Cdo, CdoParams
+
+    new, log = _rerun(tmp_path, 58, bag, [], 'cdo', ['rig/measurement', 'rig/applied_voltage'],
+                      ['rig/measurement', 'cdo/estimate'])
+    old_run, new_run = read_run(bag), read_run(new)
+    est = new_run.series[c.CDO_ESTIMATE.name]
+    assert len(est) == 1000, log
+    y = old_run.series[c.RIG_MEASUREMENT.name]
+    core = Cdo(_design(), CdoParams(), c.SAMPLE_PERIOD_S)
+    np.testing.assert_array_equal(est.values, np.array([core.update(row) for row in y.values]))
+
+
+def test_rerun_the_controller_on_recorded_samples_and_estimates(tmp_path, bag):
+    """MDOBC on the bag's y[k] and its recorded estimates of k-1: u[k] as the core gives it."""
+    from hoist_control.controllers import make_controller
+
+    new, log = _rerun(tmp_path, 54, bag, ['-p', 'controller:=mdobc'], 'controller',
+                      ['rig/measurement', 'tdo/estimate', 'cdo/estimate'],
+                      ['rig/measurement', 'controller/valve_command'])
+    old_run, new_run = read_run(bag), read_run(new)
+    cmd = new_run.series[c.VALVE_COMMAND.name]
+    assert len(cmd) == 1000, log
+    y = old_run.series[c.RIG_MEASUREMENT.name].values
+    dl = old_run.series[c.TDO_ESTIMATE.name].values
+    dh = old_run.series[c.CDO_ESTIMATE.name].values
+    core = make_controller('mdobc', _design(), dt_s=c.SAMPLE_PERIOD_S)
+    zeros = np.zeros(2)
+    want = np.array([core.update(y[k], dl[k - 1] if k else zeros, dh[k - 1] if k else zeros)
+                     for k in range(len(y))])
+    np.testing.assert_array_equal(cmd.values, want)
