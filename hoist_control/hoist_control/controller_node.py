@@ -25,7 +25,6 @@ Faults (``docs/nodes.md``):
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import re
 import sys
@@ -42,15 +41,14 @@ from sensor_msgs.msg import JointState
 
 from hoist_control.controllers import CONTROLLERS
 from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT,
-                                    TDO_ESTIMATE, VALVE_COMMAND, Topic)
-from hoist_msgs_py.records import RecordError, to_msg
+                                    TDO_ESTIMATE, VALVE_COMMAND)
+from hoist_control.step_sync import StepSync
+from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, declare, declare_dt,
+                                        declare_executor, finite_rule, one_of, run_node, status,
+                                        warn_unknown_overrides)
+from hoist_msgs_py.records import to_msg
 from hoist_msgs_py.ros_qos import qos_profile
-from hoist_observers.design_params import (ParameterRuleError, SampleOrder,
-                                           declare, declare_design, declare_dt, declare_executor,
-                                           finite_rule, log_irregular_sample, read_record,
-                                           run_node,
-                                           status,
-                                           warn_unknown_overrides)
+from hoist_observers.design_params import declare_design
 
 #: Seconds between two throttled warnings of the same kind.
 WARN_THROTTLE_S = 1.0
@@ -58,11 +56,6 @@ WARN_THROTTLE_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
 #: Wall-clock period of the connection check behind the ``ready`` diagnostic, s.
 READY_POLL_S = 0.1
-#: Measurements buffered at most while waiting for estimates (older ones are dropped).
-MAX_PENDING = 1000
-#: Estimates kept per observer: those stamped more than this many samples before the newest
-#: one are dropped (only the estimate of k-1 is ever used).
-MAX_ESTIMATES = 64
 
 #: The observers whose estimates each controller uses.
 OBSERVERS_USED: Dict[str, Tuple[str, ...]] = {
@@ -174,26 +167,6 @@ def build_controller(controller: str, design: Any, values: Dict[str, Any], dt_s:
             from None
 
 
-class _Link:
-    """The controller's side of one observer: its estimates by sample and its health."""
-
-    __slots__ = ('name', 'topic', 'used', 'silent', 'estimates', 'received', 'malformed',
-                 'fallbacks', 'fallback_samples', 'last_k', 'last_error')
-
-    def __init__(self, name: str, topic: Topic) -> None:
-        self.name = name
-        self.topic = topic
-        self.used = False
-        self.silent = False
-        self.estimates: Dict[int, np.ndarray] = {}
-        self.received = 0
-        self.malformed = 0
-        self.fallbacks = 0
-        self.fallback_samples = 0
-        self.last_k = -1
-        self.last_error = ''
-
-
 class ControllerNode(Node):
     """The ``controller`` node (see the module docstring and ``docs/nodes.md``).
 
@@ -206,62 +179,48 @@ class ControllerNode(Node):
     ------
     ParameterRuleError
         If a parameter breaks its rule at start (the node is left to the caller: see
-        ``hoist_msgs_py.process.refuse_and_exit``).
+        :func:`hoist_msgs_py.node_runtime.run_node`).
     """
 
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', DEFAULT_NAMESPACE)
         super().__init__('controller', **kwargs)
-        try:
-            self.dt_s = declare_dt(self)
-            self.design = declare_design(self)
-            self.executor_name = declare_executor(self)
-            self.controller_name = declare(
-                self, 'controller', 'mdobc',
-                'Controller: ' + ', '.join(CONTROLLERS) + ' (paper Section 4.2).',
-                rule=controller_rule, constraints=' | '.join(CONTROLLERS))
-            self.gain_values = declare_gains(self)
-            self.estimate_timeout_s = declare(
-                self, 'estimate_timeout_s', 0.05,
-                "Wall time the controller waits for an observer's estimate of sample k-1 before "
-                'it marks the observer silent and uses zero estimates for it, s.',
-                rule=finite_rule('positive'), constraints='> 0')
-            self.restart_ramp_s = declare(
-                self, 'restart_ramp_s', 0.05,
-                'Bumpless start after a mid-run start or a run-time change: the output moves by '
-                'at most max_voltage_v * dt_s / restart_ramp_s per sample until it meets the '
-                "core's output (0 disables the ramp), s.",
-                rule=finite_rule('nonnegative'), constraints='>= 0')
-            self.core = build_controller(self.controller_name, self.design, self.gain_values,
-                                         self.dt_s)
-            warn_unknown_overrides(self)
-            # Load the compiled kernel now, not at the first sample (about 0.8 s here).
-            self.core.update(np.zeros(len(RIG_MEASUREMENT.channels)), np.zeros(2), np.zeros(2))
-            self.core.reset()
-        except ParameterRuleError:
-            # Not destroyed here: see hoist_msgs_py.process.refuse_and_exit.
-            raise
-        self._tdo = _Link('tdo', TDO_ESTIMATE)
-        self._cdo = _Link('cdo', CDO_ESTIMATE)
-        self._set_links()
-        self._order = SampleOrder()
-        self._pending: collections.deque = collections.deque()
-        self._zeros = np.zeros(2)
-        self._u_last = np.zeros(2)
-        self._ramp_step_v = 0.0
-        self._ramp_left = 0
-        self._waiting = False
-        self._wait_t0 = 0.0
-        self._malformed = 0
-        self._dropped = 0
-        self._nonfinite = 0
-        self._commands = 0
-        self._ramps = 0
-        self._last_error = ''
-        self._cost_ns_sum = 0
-        self._cost_ns_max = 0
-        self._cost_n = 0
-        self._stamp_scale = 1.0 / (self.dt_s * 1e9)
+        # A ParameterRuleError leaves the node to the caller: see run_node.
+        self.dt_s = declare_dt(self)
+        self.design = declare_design(self)
+        self.executor_name = declare_executor(self)
+        self.controller_name = declare(
+            self, 'controller', 'mdobc',
+            'Controller: ' + ', '.join(CONTROLLERS) + ' (paper Section 4.2).',
+            rule=one_of(CONTROLLERS))
+        self.gain_values = declare_gains(self)
+        self.estimate_timeout_s = declare(
+            self, 'estimate_timeout_s', 0.05,
+            "Wall time the controller waits for an observer's estimate of sample k-1 before "
+            'it marks the observer silent and uses zero estimates for it, s.',
+            rule=finite_rule('positive'))
+        self.restart_ramp_s = declare(
+            self, 'restart_ramp_s', 0.05,
+            'Bumpless start after a mid-run start or a run-time change: the output moves by '
+            'at most max_voltage_v * dt_s / restart_ramp_s per sample until it meets the '
+            "core's output (0 disables the ramp), s.",
+            rule=finite_rule('nonnegative'))
+        core = build_controller(self.controller_name, self.design, self.gain_values, self.dt_s)
+        warn_unknown_overrides(self)
+        # Load the compiled kernel now, not at the first sample (about 0.8 s here).
+        core.update(np.zeros(len(RIG_MEASUREMENT.channels)), np.zeros(2), np.zeros(2))
+        core.reset()
+        log = self.get_logger()
+        self._intake = SampleIntake(RIG_MEASUREMENT, self.dt_s, log, 'measurement',
+                                    throttle_s=WARN_THROTTLE_S)
+        self._order = self._intake.order
+        self._estimate_intake = {
+            name: SampleIntake(topic, self.dt_s, log, f'{name} estimate', ordered=False,
+                               throttle_s=WARN_THROTTLE_S)
+            for name, topic in (('tdo', TDO_ESTIMATE), ('cdo', CDO_ESTIMATE))}
+        self.sync = StepSync(core, OBSERVERS_USED[self.controller_name], self.dt_s,
+                             self.design.max_voltage_v, self.restart_ramp_s, self._publish,
+                             clock=time.monotonic, log=log, throttle_s=WARN_THROTTLE_S)
         self._out = to_msg(VALVE_COMMAND, 0, np.zeros(len(VALVE_COMMAND.channels)))
         self._pub = self.create_publisher(JointState, VALVE_COMMAND.name,
                                           qos_profile(VALVE_COMMAND.qos))
@@ -271,15 +230,16 @@ class ControllerNode(Node):
             self.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_measurement,
                                      qos_profile(RIG_MEASUREMENT.qos)),
             self.create_subscription(JointState, TDO_ESTIMATE.name,
-                                     lambda m: self._on_estimate(self._tdo, m),
+                                     lambda m: self._on_estimate('tdo', m),
                                      qos_profile(TDO_ESTIMATE.qos)),
             self.create_subscription(JointState, CDO_ESTIMATE.name,
-                                     lambda m: self._on_estimate(self._cdo, m),
+                                     lambda m: self._on_estimate('cdo', m),
                                      qos_profile(CDO_ESTIMATE.qos)),
         ]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._wait_timer = self.create_timer(self.estimate_timeout_s, self._on_wait_timeout,
                                              clock=steady, autostart=False)
+        self.sync.timer = self._wait_timer
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
                                              clock=steady)
         self._ready = False
@@ -288,7 +248,7 @@ class ControllerNode(Node):
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self.get_logger().info(
             f'controller up: {self.controller_name}, uses '
-            f'{", ".join(ln.name for ln in self._links) or "no observer"}, '
+            f'{", ".join(ln.name for ln in self.sync.used) or "no observer"}, '
             f'dt_s={self.dt_s}, executor={self.executor_name}')
 
     def _publishers_seen(self) -> Dict[str, int]:
@@ -303,202 +263,47 @@ class ControllerNode(Node):
         ``ready = True`` cannot lose the first estimates to a connection still being made.
         """
         seen = self._publishers_seen()
-        ready = seen['measurement'] > 0 and all(seen[ln.name] > 0 for ln in self._links)
+        used = self.sync.used
+        ready = seen['measurement'] > 0 and all(seen[ln.name] > 0 for ln in used)
         if ready and not self._ready:
             self.get_logger().info('graph connected: the rig and '
-                                   f'{", ".join(ln.name for ln in self._links) or "no observer"}'
+                                   f'{", ".join(ln.name for ln in used) or "no observer"}'
                                    ' seen')
             self._ready = True
             self._publish_diagnostics()
         self._ready = ready
 
-    def _set_links(self) -> None:
-        uses = OBSERVERS_USED[self.controller_name]
-        self._tdo.used = 'tdo' in uses
-        self._cdo.used = 'cdo' in uses
-        self._links = tuple(ln for ln in (self._tdo, self._cdo) if ln.used)
+    @property
+    def core(self) -> Any:
+        """The controller core the step synchronisation calls."""
+        return self.sync.core
 
     # ------------------------------------------------------------------ intake
     def _on_measurement(self, msg: JointState) -> None:
-        try:
-            stamp_ns, y = read_record(RIG_MEASUREMENT, msg)
-        except RecordError as exc:
-            self._malformed += 1
-            self._last_error = str(exc)
-            self.get_logger().warning(f'rejected measurement ({self._malformed} so far): {exc}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
-            return
-        k = int(round(stamp_ns * self._stamp_scale))
-        verdict = self._order.accept(k)
-        if verdict != 'ok' and not self._book(verdict, k):
-            return
-        if len(self._pending) >= MAX_PENDING:
-            self._pending.popleft()
-            self._dropped += 1
-        # (k, stamp, y, first): 'first' = no estimate of k-1 can be expected for this sample.
-        self._pending.append((k, msg.header.stamp, y, verdict in ('first', 'restart')))
-        self._process()
+        sample = self._intake.take(msg)
+        if sample is not None:
+            k, y, verdict = sample
+            self.sync.measurement(k, msg.header.stamp, y, verdict)
 
-    def _book(self, verdict: str, k: int) -> bool:
-        """Handle a sample that is not the successor of the last; return True to use it."""
-        log = self.get_logger()
-        if not log_irregular_sample(log, self._order, verdict, k, WARN_THROTTLE_S):
-            return False
-        if verdict == 'restart':
-            log.info('sample 0 after later samples: new run, controller state reset')
-            self._pending.clear()
-            self._rebuild(ramp=False)
-            self._u_last[:] = 0.0
-            for ln in (self._tdo, self._cdo):
-                # Keep an estimate of the new run's sample 0 if it came first; drop the old run's.
-                e0 = ln.estimates.get(0)
-                ln.estimates.clear()
-                if e0 is not None:
-                    ln.estimates[0] = e0
-        elif verdict == 'first' and k != 0:
-            log.info(f'first sample is {k}: joining a run in progress, bumpless start from 0 V')
-            self._start_ramp()
-        return True
-
-    def _on_estimate(self, link: _Link, msg: JointState) -> None:
-        try:
-            stamp_ns, values = read_record(link.topic, msg)
-        except RecordError as exc:
-            link.malformed += 1
-            link.last_error = str(exc)
-            self.get_logger().warning(f'rejected {link.name} estimate ({link.malformed} so far): '
-                                      f'{exc}', throttle_duration_sec=WARN_THROTTLE_S)
-            return
-        k = int(round(stamp_ns * self._stamp_scale))
-        link.received += 1
-        link.last_k = k
-        est = link.estimates
-        est[k] = values
-        est.pop(k - MAX_ESTIMATES, None)            # older ones are never asked for again
-        if len(est) > 2 * MAX_ESTIMATES:            # stamps far apart (gaps, a new run)
-            for old in sorted(est)[:len(est) - MAX_ESTIMATES]:
-                del est[old]
-        if link.silent and self._order.last is not None and k >= self._order.last - 1:
-            link.silent = False
-            self.get_logger().info(f'{link.name} is back (estimate of sample {k}): using its '
-                                   'estimates again', throttle_duration_sec=WARN_THROTTLE_S)
-        if self._waiting and self._pending and self._pending[0][0] == k + 1:
-            self._process()
-
-    # ------------------------------------------------------------------ the step
-    def _process(self) -> None:
-        """Compute every buffered sample whose estimates are there (or given up on)."""
-        pending = self._pending
-        while pending:
-            t0 = time.perf_counter_ns()
-            k, stamp, y, first = pending[0]
-            prev = (self._zeros, self._zeros)
-            if self._links and not first:
-                prev = self._previous_estimates(k)
-                if prev is None:
-                    if not self._waiting:
-                        self._waiting = True
-                        self._wait_t0 = time.monotonic()
-                        self._wait_timer.reset()
-                    return
-            if self._waiting:
-                self._waiting = False
-                self._wait_timer.cancel()
-            pending.popleft()
-            u = self.core.update(y, prev[0], prev[1])
-            self._publish(k, stamp, u)
-            cost = time.perf_counter_ns() - t0
-            self._cost_ns_sum += cost
-            self._cost_n += 1
-            if cost > self._cost_ns_max:
-                self._cost_ns_max = cost
-
-    def _previous_estimates(self, k: int) -> Optional[tuple]:
-        """Return (delta_hat[k-1], d_hat[k-1]), zeros for unused or silent observers.
-
-        None if a live observer's estimate of k-1 has not arrived yet (nothing is consumed).
-        """
-        links = self._links
-        for ln in links:
-            if not ln.silent and (k - 1) not in ln.estimates:
-                return None                     # keep waiting (the caller starts the timeout)
-        out = [self._zeros, self._zeros]
-        for ln in links:
-            e = ln.estimates.pop(k - 1, None)
-            if e is not None:
-                out[0 if ln is self._tdo else 1] = e
-                if ln.silent:
-                    ln.silent = False
-                    self.get_logger().info(f'{ln.name} is back: using its estimates again',
-                                           throttle_duration_sec=WARN_THROTTLE_S)
-            else:
-                ln.fallback_samples += 1        # silent: zeros, never a stale value
-        return out[0], out[1]
+    def _on_estimate(self, name: str, msg: JointState) -> None:
+        sample = self._estimate_intake[name].take(msg)
+        if sample is not None:
+            self.sync.estimate(name, sample[0], sample[1])
 
     def _on_wait_timeout(self) -> None:
-        self._wait_timer.cancel()
-        if not (self._waiting and self._pending):
-            return
-        k = self._pending[0][0]
-        waited = time.monotonic() - self._wait_t0
-        for ln in self._links:
-            if not ln.silent and (k - 1) not in ln.estimates:
-                ln.silent = True
-                ln.fallbacks += 1
-                self.get_logger().warning(
-                    f'{ln.name} silent: no estimate of sample {k - 1} within '
-                    f'{waited * 1e3:.0f} ms; using zero estimates for it (plain BC) until it '
-                    f'is back ({ln.fallbacks} fallbacks so far)',
-                    throttle_duration_sec=WARN_THROTTLE_S)
-                self._publish_diagnostics()
-        self._waiting = False
-        self._process()
+        if self.sync.wait_timeout():
+            self._publish_diagnostics()
 
     def _publish(self, k: int, stamp: Any, u: np.ndarray) -> None:
-        if not np.all(np.isfinite(u)):
-            self._nonfinite += 1
-            self.get_logger().error(f'controller core returned {u} at sample {k}: not '
-                                    'published (the rig watchdog takes over)',
-                                    throttle_duration_sec=WARN_THROTTLE_S)
-            return
-        if self._ramp_left > 0:
-            u = self._ramp(u)
-        self._u_last[:] = u
         out = self._out
         out.header.stamp = stamp
         out.position = u.tolist()
         self._pub.publish(out)
-        self._commands += 1
-
-    # ------------------------------------------------------------------ bumpless start
-    def _start_ramp(self) -> None:
-        if self.restart_ramp_s <= 0.0:
-            self._ramp_left = 0
-            return
-        self._ramp_step_v = self.design.max_voltage_v * self.dt_s / self.restart_ramp_s
-        # At most 4 ramp lengths, then the core's output passes unchanged whatever it does.
-        self._ramp_left = int(4 * self.restart_ramp_s / self.dt_s) + 1
-        self._ramps += 1
-
-    def _ramp(self, u: np.ndarray) -> np.ndarray:
-        """Rate-limit ``u`` around the last command; end the ramp when it meets the core."""
-        step = self._ramp_step_v
-        lo = self._u_last - step
-        hi = self._u_last + step
-        limited = np.minimum(np.maximum(u, lo), hi)
-        self._ramp_left -= 1
-        if np.array_equal(limited, u):
-            self._ramp_left = 0
-        return limited
 
     def _rebuild(self, ramp: bool) -> None:
-        self.core = build_controller(self.controller_name, self.design, self.gain_values,
-                                     self.dt_s)
-        self._set_links()
-        if ramp:
-            self._start_ramp()
-        else:
-            self._ramp_left = 0
+        core = build_controller(self.controller_name, self.design, self.gain_values,
+                                self.dt_s)
+        self.sync.rebuild(core, OBSERVERS_USED[self.controller_name], ramp)
 
     # ------------------------------------------------------------------ parameters at run time
     def _on_set_parameters(self, params: List[Parameter]) -> SetParametersResult:
@@ -540,53 +345,36 @@ class ControllerNode(Node):
                 self._wait_timer.timer_period_ns = int(p.value * 1e9)
             elif p.name == 'restart_ramp_s':
                 self.restart_ramp_s = p.value
+                self.sync.restart_ramp_s = float(p.value)
         if rebuild:
-            self._rebuild(ramp=self._order.last is not None)
             self.get_logger().info(f'controller rebuilt at run time: {self.controller_name} '
                                    f'with gains {self.gain_values}; bumpless ramp started')
-            if self._pending:
-                self._process()         # a sample may have waited for an observer now unused
+            self._rebuild(ramp=self._order.last is not None)
 
     # ------------------------------------------------------------------ diagnostics
     def diagnostic_values(self) -> Dict[str, Any]:
         """Return the counters and timing figures the node reports."""
-        n = self._cost_n
         values: Dict[str, Any] = {'controller': self.controller_name, 'ready': self._ready}
         values.update({f'{k}.publishers': v for k, v in self._publishers_seen().items()})
-        values.update(self._order.as_dict())
-        values.update({
-            'commands_published': self._commands,
-            'malformed_rejected': self._malformed,
-            'measurements_dropped': self._dropped,
-            'nonfinite_commands': self._nonfinite,
-            'bumpless_ramps': self._ramps,
-            'waiting_for_estimates': self._waiting,
-            'last_error': self._last_error,
-            'step_mean_us': f'{self._cost_ns_sum / n / 1e3:.1f}' if n else 'nan',
-            'step_max_us': f'{self._cost_ns_max / 1e3:.1f}' if n else 'nan',
-            'executor': self.executor_name,
-        })
-        for ln in (self._tdo, self._cdo):
-            values.update({
-                f'{ln.name}.used': ln.used, f'{ln.name}.silent': ln.silent,
-                f'{ln.name}.received': ln.received, f'{ln.name}.malformed': ln.malformed,
-                f'{ln.name}.fallbacks': ln.fallbacks,
-                f'{ln.name}.fallback_samples': ln.fallback_samples,
-                f'{ln.name}.last_sample': ln.last_k})
+        values.update(self._intake.as_dict())
+        values.update(self.sync.diagnostic_values())
+        values['executor'] = self.executor_name
+        for name, intake in self._estimate_intake.items():
+            values[f'{name}.malformed'] = intake.malformed
         return values
 
     def _publish_diagnostics(self) -> None:
-        silent = [ln.name for ln in self._links if ln.silent]
+        silent = self.sync.silent
         problems = []
         if silent:
             problems.append(f'{" and ".join(silent)} silent: zero estimates used (plain BC)')
-        if self._malformed:
-            problems.append(f'{self._malformed} malformed measurements')
+        if self._intake.malformed:
+            problems.append(f'{self._intake.malformed} malformed measurements')
         if self._order.missed:
             problems.append(f'{self._order.missed} samples missed')
         level = 'warn' if problems else 'ok'
         message = '; '.join(problems) if problems else \
-            f'{self.controller_name}: {self._commands} commands'
+            f'{self.controller_name}: {self.sync.commands} commands'
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [status(self.get_fully_qualified_name(), level, message,

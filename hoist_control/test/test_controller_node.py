@@ -250,7 +250,7 @@ def test_on_set_callback_accepts_a_stable_change_and_rebuilds_the_core(harness):
     assert h.node.gain_values['k1'] == [120.0, 110.0]
     assert h.node.core.gains.k1 == (120.0, 110.0) and h.node.core.name == 'cdo_bc'
     assert h.node.controller_name == 'cdo_bc'
-    assert h.node._tdo.used is False and h.node._cdo.used is True
+    assert h.node.sync.links['tdo'].used is False and h.node.sync.links['cdo'].used is True
     assert all(r.successful for r in _set(h, [Parameter('estimate_timeout_s', value=0.3)]))
     assert h.node._wait_timer.timer_period_ns == 300_000_000
 
@@ -389,6 +389,6 @@ def test_a_new_run_after_later_samples_resets_and_drops_the_old_runs_estimates()
         assert [h.commands[k].tolist() for k in range(3)] == \
             [first[k].tolist() for k in range(3)]
         assert h.node.diagnostic_values()['run_restarts'] == 1
-        assert not h.node._tdo.estimates          # the old run's 2 and 5 are gone
+        assert not h.node.sync.links['tdo'].estimates         # the old run's 2 and 5 are gone
     finally:
         h.close()

@@ -13,8 +13,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 from hoist_msgs_py.contract import CDO_ESTIMATE
-from hoist_observers.design_params import (ParameterRuleError, array_rule, declare,
-                                           run_node)
+from hoist_msgs_py.node_runtime import ParameterRuleError, array_rule, declare, run_node
 from hoist_observers.tdo_node import ObserverNode
 
 

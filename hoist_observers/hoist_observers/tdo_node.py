@@ -21,14 +21,12 @@ from sensor_msgs.msg import JointState
 
 from hoist_msgs_py.contract import (DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE,
                                     Topic)
-from hoist_msgs_py.records import RecordError, to_msg
+from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, array_rule, declare,
+                                        declare_dt, declare_executor, run_node, status,
+                                        warn_unknown_overrides)
+from hoist_msgs_py.records import to_msg
 from hoist_msgs_py.ros_qos import qos_profile
-from hoist_observers.design_params import (ParameterRuleError, SampleOrder,
-                                           array_rule, declare, declare_design, declare_dt,
-                                           declare_executor, log_irregular_sample, read_record,
-                                           run_node,
-                                           status,
-                                           warn_unknown_overrides)
+from hoist_observers.design_params import declare_design
 
 #: Seconds between two throttled warnings of the same kind.
 WARN_THROTTLE_S = 1.0
@@ -55,32 +53,28 @@ class ObserverNode(Node):
     ------
     ParameterRuleError
         If a parameter breaks its rule (the node is left to the caller: see
-        ``hoist_msgs_py.process.refuse_and_exit``).
+        :func:`hoist_msgs_py.node_runtime.run_node`).
     """
 
     def __init__(self, node_name: str, out_topic: Topic, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', DEFAULT_NAMESPACE)
         super().__init__(node_name, **kwargs)
-        try:
-            self.dt_s = declare_dt(self)
-            self.design = declare_design(self)
-            self.executor_name = declare_executor(self)
-            self.core = self.build_core()
-            warn_unknown_overrides(self)
-            # Load the compiled kernel now, not at the first sample (about 0.8 s here).
-            self.core.update(np.zeros(len(RIG_MEASUREMENT.channels)))
-            self.core.reset()
-        except ParameterRuleError:
-            # Not destroyed here: see hoist_msgs_py.process.refuse_and_exit.
-            raise
+        # A ParameterRuleError leaves the node to the caller: see run_node.
+        self.dt_s = declare_dt(self)
+        self.design = declare_design(self)
+        self.executor_name = declare_executor(self)
+        self.core = self.build_core()
+        warn_unknown_overrides(self)
+        # Load the compiled kernel now, not at the first sample (about 0.8 s here).
+        self.core.update(np.zeros(len(RIG_MEASUREMENT.channels)))
+        self.core.reset()
         self._out_topic = out_topic
-        self._order = SampleOrder()
-        self._malformed = 0
-        self._last_error = ''
+        self._intake = SampleIntake(RIG_MEASUREMENT, self.dt_s, self.get_logger(),
+                                    'measurement', throttle_s=WARN_THROTTLE_S)
+        self._order = self._intake.order
         self._cost_ns_sum = 0
         self._cost_ns_max = 0
         self._cost_n = 0
-        self._stamp_scale = 1.0 / (self.dt_s * 1e9)
         # One outgoing message, filled in place every sample (no per-sample JointState).
         self._out = to_msg(out_topic, 0, np.zeros(len(out_topic.channels)))
         self._pub = self.create_publisher(JointState, out_topic.name, qos_profile(out_topic.qos))
@@ -101,18 +95,12 @@ class ObserverNode(Node):
     # ------------------------------------------------------------------ per sample
     def _on_measurement(self, msg: JointState) -> None:
         t0 = time.perf_counter_ns()
-        try:
-            stamp_ns, y = read_record(RIG_MEASUREMENT, msg)
-        except RecordError as exc:
-            self._malformed += 1
-            self._last_error = str(exc)
-            self.get_logger().warning(f'rejected measurement ({self._malformed} so far): {exc}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
+        sample = self._intake.take(msg)
+        if sample is None:
             return
-        k = int(round(stamp_ns * self._stamp_scale))
-        verdict = self._order.accept(k)
-        if verdict != 'ok' and not self._book(verdict, k):
-            return
+        k, y, verdict = sample
+        if verdict != 'ok':
+            self._book(verdict, k)
         estimate = self.core.update(y)
         out = self._out
         out.header.stamp = msg.header.stamp
@@ -124,26 +112,21 @@ class ObserverNode(Node):
         if cost > self._cost_ns_max:
             self._cost_ns_max = cost
 
-    def _book(self, verdict: str, k: int) -> bool:
-        """Handle a sample that is not the successor of the last; return True to feed it."""
+    def _book(self, verdict: str, k: int) -> None:
+        """Handle the first sample and the first of a new run (a gap is the intake's)."""
         log = self.get_logger()
-        if not log_irregular_sample(log, self._order, verdict, k, WARN_THROTTLE_S):
-            return False
         if verdict == 'restart':
             log.info('sample 0 after later samples: new run, observer state reset')
             self.core.reset()
         elif verdict == 'first' and k != 0:
             log.info(f'first sample is {k}: joining a run in progress')
-        return True
 
     # ------------------------------------------------------------------ diagnostics
     def diagnostic_values(self) -> dict:
         """Return the counters and timing figures the node reports."""
         n = self._cost_n
-        values = dict(self._order.as_dict())
+        values = self._intake.as_dict()
         values.update({
-            'malformed_rejected': self._malformed,
-            'last_error': self._last_error,
             'callback_mean_us': f'{self._cost_ns_sum / n / 1e3:.1f}' if n else 'nan',
             'callback_max_us': f'{self._cost_ns_max / 1e3:.1f}' if n else 'nan',
             'executor': self.executor_name,
@@ -156,8 +139,8 @@ class ObserverNode(Node):
         values = self.diagnostic_values()
         o = self._order
         problems = []
-        if self._malformed:
-            problems.append(f'{self._malformed} malformed')
+        if self._intake.malformed:
+            problems.append(f'{self._intake.malformed} malformed')
         if o.missed:
             problems.append(f'{o.missed} missed')
         if o.out_of_order:

@@ -148,8 +148,8 @@ def test_malformed_samples_are_rejected_counted_and_never_reach_the_core(observe
     for k in range(1, 6):
         h.send(k, ys[k])
     h.spin_until(lambda: len(h.got) == 6)
-    assert h.node._malformed == 3
-    assert 'tension_2' in h.node._last_error
+    assert h.node._intake.malformed == 3
+    assert 'tension_2' in h.node._intake.last_error
     got = np.array([from_msg(topic, m)[1] for m in h.got])
     assert np.array_equal(got, np.array([core.update(y) for y in ys]))
     assert h.node.diagnostic_values()['malformed_rejected'] == 3
@@ -194,7 +194,7 @@ def test_sample_zero_after_later_samples_restarts_the_observer(observer):
     ('executor', 'multi', 'executor'),
 ])
 def test_tdo_refuses_a_bad_parameter_naming_it(name, override, text):
-    from hoist_observers.design_params import ParameterRuleError
+    from hoist_msgs_py.node_runtime import ParameterRuleError
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=DOMAIN_IN_PROCESS)
     try:
@@ -206,7 +206,7 @@ def test_tdo_refuses_a_bad_parameter_naming_it(name, override, text):
 
 
 def test_cdo_refuses_a_gain_matrix_that_is_not_hurwitz():
-    from hoist_observers.design_params import ParameterRuleError
+    from hoist_msgs_py.node_runtime import ParameterRuleError
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=DOMAIN_IN_PROCESS)
     try:

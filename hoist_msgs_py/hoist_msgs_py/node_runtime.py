@@ -1,0 +1,537 @@
+"""The node runtime of every hoist node: parameters, sample intake, status, and ``main``.
+
+Every node of the project (``rig_sim``, ``rig_driver``, ``tdo``, ``cdo``, ``controller``,
+``recorder``) is a thin :class:`rclpy.node.Node` wrapper around a pure core (the
+control_toolbox ``Pid`` / ``PidROS`` split). What the wrappers share lives here, once:
+
+- :func:`declare` declares one described parameter (an rclpy ``ParameterDescriptor`` with a
+  ``FloatingPointRange`` or ``IntegerRange`` where a range says the rule) and checks its rule;
+  a broken rule is a :class:`ParameterRuleError` naming the parameter and the rule;
+  :func:`finite_rule`, :func:`array_rule`, :func:`int_rule` and :func:`one_of` are the rules;
+- :class:`SampleIntake` is the sample-stream intake of a node that takes samples: contract
+  check of the record (:func:`read_record`), malformed counting, stamp order
+  (:class:`SampleOrder`), the warnings about refused samples and gaps;
+- :func:`status` and :func:`diagnostic_array` build the ``/diagnostics`` messages;
+- :func:`run_node` is ``main`` of every node, the ros2/demos talker idiom:
+  ``rclpy.init``; build the node; spin the executor the node asks for with
+  ``spin_once(timeout)`` (``EventsExecutor.spin()`` without a timeout busy-loops with this
+  wheel); ``except (KeyboardInterrupt, ExternalShutdownException)``; ``finally``:
+  ``destroy_node()`` and ``rclpy.try_shutdown()``. A node refusing its parameters prints
+  ``<label>: <message>`` on stderr and exits 2 at once
+  (:func:`hoist_msgs_py.process.refuse_and_exit`).
+
+Who owns what: the process (:func:`run_node`) owns the context and the executor; a node owns
+its publishers, subscriptions, timers and the pure objects it wires to them; a node never spins.
+A node that ends the process on its own (the rig after its profile, or on a fault) sets
+``exit_code``; :func:`run_node` stops spinning then and returns it. See
+``docs/architecture.md``.
+
+No rclpy import at module level: the pure cores that use :class:`SampleOrder` or the rules stay
+importable without ROS.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from hoist_msgs_py.contract import SAMPLE_PERIOD_S, Topic
+from hoist_msgs_py.records import RecordError, from_msg
+
+__all__ = [
+    'EXIT_OK', 'EXIT_BAD_PARAMETER', 'EXECUTORS', 'ParameterRuleError', 'RULES',
+    'check_finite', 'finite_rule', 'array_rule', 'int_rule', 'one_of', 'declare',
+    'declare_dt', 'declare_executor', 'warn_unknown_overrides', 'SampleOrder',
+    'log_irregular_sample', 'read_record', 'SampleIntake', 'status', 'diagnostic_array',
+    'make_executor', 'quiet_sigint', 'run_node',
+]
+
+#: Exit status of a node that ran to its end (or was stopped by SIGINT / SIGTERM).
+EXIT_OK = 0
+#: Exit status of a node whose parameters were refused at start.
+EXIT_BAD_PARAMETER = 2
+#: Executors a node can run on (parameter ``executor``).
+EXECUTORS = ('events', 'single_threaded')
+
+
+class ParameterRuleError(ValueError):
+    """A ROS parameter breaks its rule (the message names the parameter and the rule)."""
+
+
+#: Scalar rules: name -> (test, text, (lower bound, upper bound) of a FloatingPointRange).
+RULES: Dict[str, Tuple[Callable[[float], bool], str, Optional[Tuple[float, float]]]] = {
+    'positive': (lambda v: v > 0.0, 'must be finite and > 0', None),
+    'nonnegative': (lambda v: v >= 0.0, 'must be finite and >= 0', (0.0, math.inf)),
+    'unit_interval': (lambda v: 0.0 <= v < 1.0, 'must be finite and in [0, 1)', None),
+}
+
+
+def check_finite(name: str, value: float, rule: str = 'positive') -> float:
+    """Return ``value`` if it keeps ``rule`` (a key of :data:`RULES`), else raise.
+
+    Raises
+    ------
+    ParameterRuleError
+        Naming ``name`` and the rule.
+    """
+    test, text, _ = RULES[rule]
+    if not (math.isfinite(value) and test(value)):
+        raise ParameterRuleError(f'parameter {name!r} {text} (got {value!r})')
+    return value
+
+
+class _Rule:
+    """A :func:`declare` rule: ``rule(value)`` is None if valid, else the rule broken (text).
+
+    ``constraints`` is the text ``ros2 param describe`` shows; ``float_range`` /
+    ``int_range`` a ``(from, to)`` the descriptor carries as ``FloatingPointRange`` /
+    ``IntegerRange`` (rclpy then refuses an out-of-range ``ros2 param set`` by itself).
+    """
+
+    __slots__ = ('check', 'constraints', 'float_range', 'int_range')
+
+    def __init__(self, check: Callable[[Any], Optional[str]], constraints: str = '',
+                 float_range: Optional[Tuple[float, float]] = None,
+                 int_range: Optional[Tuple[int, int]] = None) -> None:
+        self.check = check
+        self.constraints = constraints
+        self.float_range = float_range
+        self.int_range = int_range
+
+    def __call__(self, value: Any) -> Optional[str]:
+        return self.check(value)
+
+
+def finite_rule(rule: str = 'positive') -> _Rule:
+    """Return the :func:`declare` rule of a finite scalar double (a key of :data:`RULES`)."""
+    test, text, rng = RULES[rule]
+    return _Rule(lambda v: None if (math.isfinite(v) and test(v)) else text,
+                 text[len('must be '):], float_range=rng)
+
+
+def int_rule(lower: int = 0, upper: Optional[int] = None) -> _Rule:
+    """Return the rule of an integer in ``[lower, upper]`` (``upper`` None: unbounded)."""
+    text = f'must be >= {lower}' if upper is None else f'must be in [{lower}, {upper}]'
+    hi = upper if upper is not None else 2 ** 63 - 1
+    return _Rule(lambda v: None if lower <= v <= hi else text, text[len('must be '):],
+                 int_range=(lower, hi))
+
+
+def one_of(choices: Sequence[str]) -> _Rule:
+    """Return the rule of a string parameter that must be one of ``choices``."""
+    choices = tuple(choices)
+    text = f'must be one of {", ".join(choices)}'
+    return _Rule(lambda v: None if v in choices else text, ' | '.join(choices))
+
+
+def array_rule(length: Optional[int], rule: Optional[str] = 'positive') -> _Rule:
+    """Return the rule of a double array of ``length`` elements (None: any length)."""
+    def check(values: Sequence[float]) -> Optional[str]:
+        if length is not None and len(values) != length:
+            return f'must have {length} elements'
+        if not all(math.isfinite(v) for v in values):
+            return 'must hold finite values only'
+        if rule is not None and not all(RULES[rule][0](v) for v in values):
+            return f'elements {RULES[rule][1]}'.replace('must be finite and ', 'must be ')
+        return None
+    each = '' if rule is None else f', each {RULES[rule][1][len("must be finite and "):]}'
+    return _Rule(check, f'{length} values{each}' if length is not None else '')
+
+
+def _type_text(ptype: Any) -> str:
+    text = {'DOUBLE': 'double (write 20.0, not 20)',
+            'DOUBLE_ARRAY': 'double array (write [20.0, 0.1], not [20, 0.1])',
+            'INTEGER': 'integer', 'STRING': 'string', 'BOOL': 'bool',
+            'STRING_ARRAY': 'string array'}
+    return text.get(ptype.name, ptype.name)
+
+
+def declare(node: Any, name: str, default: Any, description: str, *,
+            rule: Optional[Callable[[Any], Optional[str]]] = None,
+            constraints: str = '', read_only: bool = False) -> Any:
+    """Declare one described parameter on ``node`` and return its checked value.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node.
+    name : str
+        Parameter name.
+    default : bool, int, float, str or list
+        Default value; its type is the parameter's type (a list of float is a double array).
+    description : str
+        Text of the ``ParameterDescriptor`` (with the unit).
+    rule : callable, optional
+        ``rule(value)`` returns ``None`` if the value is valid, else the rule it broke (text).
+        The rules of this module also carry their constraints text and range.
+    constraints : str
+        Human-readable rule, shown as ``additional_constraints`` (default: the rule's).
+    read_only : bool
+        Refuse changes after start.
+
+    Raises
+    ------
+    ParameterRuleError
+        If the value given (params file, ``-p``) has the wrong type or breaks ``rule``.
+    """
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                                  ParameterException)
+    from rclpy.parameter import Parameter
+
+    ptype = Parameter.Type.from_parameter_value(default)
+    if not constraints and isinstance(rule, _Rule):
+        constraints = rule.constraints
+    descriptor = ParameterDescriptor(name=name, type=ptype.value, description=description,
+                                     additional_constraints=constraints, read_only=read_only)
+    if isinstance(rule, _Rule) and rule.float_range is not None \
+            and ptype is Parameter.Type.DOUBLE:
+        lo, hi = rule.float_range
+        descriptor.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi)]
+    if isinstance(rule, _Rule) and rule.int_range is not None \
+            and ptype is Parameter.Type.INTEGER:
+        lo, hi = rule.int_range
+        descriptor.integer_range = [IntegerRange(from_value=lo, to_value=hi)]
+    try:
+        value = node.declare_parameter(name, default, descriptor).value
+    except InvalidParameterTypeException as exc:
+        raise ParameterRuleError(
+            f'parameter {name!r} must be of type {_type_text(ptype)} ({exc})') from None
+    except InvalidParameterValueException as exc:
+        given = _given(node, name)
+        broken = rule(given) if rule is not None and given is not None else None
+        if broken:
+            raise ParameterRuleError(f'parameter {name!r} {broken} (got {given!r})') from None
+        raise ParameterRuleError(f'parameter {name!r} refused: {exc}') from None
+    except ParameterException as exc:
+        raise ParameterRuleError(f'parameter {name!r} refused: {exc}') from None
+    if rule is not None:
+        broken = rule(value)
+        if broken:
+            raise ParameterRuleError(f'parameter {name!r} {broken} (got {value!r})')
+    return value
+
+
+def _given(node: Any, name: str) -> Any:
+    """Return the value given for ``name`` at start (params file, ``-p``), or None."""
+    p = (getattr(node, '_parameter_overrides', {}) or {}).get(name)
+    return None if p is None else p.value
+
+
+def declare_dt(node: Any) -> float:
+    """Declare ``dt_s`` (sample period, s) and return it."""
+    return declare(node, 'dt_s', SAMPLE_PERIOD_S,
+                   "Sample period of the rig and the loop, s; must equal the rig's.",
+                   rule=finite_rule('positive'), read_only=True)
+
+
+def declare_executor(node: Any) -> str:
+    """Declare ``executor`` (``events`` or ``single_threaded``) and return it.
+
+    It names the executor :func:`run_node` spins the node on when the node has a process of
+    its own.
+    """
+    return declare(node, 'executor', 'events',
+                   'Executor the process spins the node on: events (rclpy.experimental.'
+                   'EventsExecutor, spun with spin_once in a loop) or single_threaded.',
+                   rule=one_of(EXECUTORS), read_only=True)
+
+
+def warn_unknown_overrides(node: Any, known_prefixes: Sequence[str] = ()) -> Tuple[str, ...]:
+    """Warn about parameters given to the node (params file, ``-p``) that it never declared.
+
+    A typo in a params file would otherwise pass silently. Returns the unknown names.
+    """
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    skip = ('qos_overrides.', 'use_sim_time', 'start_type_description_service') \
+        + tuple(known_prefixes)
+    unknown = tuple(sorted(n for n in overrides
+                           if not node.has_parameter(n) and not n.startswith(skip)))
+    if unknown:
+        node.get_logger().warning(f'ignoring parameters this node does not have: '
+                                  f'{", ".join(unknown)}')
+    return unknown
+
+
+# ---------------------------------------------------------------------- sample intake
+class SampleOrder:
+    """Stamp-order book of one sample stream.
+
+    :meth:`accept` says whether sample ``k`` may be fed to the core: samples must come in
+    increasing stamp order; a duplicate or older stamp is refused and counted, a jump over
+    missed samples is accepted and the missed samples are counted as a gap. A stamp of 0 after
+    later samples is taken as a new run (the rig was reset); :attr:`restarts` counts those.
+    """
+
+    __slots__ = ('last', 'accepted', 'out_of_order', 'gaps', 'missed', 'restarts')
+
+    def __init__(self) -> None:
+        self.last: Optional[int] = None
+        self.accepted = 0
+        self.out_of_order = 0
+        self.gaps = 0
+        self.missed = 0
+        self.restarts = 0
+
+    def accept(self, k: int) -> str:
+        """Book sample ``k``; return ``'ok'``, ``'first'``, ``'gap'``, ``'restart'`` or ``'old'``.
+
+        ``'old'`` means refuse it (duplicate or out of order); every other answer means feed it.
+        """
+        last = self.last
+        if last is None:
+            verdict = 'first'
+        elif k == last + 1:
+            verdict = 'ok'
+        elif k > last:
+            self.gaps += 1
+            self.missed += k - last - 1
+            verdict = 'gap'
+        elif k == 0:
+            self.restarts += 1
+            verdict = 'restart'
+        else:
+            self.out_of_order += 1
+            return 'old'
+        self.last = k
+        self.accepted += 1
+        return verdict
+
+    def as_dict(self) -> Dict[str, int]:
+        """Return the counters, for diagnostics."""
+        return {'samples_accepted': self.accepted, 'samples_out_of_order': self.out_of_order,
+                'gaps': self.gaps, 'samples_missed': self.missed, 'run_restarts': self.restarts,
+                'last_sample': -1 if self.last is None else self.last}
+
+
+def log_irregular_sample(log: Any, order: SampleOrder, verdict: str, k: int,
+                         throttle_s: float = 1.0) -> bool:
+    """Warn about a sample that is not the successor of the last; return False to refuse it.
+
+    ``verdict`` is what :meth:`SampleOrder.accept` said of sample ``k``: ``'old'`` (not after the
+    last: refused), ``'gap'`` (samples were missed: used, counted); anything else is used
+    silently here (the caller handles ``'first'`` and ``'restart'``).
+    """
+    if verdict == 'old':
+        log.warning(f'refused sample {k}: not after the last sample {order.last} '
+                    f'({order.out_of_order} refused so far)', throttle_duration_sec=throttle_s)
+        return False
+    if verdict == 'gap':
+        log.warning(f'gap before sample {k}: {order.missed} samples missed in '
+                    f'{order.gaps} gaps so far', throttle_duration_sec=throttle_s)
+    return True
+
+
+def read_record(topic: Topic, msg: Any) -> Tuple[int, np.ndarray]:
+    """Read a channel record like ``from_msg(topic, msg, require_finite=True)``, faster.
+
+    The names and the count are checked by :func:`hoist_msgs_py.records.from_msg`; the
+    finiteness by one numpy call instead of a Python loop over the values. A non-finite value
+    is read again with ``require_finite=True`` so that the error names the channel.
+
+    Raises
+    ------
+    hoist_msgs_py.records.RecordError
+        As ``from_msg`` with ``require_finite=True``.
+    """
+    stamp_ns, values = from_msg(topic, msg)
+    if not np.isfinite(values).all():
+        from_msg(topic, msg, require_finite=True)       # raises, naming the channel
+    return stamp_ns, values
+
+
+class SampleIntake:
+    """The intake of one sample stream: contract check, malformed counting, stamp order.
+
+    :meth:`take` reads a message of ``topic``; it returns ``(k, values, verdict)`` for a
+    sample to use, or None for one refused (malformed: counted and warned about, throttled;
+    duplicate or older: counted by :attr:`order` and warned about). ``verdict`` is
+    :meth:`SampleOrder.accept`'s (``'ok'``, ``'first'``, ``'gap'`` or ``'restart'``); the
+    node handles ``'first'`` and ``'restart'``.
+
+    Parameters
+    ----------
+    topic : Topic
+        The contract topic.
+    dt_s : float
+        Sample period, s (stamp = k dt).
+    log : logger
+        ``warning(text, throttle_duration_sec=...)`` (an rclpy logger); None: silent.
+    label : str
+        What a sample is called in the warnings (``'measurement'``, ``'tdo estimate'``).
+    ordered : bool
+        Keep the stamp order (else every well-formed sample is used, verdict ``'ok'``).
+    throttle_s : float
+        Seconds between two warnings of the same kind.
+    """
+
+    __slots__ = ('topic', 'order', 'malformed', 'last_error', 'label', '_log', '_ordered',
+                 '_scale', '_throttle_s')
+
+    def __init__(self, topic: Topic, dt_s: float, log: Any = None, label: str = 'sample',
+                 ordered: bool = True, throttle_s: float = 1.0) -> None:
+        self.topic = topic
+        self.order = SampleOrder()
+        self.malformed = 0
+        self.last_error = ''
+        self.label = label
+        self._log = log
+        self._ordered = ordered
+        self._scale = 1.0 / (dt_s * 1e9)
+        self._throttle_s = throttle_s
+
+    def take(self, msg: Any) -> Optional[Tuple[int, np.ndarray, str]]:
+        """Read ``msg``; return ``(k, values, verdict)`` or None if it is refused."""
+        try:
+            stamp_ns, values = read_record(self.topic, msg)
+        except RecordError as exc:
+            self.malformed += 1
+            self.last_error = str(exc)
+            if self._log is not None:
+                self._log.warning(f'rejected {self.label} ({self.malformed} so far): {exc}',
+                                  throttle_duration_sec=self._throttle_s)
+            return None
+        k = int(round(stamp_ns * self._scale))
+        if not self._ordered:
+            return k, values, 'ok'
+        verdict = self.order.accept(k)
+        if verdict != 'ok' and self._log is not None and \
+                not log_irregular_sample(self._log, self.order, verdict, k, self._throttle_s):
+            return None
+        if verdict == 'old':
+            return None
+        return k, values, verdict
+
+    def as_dict(self) -> Dict[str, Any]:
+        """Return the stamp-order counters and the malformed count, for diagnostics."""
+        values: Dict[str, Any] = dict(self.order.as_dict()) if self._ordered else {}
+        values['malformed_rejected'] = self.malformed
+        values['last_error'] = self.last_error
+        return values
+
+
+# ---------------------------------------------------------------------- diagnostics
+def _format(value: Any) -> str:
+    return f'{value:.6g}' if isinstance(value, float) else str(value)
+
+
+def status(node_name: str, level: str, message: str, values: Mapping[str, Any],
+           hardware_id: str = '') -> Any:
+    """Build a ``diagnostic_msgs/DiagnosticStatus``.
+
+    Parameters
+    ----------
+    node_name : str
+        The status name (the node's fully qualified name, with a suffix where it has several).
+    level : str
+        ``'ok'``, ``'warn'``, ``'error'`` or ``'stale'``.
+    message : str
+        Short summary.
+    values : mapping
+        Key-value pairs; floats are written with 6 significant digits, the rest with ``str``.
+    hardware_id : str
+        Hardware id, empty for software nodes.
+    """
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    levels = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+              'error': DiagnosticStatus.ERROR, 'stale': DiagnosticStatus.STALE}
+    st = DiagnosticStatus(level=levels[level], name=node_name, message=message,
+                          hardware_id=hardware_id)
+    st.values = [KeyValue(key=str(k), value=_format(v)) for k, v in values.items()]
+    return st
+
+
+def diagnostic_array(stamp_ns: int, statuses: Sequence[Any]) -> Any:
+    """Build a ``diagnostic_msgs/DiagnosticArray`` stamped ``stamp_ns`` holding ``statuses``."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    arr = DiagnosticArray()
+    arr.header.stamp.sec, arr.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    arr.status = list(statuses)
+    return arr
+
+
+# ---------------------------------------------------------------------- the process
+def make_executor(name: str, context: Any) -> Any:
+    """Return the executor ``name`` (one of :data:`EXECUTORS`) on ``context``.
+
+    ``events`` is ``rclpy.experimental.EventsExecutor``; ``single_threaded`` rclpy's default.
+    """
+    if name == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor(context=context)
+
+
+def quiet_sigint() -> None:
+    """Make SIGINT end the spin loop instead of raising KeyboardInterrupt in a callback.
+
+    Call before ``rclpy.init``. rclpy's own handler (installed by ``init``) shuts the context
+    down and then chains to the Python handler installed here, which does nothing: the
+    default one raises KeyboardInterrupt wherever Python happens to be, often inside a
+    subscription callback, where the executor logs it as a FATAL error with a traceback.
+    :func:`run_node` instead sees the shut-down context and the process exits 0.
+    """
+    signal.signal(signal.SIGINT, _on_sigint)
+
+
+def _on_sigint(signum: int, frame: Any) -> None:
+    """Python-level SIGINT handler: rclpy has already shut the context down."""
+
+
+def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str]] = None,
+             *, refuse: Tuple[type, ...] = (ParameterRuleError,),
+             timeout_s: float = 0.1) -> int:
+    """Run one node as a process in the Jazzy talker idiom; return the exit status.
+
+    ``rclpy.init``; build the node with ``factory()`` (an exception of ``refuse`` is printed as
+    ``<label>: <message>`` on stderr and the process exits :data:`EXIT_BAD_PARAMETER` at once);
+    spin it with ``spin_once(timeout_s)`` on the executor its ``executor_name`` names
+    (``events`` if it has none) until the context shuts down or the node sets ``exit_code``;
+    ``KeyboardInterrupt`` and ``ExternalShutdownException`` end it cleanly; ``finally``:
+    ``destroy_node`` and ``rclpy.try_shutdown``.
+
+    Returns
+    -------
+    int
+        The node's ``exit_code`` if it set one, else :data:`EXIT_OK`.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from hoist_msgs_py.process import refuse_and_exit
+
+    quiet_sigint()                      # SIGINT: leave the loop below, no traceback
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = factory()
+        except refuse as exc:
+            refuse_and_exit(label, str(exc), EXIT_BAD_PARAMETER)
+        executor = make_executor(getattr(node, 'executor_name', 'events'), node.context)
+        executor.add_node(node)
+        try:
+            while rclpy.ok(context=node.context) and getattr(node, 'exit_code', None) is None:
+                executor.spin_once(timeout_sec=timeout_s)
+        except RuntimeError:
+            # A shut-down context (SIGINT, SIGTERM) makes spin_once raise RuntimeError
+            # ("Unable to convert call argument"): that is the end of the process, exit 0.
+            if rclpy.ok(context=node.context):
+                raise
+        finally:
+            executor.remove_node(node)
+            executor.shutdown()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    code = getattr(node, 'exit_code', None)
+    return EXIT_OK if code is None else int(code)
