@@ -105,10 +105,19 @@ class InProcessRig:
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
+        # The process's part (node_runtime.run_node): an executor of its own, spun until the
+        # rig sets its exit code.
+        from rclpy.executors import SingleThreadedExecutor
+
+        from hoist_msgs_py.node_runtime import spin
+        ex = SingleThreadedExecutor(context=self.context)
+        ex.add_node(self.rig)
         try:
-            self.rc = self.rig.run()
+            self.rc = spin(ex, [self.rig], 0.1)
         except BaseException as exc:  # noqa: BLE001 - reported by the test
             self.error = exc
+        finally:
+            ex.shutdown()
 
     def _on_y(self, msg: Any) -> None:
         from hoist_msgs_py.records import sample_of, to_msg

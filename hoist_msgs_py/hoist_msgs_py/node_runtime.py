@@ -46,7 +46,7 @@ __all__ = [
     'check_finite', 'finite_rule', 'array_rule', 'int_rule', 'one_of', 'declare',
     'declare_dt', 'declare_executor', 'warn_unknown_overrides', 'SampleOrder',
     'log_irregular_sample', 'read_record', 'SampleIntake', 'status', 'diagnostic_array',
-    'make_executor', 'quiet_sigint', 'run_node',
+    'make_executor', 'quiet_sigint', 'quiet_at_shutdown', 'spin', 'run_node',
 ]
 
 #: Exit status of a node that ran to its end (or was stopped by SIGINT / SIGTERM).
@@ -484,6 +484,54 @@ def _on_sigint(signum: int, frame: Any) -> None:
     """Python-level SIGINT handler: rclpy has already shut the context down."""
 
 
+def quiet_at_shutdown(node: Any, callback: Callable[..., Any]) -> Callable[..., Any]:
+    """Return ``callback`` wrapped so that an error caused by a shut-down context is dropped.
+
+    SIGINT or SIGTERM shut the context down at once, possibly while a callback runs; its next
+    ``publish`` then raises ("publisher's context is invalid") and the executor would log the
+    exception as FATAL with a traceback. The process is ending anyway: the wrapper drops an
+    exception raised once the context is no longer ok, and re-raises every other.
+    """
+    import rclpy
+
+    context = node.context
+
+    def wrapped(*args: Any) -> Any:
+        try:
+            return callback(*args)
+        except Exception:  # noqa: BLE001 - re-raised unless the context has shut down
+            if rclpy.ok(context=context):
+                raise
+            return None
+    wrapped.__doc__ = callback.__doc__
+    return wrapped
+
+
+def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optional[int]:
+    """Spin ``executor`` until the context shuts down or a node sets ``exit_code``.
+
+    ``spin_once(timeout_s)`` in a loop; returns the ``exit_code`` of the first node of ``nodes``
+    that set one, None after a shutdown. The nodes must have been added to the executor. A
+    shut-down context (SIGINT, SIGTERM) makes ``spin_once`` raise ``RuntimeError`` ("Unable to
+    convert call argument") or ``ExternalShutdownException``: both end the loop quietly.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    context = executor.context
+    try:
+        while rclpy.ok(context=context):
+            for node in nodes:
+                code = getattr(node, 'exit_code', None)
+                if code is not None:
+                    return int(code)
+            executor.spin_once(timeout_sec=timeout_s)
+    except (RuntimeError, ExternalShutdownException):
+        if rclpy.ok(context=context):
+            raise
+    return None
+
+
 def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str]] = None,
              *, refuse: Tuple[type, ...] = (ParameterRuleError,),
              timeout_s: float = 0.1) -> int:
@@ -517,13 +565,7 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
         executor = make_executor(getattr(node, 'executor_name', 'events'), node.context)
         executor.add_node(node)
         try:
-            while rclpy.ok(context=node.context) and getattr(node, 'exit_code', None) is None:
-                executor.spin_once(timeout_sec=timeout_s)
-        except RuntimeError:
-            # A shut-down context (SIGINT, SIGTERM) makes spin_once raise RuntimeError
-            # ("Unable to convert call argument"): that is the end of the process, exit 0.
-            if rclpy.ok(context=node.context):
-                raise
+            spin(executor, [node], timeout_s)
         finally:
             executor.remove_node(node)
             executor.shutdown()

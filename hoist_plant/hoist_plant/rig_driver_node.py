@@ -26,57 +26,45 @@ from __future__ import annotations
 import sys
 from typing import Any, List, Optional
 
-import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException
-
 from hoist_msgs_py import contract
-from hoist_msgs_py.process import refuse_and_exit
-from hoist_plant.backend import RigBackendError
-from hoist_plant.rig_node import (EXIT_BACKEND_ERROR, EXIT_BAD_PARAMETER, RigNode,
-                                  RigParameterError, quiet_sigint)
+from hoist_msgs_py.node_runtime import ParameterRuleError, declare, finite_rule, int_rule, run_node
+from hoist_plant.rig_node import RigNode
 from hoist_plant.udp_backend import UdpBackend, UdpBackendConfig, UdpBackendConfigError
 
-#: name, default, description of the driver's own parameters.
+#: name, default, rule, description of the driver's own parameters.
 DRIVER_PARAMS = (
-    ('target_host', '127.0.0.1', 'address of the real-time target (loopback unless the rig '
-     'is on another machine)'),
-    ('target_port', 25000, 'UDP port of the real-time target, 1..65535'),
-    ('local_host', '127.0.0.1', 'local address to bind (loopback unless configured otherwise)'),
-    ('local_port', 0, 'local UDP port, 0..65535 (0: any free port)'),
-    ('timeout_s', 0.05, 'longest wait for the measurement answering one command, s; then the '
-     'rig node reports a backend error and exits'),
-    ('open_timeout_s', 2.0, 'longest wait for the target to answer RESET at start-up, s'),
-    ('resend_after_s', 0.01, 'resend an unanswered command (or RESET) after this long, s '
-     '(0: never)'),
+    ('target_host', '127.0.0.1', None, 'address of the real-time target (loopback unless the '
+     'rig is on another machine)'),
+    ('target_port', 25000, int_rule(1, 65535), 'UDP port of the real-time target, 1..65535'),
+    ('local_host', '127.0.0.1', None, 'local address to bind (loopback unless configured '
+     'otherwise)'),
+    ('local_port', 0, int_rule(0, 65535), 'local UDP port, 0..65535 (0: any free port)'),
+    ('timeout_s', 0.05, finite_rule('positive'), 'longest wait for the measurement answering '
+     'one command, s; then the rig node reports a backend error and exits'),
+    ('open_timeout_s', 2.0, finite_rule('positive'), 'longest wait for the target to answer '
+     'RESET at start-up, s'),
+    ('resend_after_s', 0.01, finite_rule('nonnegative'), 'resend an unanswered command (or '
+     'RESET) after this long, s (0: never)'),
 )
 
 
-def build_udp_backend(node: RigNode) -> UdpBackend:
+def build_udp_backend(node: Any) -> UdpBackend:
     """Declare the driver parameters on ``node`` and build the (unopened) backend.
 
-    The rig node opens it in :meth:`RigNode.run` (one RESET handshake) and reads the target's
+    The rig loop opens it at its first tick (one RESET handshake) and reads the target's
     sample period and profile length from it then.
 
     Raises
     ------
-    RigParameterError
+    ParameterRuleError
         If a parameter is invalid (the message names it).
     """
-    values = {}
-    for name, default, description in DRIVER_PARAMS:
-        try:
-            node.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=True))
-        except InvalidParameterTypeException as exc:
-            raise RigParameterError(f'parameter {name!r}: {exc} (expected a '
-                                    f'{type(default).__name__}, e.g. {default!r})') from None
-        values[name] = node.get_parameter(name).value
+    values = {name: declare(node, name, default, description, rule=rule, read_only=True)
+              for name, default, rule, description in DRIVER_PARAMS}
     try:
         config = UdpBackendConfig(expected_dt_s=contract.SAMPLE_PERIOD_S, **values)
     except UdpBackendConfigError as exc:
-        raise RigParameterError(f'parameter {exc}') from None
+        raise ParameterRuleError(f'parameter {exc}') from None
     node.get_logger().info(f'target {config.target_host}:{config.target_port}')
     return UdpBackend(config)
 
@@ -95,26 +83,8 @@ class RigDriverNode(RigNode):
 
 
 def main(args: Optional[List[str]] = None) -> None:
-    """Run the real-rig driver (the Jazzy talker idiom); exit with the rig's exit code."""
-    quiet_sigint()                      # SIGINT: exit 0 at the next spin, no traceback
-    rclpy.init(args=args)
-    node: Optional[RigDriverNode] = None
-    rc = 0
-    try:
-        node = RigDriverNode()
-        rc = node.run()
-    except RigParameterError as exc:
-        refuse_and_exit('rig_driver', str(exc), EXIT_BAD_PARAMETER)
-    except RigBackendError as exc:
-        print(f'rig_driver: {exc}', file=sys.stderr)
-        rc = EXIT_BACKEND_ERROR
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    sys.exit(rc)
+    """Run the real-rig driver (the node runtime's talker idiom); exit with the rig's code."""
+    sys.exit(run_node('rig_driver', RigDriverNode, args))
 
 
 if __name__ == '__main__':

@@ -17,25 +17,11 @@ from __future__ import annotations
 import sys
 from typing import Any, List, Optional
 
-import rclpy
 import yaml
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException
 
-from hoist_msgs_py.process import refuse_and_exit
+from hoist_msgs_py.node_runtime import ParameterRuleError, declare, int_rule, run_node
 from hoist_plant.backend import SimBackend
-from hoist_plant.rig_node import EXIT_BAD_PARAMETER, RigNode, RigParameterError, quiet_sigint
-
-
-def _declare(node: RigNode, name: str, default: Any, description: str) -> Any:
-    try:
-        node.declare_parameter(name, default, ParameterDescriptor(description=description,
-                                                                  read_only=True))
-    except InvalidParameterTypeException as exc:
-        raise RigParameterError(f'parameter {name!r}: {exc} (expected a '
-                                f'{type(default).__name__})') from None
-    return node.get_parameter(name).value
+from hoist_plant.rig_node import RigNode
 
 
 def parse_overrides(text: str) -> dict:
@@ -43,7 +29,7 @@ def parse_overrides(text: str) -> dict:
 
     Raises
     ------
-    RigParameterError
+    ParameterRuleError
         If the text is not a YAML mapping.
     """
     if not text.strip():
@@ -51,55 +37,53 @@ def parse_overrides(text: str) -> dict:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise RigParameterError(f"parameter 'overrides' is not valid YAML: {exc}") from None
+        raise ParameterRuleError(f"parameter 'overrides' is not valid YAML: {exc}") from None
     if not isinstance(data, dict):
-        raise RigParameterError("parameter 'overrides' must be a mapping of dotted scenario "
-                                f'keys to values, got {text!r}')
+        raise ParameterRuleError("parameter 'overrides' must be a mapping of dotted scenario "
+                                 f'keys to values, got {text!r}')
     return data
 
 
-def build_sim_backend(node: RigNode) -> SimBackend:
+def build_sim_backend(node: Any) -> SimBackend:
     """Declare ``scenario``, ``seed`` and ``overrides`` on ``node`` and build the simulated rig.
 
     Raises
     ------
-    RigParameterError
+    ParameterRuleError
         If a parameter is invalid or the scenario refuses it (the message names it).
     """
     from hoist_plant.scenario import ScenarioError, load_scenario
 
-    path = _declare(node, 'scenario', '', "scenario YAML file; '' loads the paper rig")
-    seed = _declare(node, 'seed', -1, "random seed of the run; -1 takes the scenario's sim.seed")
-    text = _declare(node, 'overrides', '', 'YAML mapping of dotted scenario keys, e.g. '
-                    '{profile.hoist_height_m: 0.3}; empty for none')
-    if seed < -1:
-        raise RigParameterError(f"parameter 'seed' must be >= 0 or -1, got {seed}")
+    path = declare(node, 'scenario', '', "scenario YAML file; '' loads the paper rig",
+                   read_only=True)
+    seed = declare(node, 'seed', -1, "random seed of the run; -1 takes the scenario's sim.seed",
+                   rule=int_rule(-1), read_only=True)
+    text = declare(node, 'overrides', '', 'YAML mapping of dotted scenario keys, e.g. '
+                   '{profile.hoist_height_m: 0.3}; empty for none', read_only=True)
     overrides = parse_overrides(text)
     try:
         scenario = load_scenario(path or None, overrides or None)
     except ScenarioError as exc:
-        raise RigParameterError(f"parameter 'scenario'/'overrides': {exc}") from None
+        raise ParameterRuleError(f"parameter 'scenario'/'overrides': {exc}") from None
     return SimBackend(scenario, seed=None if seed < 0 else seed)
 
 
+class RigSimNode(RigNode):
+    """The rig node over the simulated rig (:class:`hoist_plant.backend.SimBackend`).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`hoist_plant.rig_node.RigNode`.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(build_sim_backend, **kwargs)
+
+
 def main(args: Optional[List[str]] = None) -> None:
-    """Run the simulated rig (the Jazzy talker idiom); exit with the rig's exit code."""
-    quiet_sigint()                      # SIGINT: exit 0 at the next spin, no traceback
-    rclpy.init(args=args)
-    node: Optional[RigNode] = None
-    rc = 0
-    try:
-        node = RigNode(build_sim_backend)
-        rc = node.run()
-    except RigParameterError as exc:
-        refuse_and_exit('rig_sim', str(exc), EXIT_BAD_PARAMETER)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    sys.exit(rc)
+    """Run the simulated rig (the node runtime's talker idiom); exit with the rig's exit code."""
+    sys.exit(run_node('rig_sim', RigSimNode, args))
 
 
 if __name__ == '__main__':

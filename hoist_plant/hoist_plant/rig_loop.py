@@ -1,0 +1,583 @@
+"""The rig loop: lock-step and real-time timing, safety and statistics, without ROS.
+
+:class:`RigLoop` is the state machine of the rig (the ``Pid`` half of the control_toolbox
+split; :class:`hoist_plant.rig_node.RigNode` is the ``PidROS`` half). It never waits and never
+spins: the node calls it from its callbacks and the process owns the executor
+(:func:`hoist_msgs_py.node_runtime.run_node`), so several nodes can share one executor.
+Clock, publishing, logging and the graph's connection counts are injected, as
+:class:`hoist_plant.safety.SafetySupervisor` takes its clock.
+
+Who calls what:
+
+- :meth:`RigLoop.command` on every valve command (the subscription callback): the safety layer
+  takes it; in lock-step the command stamped k steps the rig at once (y[k+1] is published from
+  inside the callback);
+- :meth:`RigLoop.tick` from a timer (the node's, every :attr:`RigLoop.tick_period_s`): opens the
+  backend the first time, waits for the graph before sample 0, checks the watchdog and the
+  first-command timeout, steps in real time when the tick of the next sample is due, publishes
+  the periodic status, ends the process after the linger time;
+- :meth:`RigLoop.reset_fault` and :meth:`RigLoop.estop` from the services.
+
+Timing (``docs/timing.md``):
+
+- **Lock-step**: publish y[k] (and ``/clock`` = k dt), step when the command stamped k has
+  come, apply it; sim time only advances when the loop closes, so a scenario and seed give the
+  same numbers at any load. A latched fault stops the rig at sample k (0 V, no further samples)
+  until :meth:`RigLoop.reset_fault`, after which y[k] is published again; with
+  ``exit_on_fault`` the process ends with :data:`EXIT_FAULT` instead.
+- **Real time**: step on the tick of each sample with the newest command (0 V while a fault is
+  latched), and keep the age of the applied command and the sample-to-command latency. The
+  first ``realtime_warmup_samples`` run lock-step (every node has then run its core once).
+
+The applied record of sample k (``RIG_APPLIED``: the two voltages, the age of the command, its
+latency, the safe state) is published for every sample in both modes; the latency is NaN in
+lock-step (a wall-clock fact of no meaning for the sample; a lock-step bag stays bit-identical
+run to run).
+
+Where this departs from the node loop it replaces: the wait for the command in lock-step is no
+longer a ``spin_once`` with a timeout up to the watchdog's deadline but a timer tick of
+:attr:`RigLoop.tick_period_s` (at most 5 ms), so the watchdog trips up to one tick late; the
+real-time tick is the node's timer of period dt; rcl skips the periods a late timer missed, so a
+loop behind its schedule steps up to :data:`CATCH_UP_STEPS` samples per timer call while a step
+costs less than half a period (the old loop stepped back to back and took one callback between
+two steps; a subscription takes one message per executor round, so a slow loop that stepped
+twice per round would fall behind its commands), and counts an overrun.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from hoist_plant.backend import RigBackend, RigBackendError
+from hoist_plant.safety import SafetyLimits, SafetySupervisor
+
+__all__ = ['RigLoop', 'RigLoopParams', 'TIMING_MODES', 'EXIT_OK', 'EXIT_FAULT',
+           'EXIT_BACKEND_ERROR', 'EXIT_START_TIMEOUT', 'WARMUP_WATCHDOG_S', 'LOCKSTEP_TICK_S']
+
+#: Exit codes of a rig process (2, a refused parameter, is the node runtime's).
+EXIT_OK = 0
+EXIT_FAULT = 3
+EXIT_BACKEND_ERROR = 4
+EXIT_START_TIMEOUT = 5
+
+TIMING_MODES = ('lockstep', 'realtime')
+#: Watchdog time during the lock-step warm-up of a real-time run, s (sim time is frozen then).
+WARMUP_WATCHDOG_S = 2.0
+#: Longest tick period in lock-step (watchdog, first-command timeout, start, status), s.
+LOCKSTEP_TICK_S = 0.005
+#: Real time: samples stepped at most per timer call when the loop is behind its schedule
+#: and a step is cheap (rcl skips the periods a late timer missed).
+CATCH_UP_STEPS = 2
+
+
+@dataclass(frozen=True)
+class RigLoopParams:
+    """The rig loop's settings (the rig node's parameters of the same names)."""
+
+    timing: str = 'lockstep'
+    limits: SafetyLimits = SafetyLimits()
+    publish_clock: bool = True
+    exit_at_end: bool = False
+    exit_on_fault: bool = False
+    max_steps: int = 0
+    diagnostics_period_s: float = 0.5
+    start_measurement_subscribers: int = 0
+    start_command_publishers: int = 0
+    start_settle_s: float = 0.0
+    start_timeout_s: float = 0.0
+    first_command_timeout_s: float = 0.0
+    exit_linger_s: float = 0.3
+    realtime_warmup_samples: int = 0
+    clock_period_samples: int = 1
+
+
+class _NullLog:
+    def info(self, *args: Any, **kwargs: Any) -> None:
+        """Say nothing."""
+
+    warning = error = info
+
+
+class RigLoop:
+    """Timing, safety and statistics of the rig, driven by callbacks (see the module docstring).
+
+    Parameters
+    ----------
+    backend : RigBackend
+        The rig's I/O (opened at the first :meth:`tick`).
+    params : RigLoopParams
+        Settings.
+    clock : callable
+        Wall clock, s (``time.monotonic``); the safety layer's too.
+    publish_sample : callable
+        ``publish_sample(k, y, with_clock)``: publish y[k] and, if ``with_clock``, ``/clock``.
+    publish_applied : callable
+        ``publish_applied(k, values)`` with the five ``RIG_APPLIED`` values of sample k.
+    report : callable
+        ``report(level, message, values, k)``: the status (``'ok'`` or ``'error'``).
+    connections : callable
+        ``connections() -> (measurement subscribers, valve command publishers)``.
+    log : logger, optional
+        ``info`` / ``warning`` / ``error`` (an rclpy logger); silent if None.
+    """
+
+    def __init__(self, backend: RigBackend, params: RigLoopParams,
+                 clock: Callable[[], float], publish_sample: Callable[[int, np.ndarray, bool],
+                                                                      None],
+                 publish_applied: Callable[[int, Sequence[float]], None],
+                 report: Callable[[str, str, Dict[str, Any], int], None],
+                 connections: Callable[[], Tuple[int, int]] = lambda: (0, 0),
+                 log: Any = None, hardware_id: str = '') -> None:
+        self.backend = backend
+        self.params = params
+        self._wall = clock
+        self._publish_sample_cb = publish_sample
+        self._publish_applied_cb = publish_applied
+        self._report = report
+        self._connections = connections
+        self._log = log if log is not None else _NullLog()
+        self.safety = SafetySupervisor(params.limits, clock)
+        self.dt_s = float(backend.dt_s)
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
+            raise ValueError(f'backend dt_s must be > 0, got {self.dt_s!r}')
+        # Provisional until the backend is open (a driver learns both from its target).
+        self.n_steps: Optional[int] = self._profile_length()
+        self.k = 0
+        self.state = 'starting'
+        self.phase = 'open'          # open, start, lockstep, realtime, fault, done, exit
+        self.exit_code: Optional[int] = None
+        self.malformed = 0
+        self._y: Optional[np.ndarray] = None
+        self._cmd_stamp: Optional[int] = None        # newest valid command's sample
+        self._t_pub: Dict[int, float] = {}           # k -> wall time y[k] was published
+        self._latency_s: List[float] = []            # sample-to-command latencies received
+        self._ages: List[int] = []                   # age of the applied command, per sample
+        self._lat_of_k: Dict[int, float] = {}        # k -> latency of the command stamped k
+        self._overruns = 0
+        self._t_last_diag = -math.inf
+        self._t_run0: Optional[float] = None
+        self._t0_start = 0.0
+        self._t_met: Optional[float] = None
+        self._first_deadline: Optional[float] = None
+        self._k_stop: Optional[int] = None
+        self._t_wait0 = 0.0
+        self._t_next = 0.0
+        self._exit_at: Optional[float] = None
+        self._exit_pending: Optional[int] = None
+        # Lock-step time per step, s summed: publish y+clock, wait for the command (k >= 1),
+        # apply (safety + RIG_APPLIED), backend step + limit check.
+        self._profile_s = [0.0, 0.0, 0.0, 0.0]
+        self._rt_from = (0, 0)          # real time: statistics from the end of the warm-up
+
+    @property
+    def tick_period_s(self) -> float:
+        """Period the owner should call :meth:`tick` with, s."""
+        if self.params.timing == 'realtime':
+            return self.dt_s
+        return min(LOCKSTEP_TICK_S, self.params.limits.command_timeout_s / 4,
+                   self.params.diagnostics_period_s)
+
+    def _profile_length(self) -> Optional[int]:
+        n = self.backend.n_steps
+        if self.params.max_steps > 0:
+            n = self.params.max_steps if n is None else min(n, self.params.max_steps)
+        return n
+
+    def _profile_done(self, k: int) -> bool:
+        return self.n_steps is not None and k >= self.n_steps
+
+    # ------------------------------------------------------------------ inputs
+    def command(self, u_v: Sequence[float], k: int) -> bool:
+        """Take the valve command stamped ``k``; return whether the safety layer accepted it.
+
+        In lock-step the command stamped with the current sample steps the rig at once.
+        """
+        now = self._wall()
+        if not self.safety.command(u_v, k):
+            return False
+        self._cmd_stamp = k
+        t_pub = self._t_pub.pop(k, None)
+        if t_pub is not None:
+            lat = now - t_pub
+            self._latency_s.append(lat)
+            self._lat_of_k[k] = lat
+        if self.phase == 'lockstep' and k == self.k and not self.safety.faulted:
+            self._guard(self._step_lockstep)
+        return True
+
+    def reject_malformed(self, reason: str) -> None:
+        """Count a valve command the contract refused (the first five are logged)."""
+        self.malformed += 1
+        if self.malformed <= 5:
+            self._log.warning(f'malformed valve command rejected: {reason}')
+
+    def reset_fault(self) -> Tuple[bool, str]:
+        """Clear a latched fault (the reset service); in lock-step y[k] is published again."""
+        ok, message = self.safety.reset()
+        self._log.info(f'reset_fault: {message}')
+        if ok and self.phase == 'fault':
+            self._resume()
+        self.publish_status(force=True)
+        return ok, message
+
+    def estop(self) -> None:
+        """Latch the e-stop (valves at 0 V) and handle the fault at once."""
+        self.safety.estop()
+        self._log.error('e-stop requested: valves at 0 V, fault latched')
+        self.publish_status(force=True)
+        self._guard(self._check_fault)
+
+    def tick(self) -> None:
+        """Start, check the watchdog, step in real time, report, exit (never waits)."""
+        self._guard(self._tick)
+
+    def close(self) -> None:
+        """Release the backend (idempotent)."""
+        self.backend.close()
+
+    # ------------------------------------------------------------------ the machine
+    def _guard(self, step: Callable[[], None]) -> None:
+        """Run ``step``; a backend error releases the valves and ends the process (4)."""
+        if self.phase == 'exit':
+            return
+        try:
+            step()
+        except RigBackendError as exc:
+            self._log.error(f'backend error: {exc}; valves released')
+            self.state = 'backend error'
+            self.publish_status(force=True, message=f'backend error: {exc}')
+            self._end(EXIT_BACKEND_ERROR, linger=False)
+
+    def _tick(self) -> None:
+        phase = self.phase
+        if phase == 'open':
+            self._open()
+        elif phase == 'start':
+            self._wait_for_start()
+        elif phase == 'lockstep':
+            self._check_fault()
+        elif phase == 'realtime':
+            self._tick_realtime()
+        elif phase == 'fault':
+            self.publish_status()
+        elif phase == 'done':
+            self.publish_status(message='profile complete')
+        elif phase == 'linger':
+            if self._wall() >= self._exit_at:
+                if self._exit_pending == EXIT_FAULT:
+                    self.publish_status(force=True)
+                self._end(self._exit_pending, linger=False)
+
+    def _open(self) -> None:
+        self._y = np.asarray(self.backend.open(), dtype=np.float64)
+        dt_s = float(self.backend.dt_s)
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise RigBackendError(f'backend dt_s must be > 0 after open(), got {dt_s!r}')
+        self.dt_s = dt_s
+        self.n_steps = self._profile_length()
+        self.state = 'waiting for graph'
+        self.phase = 'start'
+        self._t0_start = self._wall()
+        self._wait_for_start()
+
+    def _wait_for_start(self) -> None:
+        p = self.params
+        n_sub, n_pub = self._connections()
+        met = n_sub >= p.start_measurement_subscribers and n_pub >= p.start_command_publishers
+        now = self._wall()
+        if met:
+            self._t_met = now if self._t_met is None else self._t_met
+            if now - self._t_met >= p.start_settle_s:
+                self._run()
+                return
+        else:
+            self._t_met = None
+        if p.start_timeout_s > 0 and now - self._t0_start > p.start_timeout_s:
+            msg = (f'graph not connected after {p.start_timeout_s:g} s: measurement has '
+                   f'{n_sub} of {p.start_measurement_subscribers} subscriptions, valve command '
+                   f'{n_pub} of {p.start_command_publishers} publishers')
+            self._log.error(msg)
+            self.publish_status(force=True, message=msg)
+            self._end(EXIT_START_TIMEOUT, linger=False)
+            return
+        self.publish_status()
+
+    def _run(self) -> None:
+        self._t_run0 = self._wall()                     # lock-step: reset at k = 0's command
+        self.state = 'running'
+        self._log.info(
+            f'running {self.params.timing}, dt = {self.dt_s * 1e3:g} ms, '
+            f'{self.n_steps if self.n_steps is not None else "endless"} samples')
+        if self.params.timing == 'lockstep':
+            self._begin_lockstep(None)
+        else:
+            warm = self.params.realtime_warmup_samples
+            if warm > 0:               # lock-step until every node has done its first samples
+                self.safety.set_timeout(max(self.params.limits.command_timeout_s,
+                                            WARMUP_WATCHDOG_S))
+                self._begin_lockstep(warm)
+            else:
+                self._begin_realtime()
+
+    # ------------------------------------------------------------------ lock-step
+    def _begin_lockstep(self, k_stop: Optional[int]) -> None:
+        self.phase = 'lockstep'
+        self._k_stop = k_stop
+        self._first_deadline = (self._wall() + self.params.first_command_timeout_s
+                                if self.params.first_command_timeout_s > 0 else None)
+        if self._stop_at(self.k):
+            self._lockstep_done()
+            return
+        t1 = time.perf_counter()
+        self._publish_sample(self.k, self._y)
+        self._profile_s[0] += time.perf_counter() - t1
+        self._t_wait0 = time.perf_counter()
+        self.safety.check_measurement(self._y)
+        self._check_fault()
+
+    def _stop_at(self, k: int) -> bool:
+        return self._profile_done(k) or (self._k_stop is not None and k >= self._k_stop)
+
+    def _check_fault(self) -> None:
+        """Lock-step wait: the watchdog, the first-command timeout and a latched fault."""
+        if self.phase == 'realtime':
+            return
+        if self.phase != 'lockstep':
+            self.publish_status()
+            return
+        k = self.k
+        if not self.safety.faulted and not self.safety.check_watchdog():
+            if (self.safety.watchdog_deadline() is None and self._first_deadline is not None
+                    and k == 0 and self._wall() > self._first_deadline):
+                self.safety.latch('watchdog', 'no first command within '
+                                  f'first_command_timeout_s = '
+                                  f'{self.params.first_command_timeout_s:g} s')
+        if self.safety.faulted:
+            self._publish_applied(k, np.zeros(2), lockstep=True)
+            self._fault()
+            return
+        if self._cmd_stamp == k:            # the command came before y[k] was checked
+            self._step_lockstep()
+            return
+        self.publish_status()
+
+    def _fault(self) -> None:
+        """Report a latched fault; hold (until reset_fault) or end the process (3)."""
+        self.state = 'fault'
+        self.phase = 'fault'
+        self._log.error(f'rig fault at sample {self.k}: {self.safety.fault_reason}; '
+                        'valves at 0 V')
+        self.publish_status(force=True)
+        if self.params.exit_on_fault:
+            self._end(EXIT_FAULT, linger=True)
+
+    def _resume(self) -> None:
+        """After a reset in lock-step: publish y[k] again and wait for its command."""
+        self.state = 'running'
+        self.phase = 'lockstep'
+        k = self.k
+        self._t_pub.pop(k, None)
+        self._cmd_stamp = None if self._cmd_stamp == k else self._cmd_stamp
+        self._publish_sample(k, self._y)
+        self._t_wait0 = time.perf_counter()
+
+    def _step_lockstep(self) -> None:
+        """Step with the command stamped k; publish y[k+1] first, then RIG_APPLIED of k."""
+        perf = time.perf_counter
+        prof = self._profile_s
+        k = self.k
+        t2 = perf()
+        if k == 0:
+            self._t_run0 = self._wall()                 # steps/s from the first command on
+        else:
+            prof[1] += t2 - self._t_wait0
+        u = self.safety.output()
+        y = np.asarray(self.backend.step(u), dtype=np.float64)
+        t3 = perf()
+        prof[3] += t3 - t2
+        k += 1
+        self.k = k
+        self._y = y
+        done = self._stop_at(k)
+        if not done:
+            self._publish_sample(k, y)                  # y[N] is not published at the end
+        t4 = perf()
+        prof[0] += t4 - t3
+        self._publish_applied(k - 1, u, lockstep=True)
+        if not done:
+            self.safety.check_measurement(y)            # a crossing faults sample k
+        prof[2] += perf() - t4
+        self._t_wait0 = perf()
+        self.publish_status()
+        if done:
+            self._lockstep_done()
+        elif self.safety.faulted:
+            self._check_fault()
+
+    def _lockstep_done(self) -> None:
+        if self._k_stop is not None and not self._profile_done(self.k):
+            self.safety.set_timeout(None)               # the warm-up is over: real time
+            self._begin_realtime()
+        else:
+            self._finish()
+
+    # ------------------------------------------------------------------ real time
+    def _begin_realtime(self) -> None:
+        self.phase = 'realtime'
+        k = self.k
+        self._rt_from = (len(self._ages), len(self._latency_s))
+        self._t_run0 = self._wall()
+        self._publish_sample(k, self._y)
+        self.safety.check_measurement(self._y)
+        self._t_next = self._wall() + self.dt_s
+
+    def _tick_realtime(self) -> None:
+        """Step the samples whose tick is due, at most :data:`CATCH_UP_STEPS` per call."""
+        for _ in range(CATCH_UP_STEPS):
+            # The timer's phase is not the schedule's: a tick within half a period is due.
+            t0 = self._wall()
+            if self.phase != 'realtime' or t0 < self._t_next - 0.5 * self.dt_s:
+                break
+            self._step_realtime()
+            if self._wall() - t0 > 0.5 * self.dt_s:
+                break           # a slow step: take the callbacks (commands) before the next
+        if self.phase == 'realtime':
+            self.publish_status()
+
+    def _step_realtime(self) -> None:
+        now = self._wall()
+        dt = self.dt_s
+        # The tick of sample k -> k + 1.
+        if now - self._t_next > dt:
+            self._overruns += 1
+        was_faulted = self.safety.faulted
+        self.safety.check_watchdog()
+        u = self.safety.output()
+        y = np.asarray(self.backend.step(u), dtype=np.float64)
+        k = self.k + 1
+        self.k = k
+        self._y = y
+        self._t_next += dt
+        done = self._profile_done(k)
+        if not done:
+            self._publish_sample(k, y)
+        self._publish_applied(k - 1, u)
+        if self.safety.faulted and not was_faulted:
+            self.state = 'fault'
+            self._log.error(f'rig fault at sample {k - 1}: {self.safety.fault_reason}; '
+                            'valves at 0 V')
+            self.publish_status(force=True)
+            if self.params.exit_on_fault:
+                self._end(EXIT_FAULT, linger=True)
+                return
+        elif was_faulted and not self.safety.faulted:
+            self.state = 'running'
+        if done:
+            self._finish()
+            return
+        self.safety.check_measurement(y)
+
+    # ------------------------------------------------------------------ the end
+    def _finish(self) -> None:
+        self.state = 'profile complete'
+        self.phase = 'done'
+        st = self.timing_stats()
+        self._log.info(
+            f'profile complete: {self.k} samples, '
+            f'{st.get("steps_per_s", float("nan")):.0f} steps/s, '
+            f'latency p50 {st.get("latency_p50_ms", float("nan")):.3f} ms '
+            f'p99 {st.get("latency_p99_ms", float("nan")):.3f} ms')
+        self.publish_status(force=True, message='profile complete')
+        self.backend.close()
+        if self.params.exit_at_end:
+            self._end(EXIT_OK, linger=True)
+
+    def _end(self, code: int, linger: bool) -> None:
+        """End the process with ``code``, after ``exit_linger_s`` if ``linger``."""
+        if linger and self.params.exit_linger_s > 0:
+            self.phase = 'linger'
+            self._exit_pending = code
+            self._exit_at = self._wall() + self.params.exit_linger_s
+            return
+        self.phase = 'exit'
+        self.exit_code = code
+        self.backend.close()
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_sample(self, k: int, y: np.ndarray) -> None:
+        self._t_pub[k] = self._wall()
+        p = self.params
+        self._publish_sample_cb(k, y, p.publish_clock and k % p.clock_period_samples == 0)
+        if len(self._t_pub) > 4096:                   # commands that never came
+            for old in sorted(self._t_pub)[:2048]:
+                del self._t_pub[old]
+
+    def _publish_applied(self, k: int, u: np.ndarray, lockstep: bool = False) -> None:
+        age = -1 if self._cmd_stamp is None else k - self._cmd_stamp
+        lat = self._lat_of_k.pop(k, math.nan)
+        if lockstep:
+            lat = math.nan
+        self._ages.append(age)
+        self._publish_applied_cb(k, (float(u[0]), float(u[1]), float(age), lat,
+                                     1.0 if self.safety.faulted else 0.0))
+        if len(self._lat_of_k) > 4096:
+            self._lat_of_k.clear()
+
+    def timing_stats(self) -> Dict[str, Any]:
+        """Return the timing statistics so far (latency quantiles, command ages, overruns)."""
+        i_age, i_lat = self._rt_from
+        lat = np.asarray(self._latency_s[i_lat:])
+        ages = np.asarray(self._ages[i_age:])
+        valid = ages[ages >= 0] if ages.size else ages
+        out: Dict[str, Any] = {'latency_n': int(lat.size), 'overruns': self._overruns,
+                               'ticks': int(ages.size)}
+        if lat.size:
+            out.update(latency_p50_ms=float(np.percentile(lat, 50) * 1e3),
+                       latency_p99_ms=float(np.percentile(lat, 99) * 1e3),
+                       latency_max_ms=float(lat.max() * 1e3))
+        if valid.size:
+            out.update(share_age_ge_1=float(np.mean(valid >= 1)),
+                       share_age_ge_2=float(np.mean(valid >= 2)),
+                       max_age_samples=int(valid.max()))
+        if self._t_run0 is not None and self.k > 1:
+            k0 = 1 if self.params.timing == 'lockstep' else self.params.realtime_warmup_samples
+            out['steps_per_s'] = (self.k - k0) / max(self._wall() - self._t_run0, 1e-9)
+        if self.params.timing == 'lockstep' and self.k > 1:
+            n = self.k - 1
+            p = self._profile_s
+            out.update(step_publish_us=p[0] / n * 1e6, step_wait_command_us=p[1] / n * 1e6,
+                       step_apply_us=p[2] / n * 1e6, step_backend_us=p[3] / n * 1e6)
+        return out
+
+    def diagnostic_values(self) -> Dict[str, Any]:
+        """Return the status values: state, counters, timing, then the backend's own."""
+        c = self.safety.counters
+        values: Dict[str, Any] = {
+            'state': self.state, 'timing': self.params.timing,
+            'sample_index': self.k, 'n_steps': self.n_steps,
+            'safe_state': int(self.safety.faulted),
+            'fault_kind': self.safety.fault_kind or '',
+            'commands': c.commands, 'rejected_nonfinite': c.rejected_nonfinite,
+            'rejected_malformed': self.malformed, 'clamped': c.clamped,
+            'stale': c.stale, 'faults': sum(c.faults.values())}
+        values.update(self.timing_stats())
+        for key, val in self.backend.diagnostics().items():   # the backend's own counters
+            values[key if key not in values else f'backend.{key}'] = val
+        return values
+
+    def publish_status(self, force: bool = False, message: Optional[str] = None) -> None:
+        """Report the status (at most every ``diagnostics_period_s`` unless ``force``)."""
+        now = self._wall()
+        if not force and now - self._t_last_diag < self.params.diagnostics_period_s:
+            return
+        self._t_last_diag = now
+        if self.safety.faulted:
+            level, text = 'error', f'fault: {self.safety.fault_reason}'
+        else:
+            level, text = 'ok', message or self.state
+        self._report(level, text, self.diagnostic_values(), self.k)

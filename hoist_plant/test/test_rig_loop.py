@@ -1,0 +1,249 @@
+"""The rig loop without rclpy: a fake clock, fake publishers, a fake backend.
+
+The behaviour checked is the one the rig's system tests (tests/test_graph_rig.py,
+tests/test_graph_rig_node.py) check through DDS: lock-step order of the records, clamping,
+the watchdog latching at sample k until a reset, e-stop and exit_on_fault, real-time ages and
+the watchdog, the start conditions, the profile length learnt at open, backend errors.
+"""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+
+from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
+from hoist_plant.backend import RigBackend, RigBackendError
+from hoist_plant.rig_loop import (EXIT_BACKEND_ERROR, EXIT_FAULT, EXIT_OK, EXIT_START_TIMEOUT,
+                                  RigLoop, RigLoopParams)
+from hoist_plant.safety import SafetyLimits
+
+A_V1 = RIG_APPLIED.index('valve_voltage_1')
+A_AGE = RIG_APPLIED.index('command_age_samples')
+A_LAT = RIG_APPLIED.index('command_latency_s')
+A_SAFE = RIG_APPLIED.index('safe_state')
+Y_K = RIG_MEASUREMENT.index('sample_index')
+
+
+class Backend(RigBackend):
+    def __init__(self, n_steps=20, fail_at=None):
+        self.dt_s = 1e-3
+        self.n_steps = None                   # learnt at open(), as from a UDP target
+        self._n = n_steps
+        self.k = 0
+        self.opens = self.closes = 0
+        self.fail_at = fail_at
+        self.applied = []
+
+    def _y(self):
+        y = np.zeros(len(RIG_MEASUREMENT.channels))
+        y[Y_K] = self.k
+        return y
+
+    def open(self):
+        self.opens += 1
+        self.n_steps = self._n
+        return self._y()
+
+    def step(self, u_v):
+        if self.fail_at is not None and self.k == self.fail_at:
+            raise RigBackendError('target did not answer')
+        self.applied.append(np.array(u_v))
+        self.k += 1
+        return self._y()
+
+    def close(self):
+        self.closes += 1
+
+
+class World:
+    """The loop with a fake wall clock, and what it published."""
+
+    def __init__(self, backend=None, connections=(1, 1), **params):
+        self.t = 100.0
+        self.y = []
+        self.clock_k = []
+        self.applied = []
+        self.status = []
+        self.backend = backend or Backend()
+        base = dict(limits=SafetyLimits(command_timeout_s=0.02), exit_at_end=True,
+                    exit_linger_s=0.05, diagnostics_period_s=0.1,
+                    start_measurement_subscribers=1, start_command_publishers=1)
+        base.update(params)
+        self.conn = list(connections)
+        self.loop = RigLoop(self.backend, RigLoopParams(**base), lambda: self.t,
+                            self.publish_sample, self.publish_applied, self.report,
+                            lambda: tuple(self.conn))
+
+    def publish_sample(self, k, y, with_clock):
+        assert y[Y_K] == k
+        self.y.append(k)
+        if with_clock:
+            self.clock_k.append(k)
+
+    def publish_applied(self, k, values):
+        self.applied.append((k, np.array(values)))
+
+    def report(self, level, message, values, k):
+        self.status.append((level, message, values))
+
+    def advance(self, s, tick=True):
+        self.t += s
+        if tick:
+            self.loop.tick()
+
+    def run_lockstep(self, policy, n_ticks=1000):
+        """Tick; answer every new y[k] with policy(k) (None: no answer)."""
+        answered = set()
+        for _ in range(n_ticks):
+            if self.loop.exit_code is not None:
+                return self.loop.exit_code
+            self.advance(0.001)
+            while self.y and self.y[-1] not in answered:
+                k = self.y[-1]
+                answered.add(k)
+                u = policy(k)
+                if u is not None:
+                    self.t += 0.0002
+                    self.loop.command(u, k)
+        return self.loop.exit_code
+
+
+def test_lockstep_steps_on_each_command_clamps_and_ends_after_the_linger():
+    w = World()
+    assert w.loop.n_steps is None
+    rc = w.run_lockstep(lambda k: [25.0, -3.0])
+    assert rc == EXIT_OK and w.backend.opens == 1 and w.backend.closes >= 1
+    assert w.loop.n_steps == 20 and w.loop.k == 20
+    assert w.y == list(range(20)) and w.clock_k == list(range(20))   # y[N] is not published
+    assert [k for k, _ in w.applied] == list(range(20))
+    a = np.array([v for _, v in w.applied])
+    assert np.all(a[:, A_V1] == 10.0) and np.all(a[:, A_V1 + 1] == -3.0)
+    assert np.all(np.isnan(a[:, A_LAT])) and np.all(a[:, A_AGE] == 0)   # lock-step: NaN
+    st = w.loop.timing_stats()
+    assert st['latency_n'] == 20 and st['latency_p50_ms'] > 0
+    assert w.status[-1][1] == 'profile complete'
+    assert w.status[-1][2]['clamped'] == 20
+
+
+def test_the_loop_waits_for_the_graph_and_gives_up_after_start_timeout():
+    w = World(connections=(0, 1), start_timeout_s=0.5)
+    for _ in range(100):
+        w.advance(0.01)
+    assert w.loop.exit_code == EXIT_START_TIMEOUT and w.y == []
+    assert 'graph not connected' in w.status[-1][1]
+    w = World(connections=(0, 1), start_settle_s=0.2)
+    w.advance(0.01)
+    w.advance(0.01)
+    assert w.y == [] and w.loop.state == 'waiting for graph'
+    w.conn[0] = 1
+    w.advance(0.01)
+    w.advance(0.1)
+    assert w.y == []                              # settling
+    w.advance(0.15)
+    assert w.y == [0] and w.loop.state == 'running'
+
+
+def test_lockstep_watchdog_latches_at_sample_k_until_reset_then_y_k_again():
+    w = World(backend=Backend(12))
+    state = {'stall': True}
+
+    def policy(k):
+        if k == 5 and state['stall']:
+            return [math.nan, 1.0]                # rejected; then nothing: the watchdog
+        return [1.0, 1.0]
+    w.run_lockstep(policy, n_ticks=100)
+    k_fault, v_fault = next((k, v) for k, v in w.applied if v[A_SAFE] == 1)
+    assert k_fault == 5 and v_fault[A_V1] == 0.0
+    assert w.loop.state == 'fault' and max(w.y) == 5 and w.loop.exit_code is None
+    assert w.loop.safety.fault_kind == 'watchdog'
+    assert w.status[-1][2]['rejected_nonfinite'] == 1 and w.status[-1][0] == 'error'
+    n_y = len(w.y)
+    state['stall'] = False
+    ok, _ = w.loop.reset_fault()
+    assert ok and w.y[n_y:] == [5]                # y[5] published again
+    assert w.run_lockstep(policy) == EXIT_OK
+    applied = dict(w.applied[-7:])
+    assert sorted(applied) == list(range(5, 12))
+    assert all(v[A_V1] == 1.0 and v[A_SAFE] == 0 for v in applied.values())
+
+
+def test_estop_latches_and_exit_on_fault_after_the_linger():
+    w = World(backend=Backend(50), exit_on_fault=True,
+              limits=SafetyLimits(command_timeout_s=5.0))
+    w.run_lockstep(lambda k: None if k >= 8 else [2.0, 2.0], n_ticks=50)
+    assert w.loop.k == 8 and w.loop.exit_code is None
+    w.loop.estop()
+    k, v = w.applied[-1]
+    assert k == 8 and v[A_SAFE] == 1 and v[A_V1] == 0.0
+    assert w.loop.exit_code is None              # lingers first
+    w.advance(0.06)
+    assert w.loop.exit_code == EXIT_FAULT
+
+
+def test_first_command_timeout_faults_sample_0():
+    w = World(first_command_timeout_s=0.05)
+    w.run_lockstep(lambda k: None, n_ticks=100)
+    assert w.loop.state == 'fault' and w.applied[0][0] == 0 and w.applied[0][1][A_SAFE] == 1
+    assert 'first_command_timeout_s' in w.loop.safety.fault_reason
+
+
+def test_a_limit_crossing_faults_the_sample_it_is_seen_in():
+    class Hot(Backend):
+        def _y(self):
+            y = super()._y()
+            y[RIG_MEASUREMENT.index('tension_1')] = 6000.0 if self.k >= 3 else 1000.0
+            return y
+    w = World(backend=Hot(10))
+    w.run_lockstep(lambda k: [1.0, 1.0], n_ticks=50)
+    assert w.loop.state == 'fault' and w.loop.k == 3
+    assert w.applied[-1][0] == 3 and w.applied[-1][1][A_SAFE] == 1
+
+
+def test_realtime_ages_latency_watchdog_and_0v_after_it():
+    w = World(backend=Backend(300), timing='realtime',
+              limits=SafetyLimits(command_timeout_s=0.02))
+    w.advance(0.0005)                               # open + start: y[0]
+    assert w.y == [0]
+    while w.loop.exit_code is None and w.t < 200.0:
+        k = w.y[-1]
+        if k < 100 and k % 3 != 2:                  # every third command misses its tick
+            w.t += 0.0003
+            w.loop.command([3.0, 3.0], k)
+        w.advance(0.0007)
+    assert w.loop.exit_code == EXIT_OK
+    ks = [k for k, _ in w.applied]
+    assert ks == list(range(300))
+    a = np.array([v for _, v in w.applied])
+    ages, lat = a[:, A_AGE], a[:, A_LAT]
+    assert np.array_equal(ages == 0, np.isfinite(lat))
+    assert np.all(lat[np.isfinite(lat)] > 0)
+    assert set(ages[:99].tolist()) <= {0.0, 1.0}
+    safe = np.flatnonzero(a[:, A_SAFE] == 1)
+    assert 100 <= safe[0] <= 125                    # 20 ms of silence at 1 kHz, then 0 V
+    assert np.all(a[safe[0]:, A_V1] == 0.0) and np.all(a[safe[0]:, A_SAFE] == 1)
+    assert w.loop.timing_stats()['share_age_ge_1'] > 0.2
+
+
+def test_realtime_warmup_runs_lockstep_first():
+    w = World(backend=Backend(40), timing='realtime', realtime_warmup_samples=10,
+              limits=SafetyLimits(command_timeout_s=0.02))
+    w.advance(0.0005)
+    for k in range(10):
+        assert w.y[-1] == k and w.loop.phase == 'lockstep'
+        w.advance(0.1)                              # lock-step: slow commands are fine
+        w.loop.command([1.0, 1.0], k)
+    assert w.loop.phase == 'realtime' and w.y[-1] == 10 and w.y.count(10) == 1
+
+
+def test_a_backend_error_releases_and_exits_4():
+    w = World(backend=Backend(20, fail_at=3))
+    assert w.run_lockstep(lambda k: [1.0, 1.0]) == EXIT_BACKEND_ERROR
+    assert w.loop.state == 'backend error' and w.backend.closes >= 1
+    assert 'target did not answer' in w.status[-1][1]
+
+
+def test_the_rig_loop_imports_without_rclpy():
+    code = 'import sys; sys.modules["rclpy"] = None; import hoist_plant.rig_loop; print("ok")'
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == 'ok', r.stderr
