@@ -21,12 +21,12 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from hoist_msgs_py.bag_writer import BagWriteError, BagWriter, WriterParams
 from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, Topic
+from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
+                                        finite_rule, run_node, status)
 from hoist_msgs_py.ros_qos import qos_profile
 
 #: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
@@ -50,53 +50,52 @@ class Recorder(Node):
 
     def __init__(self) -> None:
         super().__init__('recorder', namespace=DEFAULT_NAMESPACE)
-        desc = ParameterDescriptor
-        p_out = self.declare_parameter('output', '', desc(
-            description='Bag directory to create; empty: bags/<label_>YYYYmmdd-HHMMSS. An '
-            'existing non-empty directory is refused.')).value
-        p_label = self.declare_parameter('label', '', desc(
-            description='Run label (e.g. the controller name) in metadata custom_data; '
-            'empty: the bag directory name.')).value
-        p_topics = self.declare_parameter('topics', [t.name for t in ALL_TOPICS], desc(
-            description='Contract topics to record (names as in contract.py).')).value
-        p_span = self.declare_parameter('chunk_span_s', 0.1, desc(
-            description='Close and flush an MCAP chunk every this much sample time, s (> 0): '
-            'bounds what kill -9 loses.')).value
-        p_bytes = self.declare_parameter('chunk_bytes', 512 * 1024, desc(
-            description='Close an MCAP chunk once it holds this many bytes (>= 4096).')).value
-        p_horizon = self.declare_parameter('reorder_horizon_s', 0.5, desc(
-            description='Until every sample topic has been seen, release buffered messages '
-            'this much sample time behind the newest, s (>= 0).')).value
-        p_stall = self.declare_parameter('stall_timeout_s', 1.0, desc(
-            description='Wall seconds after which a silent sample topic stops holding the '
-            'reorder buffer back (> 0).')).value
-        p_diag = self.declare_parameter('diagnostics_period_s', 1.0, desc(
-            description='Publish the message counts on /diagnostics every this many wall '
-            'seconds (0: never). The recorder does not record its own status.')).value
-        p_meta = self.declare_parameter('metadata', [''], desc(
-            description='Extra custom_data entries, "key=value" strings.')).value
+        p_out = declare(self, 'output', '', 'Bag directory to create; empty: '
+                        'bags/<label_>YYYYmmdd-HHMMSS. An existing non-empty directory is '
+                        'refused.', read_only=True)
+        p_label = declare(self, 'label', '', 'Run label (e.g. the controller name) in metadata '
+                          'custom_data; empty: the bag directory name.', read_only=True)
+        p_topics = declare(self, 'topics', [t.name for t in ALL_TOPICS],
+                           'Contract topics to record (names as in contract.py).',
+                           read_only=True)
+        # The rules of the chunk and buffer parameters are WriterParams' (one place).
+        p_span = declare(self, 'chunk_span_s', 0.1, 'Close and flush an MCAP chunk every this '
+                         'much sample time, s (> 0): bounds what kill -9 loses.',
+                         constraints='> 0', read_only=True)
+        p_bytes = declare(self, 'chunk_bytes', 512 * 1024, 'Close an MCAP chunk once it holds '
+                          'this many bytes (>= 4096).', constraints='>= 4096', read_only=True)
+        p_horizon = declare(self, 'reorder_horizon_s', 0.5, 'Until every sample topic has been '
+                            'seen, release buffered messages this much sample time behind the '
+                            'newest, s (>= 0).', constraints='>= 0', read_only=True)
+        p_stall = declare(self, 'stall_timeout_s', 1.0, 'Wall seconds after which a silent '
+                          'sample topic stops holding the reorder buffer back (> 0).',
+                          constraints='> 0', read_only=True)
+        p_diag = declare(self, 'diagnostics_period_s', 1.0, 'Publish the message counts on '
+                         '/diagnostics every this many wall seconds (0: never). The recorder '
+                         'does not record its own status.', rule=finite_rule('nonnegative'),
+                         read_only=True)
+        p_meta = declare(self, 'metadata', [''], 'Extra custom_data entries, "key=value" '
+                         'strings.', read_only=True)
 
         known = {t.name: t for t in ALL_TOPICS}
         bad = [n for n in p_topics if n not in known]
         if bad or not p_topics:
-            raise ValueError(f'parameter topics: unknown {bad or "(empty list)"}; the contract '
-                             f'topics are {", ".join(known)}')
-        if not isinstance(p_diag, (int, float)) or p_diag < 0:
-            raise ValueError(f'parameter diagnostics_period_s must be >= 0, got {p_diag!r}')
+            raise ParameterRuleError(f'parameter topics: unknown {bad or "(empty list)"}; the '
+                                     f'contract topics are {", ".join(known)}')
         custom: Dict[str, str] = {}
         for item in p_meta:
             if not item:
                 continue
             key, sep, value = item.partition('=')
             if not sep or not key:
-                raise ValueError(f'parameter metadata: {item!r} is not "key=value"')
+                raise ParameterRuleError(f'parameter metadata: {item!r} is not "key=value"')
             custom[key] = value
         try:
             params = WriterParams(chunk_span_s=float(p_span), chunk_bytes=int(p_bytes),
                                   reorder_horizon_s=float(p_horizon),
                                   stall_timeout_s=float(p_stall))
         except BagWriteError as err:
-            raise ValueError(f'parameter {err}') from None
+            raise ParameterRuleError(f'parameter {err}') from None
         output = Path(p_out) if p_out else default_output(p_label)
         self._topics: List[Topic] = [known[n] for n in p_topics]
         self.writer = BagWriter(output, namespace=self.get_namespace(), topics=self._topics,
@@ -150,15 +149,9 @@ class Recorder(Node):
         return values
 
     def _publish_status(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-        msg = DiagnosticArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name=f'{self._fqn}: bag',
-                                  hardware_id='recorder',
-                                  message=f'recording to {self.writer.path}')
-        status.values = [KeyValue(key=k, value=v) for k, v in self.status_values().items()]
-        msg.status = [status]
-        self._diag_pub.publish(msg)
+        st = status(f'{self._fqn}: bag', 'ok', f'recording to {self.writer.path}',
+                    self.status_values(), hardware_id='recorder')
+        self._diag_pub.publish(diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
     def destroy_node(self) -> None:
         """Close the bag (summary, index, metadata.yaml) and log the counts."""
@@ -172,27 +165,11 @@ class Recorder(Node):
 
 
 def main(args: Optional[List[str]] = None) -> int:
-    """Run the recorder until SIGINT or SIGTERM, then close the bag."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = Recorder()
-        except (ValueError, BagWriteError) as err:
-            print(f'recorder: {err}', file=sys.stderr)
-            return 2
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the recorder until SIGINT or SIGTERM, then close the bag (the node runtime's idiom).
+
+    A bad parameter or an output that exists already: ``recorder: <why>`` on stderr, exit 2.
+    """
+    return run_node('recorder', Recorder, args, refuse=(ParameterRuleError, BagWriteError))
 
 
 if __name__ == '__main__':
