@@ -42,7 +42,7 @@ from sensor_msgs.msg import JointState
 from hoist_control.controllers import CONTROLLERS
 from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT,
                                     TDO_ESTIMATE, VALVE_COMMAND)
-from hoist_control.step_sync import StepSync
+from hoist_control.step_sync import OBSERVERS_USED, StepSync
 from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, declare, declare_dt,
                                         declare_executor, finite_rule, one_of, run_node, status,
                                         warn_unknown_overrides)
@@ -57,10 +57,6 @@ DIAGNOSTICS_PERIOD_S = 1.0
 #: Wall-clock period of the connection check behind the ``ready`` diagnostic, s.
 READY_POLL_S = 0.1
 
-#: The observers whose estimates each controller uses.
-OBSERVERS_USED: Dict[str, Tuple[str, ...]] = {
-    'none': (), 'pi': (), 'bc': (), 'tdo_bc': ('tdo',), 'cdo_bc': ('cdo',),
-    'mdobc': ('tdo', 'cdo')}
 #: Controllers the stability conditions after (19) apply to.
 BACKSTEPPING: Tuple[str, ...] = ('bc', 'tdo_bc', 'cdo_bc', 'mdobc')
 #: Prefix of the gain parameters: ``gains.<field of hoist_control.gains.Gains>``.

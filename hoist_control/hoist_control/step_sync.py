@@ -37,10 +37,15 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
-__all__ = ['StepSync', 'ObserverLink', 'OBSERVERS', 'MAX_PENDING', 'MAX_ESTIMATES']
+__all__ = ['StepSync', 'ObserverLink', 'OBSERVERS', 'OBSERVERS_USED', 'MAX_PENDING',
+           'MAX_ESTIMATES']
 
 #: The observers a controller can use, in the order of the core's arguments.
 OBSERVERS: Tuple[str, ...] = ('tdo', 'cdo')
+#: The observers whose estimates each controller uses.
+OBSERVERS_USED: Dict[str, Tuple[str, ...]] = {
+    'none': (), 'pi': (), 'bc': (), 'tdo_bc': ('tdo',), 'cdo_bc': ('cdo',),
+    'mdobc': ('tdo', 'cdo')}
 #: Measurements buffered at most while waiting for estimates (older ones are dropped).
 MAX_PENDING = 1000
 #: Estimates kept per observer: those stamped more than this many samples before the newest

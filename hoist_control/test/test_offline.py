@@ -131,3 +131,37 @@ def test_on_the_rig_model_every_controller_reduces_the_difference(short_scenario
     for name in CONTROLLERS[1:]:
         assert m[name].rmse_n < m['none'].rmse_n, name
         assert m[name].peak_n < m['none'].peak_n, name
+
+
+@pytest.mark.parametrize('name', CONTROLLERS)
+def test_compiled_loop_equals_the_node_objects_step_by_step(name):
+    """run_offline == run_stepwise (StepSync + SafetySupervisor, as the nodes), bit for bit."""
+    from hoist_control.offline import run_stepwise
+
+    m, plant = design_plant()
+    rec = run_offline(SCEN, name, rig=plant, rig_kernel=design_plant_kernel)
+    m, plant = design_plant()
+    ref = run_stepwise(SCEN, name, rig=plant)
+    for topic in (RIG_MEASUREMENT, RIG_APPLIED, TDO_ESTIMATE, CDO_ESTIMATE, VALVE_COMMAND):
+        a, b = rec.series[topic.name], ref.series[topic.name]
+        assert np.array_equal(a.stamps_ns, b.stamps_ns), topic.name
+        assert np.array_equal(a.values, b.values, equal_nan=True), topic.name
+
+
+def test_the_rig_model_run_equals_the_node_objects_and_records_the_clamped_voltage():
+    """On the rig model (short scenario): equal bit for bit; RIG_APPLIED is the clamp."""
+    import hoist_plant.scenario
+    from hoist_control.offline import run_stepwise
+    from hoist_plant.scenario import packaged_scenario_path
+
+    scenario = hoist_plant.scenario.load_scenario(packaged_scenario_path('short.yaml'))
+    rec = run_offline(scenario, 'mdobc', voltage_max_v=0.2)
+    ref = run_stepwise(scenario, 'mdobc', voltage_max_v=0.2)
+    for topic in (RIG_MEASUREMENT, RIG_APPLIED, TDO_ESTIMATE, CDO_ESTIMATE, VALVE_COMMAND):
+        assert np.array_equal(rec.series[topic.name].values, ref.series[topic.name].values,
+                              equal_nan=True), topic.name
+    u = rec.series[VALVE_COMMAND.name].values
+    applied = rec.series[RIG_APPLIED.name].values
+    assert np.max(np.abs(u)) > 0.2                   # the clamp acted ...
+    i = RIG_APPLIED.index('valve_voltage_1')
+    assert np.array_equal(applied[:, i:i + 2], np.clip(u, -0.2, 0.2))   # ... and is recorded

@@ -23,7 +23,7 @@ DESIGN = dict(piston_area_m2=1.88e-3, moving_mass_kg=110.0, damping_n_s_per_m=25
               max_voltage_v=10.0, sin_gamma=0.5, rope_ea_n=1.4e6, rope_free_length_m=4.8,
               stroke_m=0.2, gravity_mps2=9.81, nominal_drum_radius_m=0.2)
 USES = {'none': (), 'pi': (), 'bc': (), 'tdo_bc': ('tdo',), 'cdo_bc': ('cdo',),
-        'mdobc': ('tdo', 'cdo')}
+        'mdobc': ('tdo', 'cdo')}      # written out here: a check of step_sync.OBSERVERS_USED
 DT = 1e-3
 
 
@@ -234,3 +234,8 @@ def test_the_pure_objects_import_without_rclpy():
             'print("ok")')
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == 'ok', r.stderr
+
+
+def test_the_observers_each_controller_uses():
+    from hoist_control.step_sync import OBSERVERS_USED
+    assert OBSERVERS_USED == USES and set(OBSERVERS_USED) == set(CONTROLLERS)
