@@ -367,11 +367,14 @@ class RigLoop:
         self.publish_status()
 
     def _fault(self) -> None:
-        """Report a latched fault; hold (until reset_fault) or end the process (3)."""
-        self.state = 'fault'
+        """Lock-step: report a latched fault; hold (until reset_fault) or end the process."""
         self.phase = 'fault'
-        self._log.error(f'rig fault at sample {self.k}: {self.safety.fault_reason}; '
-                        'valves at 0 V')
+        self._report_fault(self.k)
+
+    def _report_fault(self, k: int) -> None:
+        """Log and report the fault latched at sample k; with exit_on_fault end with 3."""
+        self.state = 'fault'
+        self._log.error(f'rig fault at sample {k}: {self.safety.fault_reason}; valves at 0 V')
         self.publish_status(force=True)
         if self.params.exit_on_fault:
             self._end(EXIT_FAULT, linger=True)
@@ -468,13 +471,9 @@ class RigLoop:
             self._publish_sample(k, y)
         self._publish_applied(k - 1, u)
         if self.safety.faulted and not was_faulted:
-            self.state = 'fault'
-            self._log.error(f'rig fault at sample {k - 1}: {self.safety.fault_reason}; '
-                            'valves at 0 V')
-            self.publish_status(force=True)
-            if self.params.exit_on_fault:
-                self._end(EXIT_FAULT, linger=True)
-                return
+            self._report_fault(k - 1)
+            if self.phase != 'realtime':
+                return                                  # lingering before exit 3
         elif was_faulted and not self.safety.faulted:
             self.state = 'running'
         if done:

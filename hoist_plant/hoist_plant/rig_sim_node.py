@@ -68,22 +68,9 @@ def build_sim_backend(node: Any) -> SimBackend:
     return SimBackend(scenario, seed=None if seed < 0 else seed)
 
 
-class RigSimNode(RigNode):
-    """The rig node over the simulated rig (:class:`hoist_plant.backend.SimBackend`).
-
-    Parameters
-    ----------
-    **kwargs
-        Passed to :class:`hoist_plant.rig_node.RigNode`.
-    """
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(build_sim_backend, **kwargs)
-
-
 def main(args: Optional[List[str]] = None) -> None:
     """Run the simulated rig (the node runtime's talker idiom); exit with the rig's exit code."""
-    sys.exit(run_node('rig_sim', RigSimNode, args))
+    sys.exit(run_node('rig_sim', lambda: RigNode(build_sim_backend), args))
 
 
 if __name__ == '__main__':
