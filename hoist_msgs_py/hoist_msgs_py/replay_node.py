@@ -114,15 +114,180 @@ def select_topics(names: Optional[Sequence[str]], available: Sequence[Topic]) ->
     return chosen
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    """Run ``hoist-replay``; return the exit code (0 done, 2 bad flag or bag)."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.node import Node
-    from rclpy.utilities import remove_ros_args
+class ReplayPacer:
+    """Which recorded messages are due: the pacing of a replay, without ROS and without waits.
 
+    Messages of ``topics`` are due at their log time (the sample stamp) scaled by ``rate``,
+    counted from the first message after ``start_offset_s`` (the timeline starts with it); a
+    ``/clock`` of the stamp goes out before the first message of each new stamp. With ``loop``
+    the bag starts again at the end (``/clock`` jumps back).
+
+    Parameters
+    ----------
+    source : BagSource
+        The bag.
+    topics : sequence of Topic
+        Topics to republish (``/clock`` is synthesized, not replayed).
+    rate : float
+        Speed factor (> 0).
+    start_offset_s : float
+        Seconds of the bag to skip.
+    loop : bool
+        Start again at the end.
+    """
+
+    def __init__(self, source: BagSource, topics: Sequence[Topic], rate: float,
+                 start_offset_s: float, loop: bool) -> None:
+        self._source = source
+        self._wanted = set(topics)
+        self._rate = rate
+        self._offset_ns = int(round(start_offset_s * 1e9))
+        self._loop = loop
+        self.counts = {t.name: 0 for t in topics}
+        self.counts[CLOCK.name] = 0
+        self.done = False
+        self._it = None
+        self._msg = None
+        self._first: Optional[int] = None
+        self._last_clock: Optional[int] = None
+        self._wall0 = 0.0
+
+    def _advance(self):
+        """Return the next wanted message, starting a new pass if looping; None at the end."""
+        while True:
+            if self._it is None:
+                self._it = iter(self._source.messages())
+                self._first = None
+                self._last_clock = None
+            for topic, log_ns, data in self._it:
+                if self._first is None:
+                    self._first = log_ns + self._offset_ns
+                if log_ns >= self._first and topic in self._wanted:
+                    return topic, log_ns, data
+            if not self._loop or self._last_clock is None:
+                return None
+            self._it = None                     # loop: the next pass
+
+    def step(self, pubs: Dict[Topic, object], clock_pub: object, ok=lambda: True,
+             clock=time.monotonic) -> Optional[float]:
+        """Publish every message due by ``clock()`` (read per message); return s to the next.
+
+        None once the bag (or ``ok()``, checked after each message) has ended the replay.
+        """
+        while not self.done:
+            if self._msg is None:
+                self._msg = self._advance()
+                if self._msg is None:
+                    self.done = True
+                    break
+            topic, log_ns, data = self._msg
+            now = clock()
+            elapsed = (log_ns - self._first) * 1e-9 / self._rate
+            if self._last_clock is None:
+                self._wall0 = now - elapsed      # the timeline starts with the first message
+            delay = self._wall0 + elapsed - now
+            if delay > 2e-4:
+                return delay
+            if log_ns != self._last_clock:
+                clock_pub.publish(encode_clock(log_ns))
+                self.counts[CLOCK.name] += 1
+                self._last_clock = log_ns
+            pubs[topic].publish(bytes(data))
+            self.counts[topic.name] += 1
+            self._msg = None
+            if not ok():
+                self.done = True
+        return None
+
+
+def make_replay_node(args: argparse.Namespace, probe: BagSource, topics: Sequence[Topic]):
+    """Return the ``replay`` node for the parsed flags (rclpy is imported here, not above).
+
+    It waits (``--wait-for-subscribers``, up to 30 s, then exit 1) and ``--delay`` seconds,
+    republishes the bag on a 1 ms steady timer and, 0.3 s after the last message (so reliable
+    subscribers take the last samples), sets ``exit_code`` 0; a bag that turns out unreadable
+    gives ``hoist-replay: <why>`` on stderr and exit 2.
+    """
+    from rclpy.clock import Clock, ClockType
+    from rclpy.node import Node
+
+    from hoist_msgs_py.node_runtime import quiet_at_shutdown
     from hoist_msgs_py.recorder_node import message_class
     from hoist_msgs_py.ros_qos import qos_profile
+
+    class ReplayNode(Node):
+        """Publishers of the chosen topics and ``/clock``, paced by a :class:`ReplayPacer`."""
+
+        def __init__(self) -> None:
+            super().__init__('replay', namespace=DEFAULT_NAMESPACE)
+            self.exit_code: Optional[int] = None
+            self._args = args
+            self._replayed = list(topics)
+            self.pubs = {t: self.create_publisher(message_class(t.msg_type), t.name,
+                                                  qos_profile(t.qos, _depth(t)))
+                         for t in self._replayed}
+            self.clock_pub = self.create_publisher(message_class(CLOCK.msg_type), CLOCK.name,
+                                                   qos_profile(CLOCK.qos))
+            self.pacer = ReplayPacer(probe, self._replayed, args.rate, args.start_offset,
+                                     args.loop)
+            self._t0 = time.monotonic()
+            self._t_start: Optional[float] = None
+            self._t_end: Optional[float] = None
+            self._probe = probe
+            self.create_timer(0.001, quiet_at_shutdown(self, self._tick),
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        def _tick(self) -> None:
+            now = time.monotonic()
+            log = self.get_logger()
+            if self._t_end is not None:
+                if now >= self._t_end:
+                    self.exit_code = 0
+                return
+            if self._t_start is None:
+                n = self._args.wait_for_subscribers
+                lead = self.pubs[self._replayed[0]]
+                if n > 0 and lead.get_subscription_count() < n:
+                    if now - self._t0 > 30.0:
+                        log.error(f'--wait-for-subscribers {n}: {self._replayed[0].name} has '
+                                  f'{lead.get_subscription_count()} subscribers after 30 s')
+                        self.exit_code = 1
+                    return
+                self._t_start = now + self._args.delay
+                return
+            if now < self._t_start:
+                return
+            if self.pacer.counts[CLOCK.name] == 0 and not self.pacer.done:
+                log.info(f'replaying {", ".join(t.name for t in self._replayed)} of '
+                         f'{self._args.bag} (recorded under {self._probe.info.namespace}) at '
+                         f'rate {self._args.rate:g}')
+            try:
+                self.pacer.step(self.pubs, self.clock_pub)
+            except BagError as err:
+                print(f'hoist-replay: {err}', file=sys.stderr)
+                self.exit_code = EXIT_BAD_INPUT
+                return
+            if self.pacer.done:
+                log.info('replayed ' + ', '.join(f'{k} {v}'
+                                                 for k, v in self.pacer.counts.items()))
+                self._t_end = now + 0.3    # let reliable subscribers take the last samples
+
+    return ReplayNode()
+
+
+def _depth(t: Topic) -> Optional[int]:
+    """Deeper history than the contract's on reliable topics (same offered policies).
+
+    A subscriber that falls briefly behind gets the samples late instead of never.
+    """
+    return PUBLISHER_DEPTH if t.qos.reliability == 'reliable' else None
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run ``hoist-replay``; return the exit code (0 done, 2 bad flag or bag)."""
+    from rclpy.utilities import remove_ros_args
+
+    from hoist_msgs_py.node_runtime import run_node
 
     argv = list(sys.argv if argv is None else argv)
     args = build_parser().parse_args(remove_ros_args(argv)[1:])
@@ -133,49 +298,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f'hoist-replay: {err}', file=sys.stderr)
         return EXIT_BAD_INPUT
     replayed = [t for t in topics if t is not CLOCK]
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = Node('replay', namespace=DEFAULT_NAMESPACE)
-        log = node.get_logger()
-
-        def depth(t: Topic):
-            # Deeper history than the contract's on reliable topics: a subscriber that falls
-            # briefly behind gets the samples late instead of never (same offered policies).
-            return PUBLISHER_DEPTH if t.qos.reliability == 'reliable' else None
-
-        pubs = {t: node.create_publisher(message_class(t.msg_type), t.name,
-                                         qos_profile(t.qos, depth(t)))
-                for t in replayed}
-        clock_pub = node.create_publisher(message_class(CLOCK.msg_type), CLOCK.name,
-                                          qos_profile(CLOCK.qos))
-        if args.wait_for_subscribers > 0:
-            deadline = time.monotonic() + 30.0
-            lead = pubs[replayed[0]]
-            while lead.get_subscription_count() < args.wait_for_subscribers:
-                if time.monotonic() > deadline:
-                    log.error(f'--wait-for-subscribers {args.wait_for_subscribers}: '
-                              f'{replayed[0].name} has {lead.get_subscription_count()} '
-                              'subscribers after 30 s')
-                    return 1
-                time.sleep(0.02)
-        time.sleep(args.delay)
-        log.info(f'replaying {", ".join(t.name for t in replayed)} of {args.bag} '
-                 f'(recorded under {probe.info.namespace}) at rate {args.rate:g}')
-        counts = replay(probe, replayed, pubs, clock_pub, args.rate, args.start_offset,
-                        args.loop, rclpy.ok)
-        log.info('replayed ' + ', '.join(f'{k} {v}' for k, v in counts.items()))
-        time.sleep(0.3)   # let reliable subscribers take the last samples
-    except BagError as err:
-        print(f'hoist-replay: {err}', file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node('hoist-replay', lambda: make_replay_node(args, probe, replayed), argv,
+                    refuse=(BagError, ReplayError))
 
 
 def replay(source: BagSource, topics: Sequence[Topic], pubs: Dict[Topic, object],
@@ -183,51 +307,13 @@ def replay(source: BagSource, topics: Sequence[Topic], pubs: Dict[Topic, object]
            ok=lambda: True) -> Dict[str, int]:
     """Publish the messages of ``source`` paced by their log times; return counts per topic.
 
-    Parameters
-    ----------
-    source : BagSource
-        The bag.
-    topics : sequence of Topic
-        Topics to republish (``/clock`` is synthesized, not replayed).
-    pubs : dict
-        ``{topic: publisher}`` (anything with ``publish(bytes)``).
-    clock_pub : publisher
-        Publisher of ``/clock``.
-    rate : float
-        Speed factor (> 0).
-    start_offset_s : float
-        Seconds of the bag to skip.
-    loop : bool
-        Start again at the end, until ``ok()`` turns false.
-    ok : callable
-        Returns False to stop (rclpy.ok).
+    The blocking form of :class:`ReplayPacer` (same parameters; it sleeps until each message
+    is due): ``pubs`` maps each topic to anything with ``publish(bytes)``, ``clock_pub``
+    publishes ``/clock``, and ``ok()`` (rclpy.ok) returning False stops it.
     """
-    wanted = set(topics)
-    counts = {t.name: 0 for t in topics}
-    counts[CLOCK.name] = 0
-    sleep, monotonic = time.sleep, time.monotonic
+    pacer = ReplayPacer(source, topics, rate, start_offset_s, loop)
     while True:
-        first: Optional[int] = None
-        last_clock = None
-        wall0 = 0.0
-        for topic, log_ns, data in source.messages():
-            if first is None:
-                first = log_ns + int(round(start_offset_s * 1e9))
-            if log_ns < first or topic not in wanted:
-                continue
-            elapsed = (log_ns - first) * 1e-9 / rate
-            if last_clock is None:
-                wall0 = monotonic() - elapsed    # the timeline starts with the first message
-            delay = wall0 + elapsed - monotonic()
-            if delay > 2e-4:
-                sleep(delay)
-            if log_ns != last_clock:
-                clock_pub.publish(encode_clock(log_ns))
-                counts[CLOCK.name] += 1
-                last_clock = log_ns
-            pubs[topic].publish(bytes(data))
-            counts[topic.name] += 1
-            if not ok():
-                return counts
-        if not loop or last_clock is None or not ok():
-            return counts
+        delay = pacer.step(pubs, clock_pub, ok)
+        if delay is None:
+            return pacer.counts
+        time.sleep(delay)
