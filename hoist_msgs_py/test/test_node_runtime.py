@@ -1,0 +1,143 @@
+"""The node runtime: sample intake and rules without rclpy, declare() on a real node."""
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+from hoist_msgs_py.contract import RIG_MEASUREMENT, TDO_ESTIMATE, stamp_to_ns
+from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, SampleOrder,
+                                        array_rule, check_finite, finite_rule, int_rule, one_of)
+
+
+class Log:
+    def __init__(self):
+        self.lines = []
+
+    def warning(self, text, **kwargs):
+        assert 'throttle_duration_sec' in kwargs
+        self.lines.append(text)
+
+
+def Msg(topic, k, values, names=None):
+    """A JointState of ``topic`` stamped k (``names``: other channel names)."""
+    from hoist_msgs_py.records import to_msg
+    if names is None:
+        return to_msg(topic, stamp_to_ns(k), list(values))
+    msg = to_msg(topic, stamp_to_ns(k), [0.0] * len(topic.channels))
+    msg.name = list(names)
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def y(k):
+    v = np.zeros(len(RIG_MEASUREMENT.channels))
+    v[RIG_MEASUREMENT.index('sample_index')] = k
+    return v
+
+
+def test_sample_order_books_duplicates_gaps_and_restarts():
+    o = SampleOrder()
+    assert [o.accept(k) for k in (0, 1, 1, 4, 3, 5, 0)] == \
+        ['first', 'ok', 'old', 'gap', 'old', 'ok', 'restart']
+    assert o.as_dict() == {'samples_accepted': 5, 'samples_out_of_order': 2, 'gaps': 1,
+                           'samples_missed': 2, 'run_restarts': 1, 'last_sample': 0}
+
+
+def test_intake_reads_counts_malformed_and_refuses_old_samples():
+    log = Log()
+    intake = SampleIntake(RIG_MEASUREMENT, 1e-3, log, 'measurement')
+    assert intake.take(Msg(RIG_MEASUREMENT, 0, y(0)))[::2] == (0, 'first')
+    k, values, verdict = intake.take(Msg(RIG_MEASUREMENT, 1, y(1)))
+    assert (k, verdict) == (1, 'ok') and np.array_equal(values, y(1))
+    bad = y(2)
+    bad[RIG_MEASUREMENT.index('tension_2')] = math.nan
+    assert intake.take(Msg(RIG_MEASUREMENT, 2, bad)) is None
+    assert intake.take(Msg(RIG_MEASUREMENT, 2, y(2)[:3], RIG_MEASUREMENT.channels[:3])) is None
+    assert intake.malformed == 2 and 'rejected measurement (2 so far)' in log.lines[-1]
+    assert intake.take(Msg(RIG_MEASUREMENT, 1, y(1))) is None          # not after 1
+    assert 'refused sample 1' in log.lines[-1]
+    assert intake.take(Msg(RIG_MEASUREMENT, 5, y(5)))[2] == 'gap'
+    assert 'gap before sample 5' in log.lines[-1]
+    d = intake.as_dict()
+    assert (d['malformed_rejected'], d['samples_out_of_order'], d['samples_missed']) == (2, 1, 3)
+    assert 'tension_2' in d['last_error'] or 'channels' in d['last_error']
+
+
+def test_an_unordered_intake_takes_every_well_formed_sample():
+    intake = SampleIntake(TDO_ESTIMATE, 1e-3, None, 'tdo estimate', ordered=False)
+    assert [intake.take(Msg(TDO_ESTIMATE, k, [1.0, 2.0]))[0] for k in (3, 1, 1)] == [3, 1, 1]
+    assert intake.take(Msg(TDO_ESTIMATE, 4, [1.0, math.inf])) is None
+    assert intake.as_dict() == {'malformed_rejected': 1, 'last_error': intake.last_error}
+
+
+def test_rules_say_what_they_want():
+    assert finite_rule('positive')(0.0) == 'must be finite and > 0'
+    assert finite_rule('nonnegative')(0.0) is None
+    assert finite_rule('nonnegative').float_range == (0.0, math.inf)
+    assert finite_rule('unit_interval')(1.0) == 'must be finite and in [0, 1)'
+    assert int_rule(1)(0) == 'must be >= 1' and int_rule(1, 9)(10) == 'must be in [1, 9]'
+    assert int_rule(0, 65535).int_range == (0, 65535)
+    assert one_of(('a', 'b'))('c') == 'must be one of a, b'
+    assert array_rule(2)([1.0]) == 'must have 2 elements'
+    assert array_rule(2)([1.0, -1.0]) == 'elements must be > 0'
+    assert array_rule(2, None)([1.0, math.nan]) == 'must hold finite values only'
+    with pytest.raises(ParameterRuleError, match="'x' must be finite and > 0"):
+        check_finite('x', -1.0)
+
+
+@pytest.fixture
+def ctx():
+    import rclpy
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    c = rclpy.Context()
+    rclpy.init(context=c, domain_id=71)
+    yield c
+    rclpy.try_shutdown(context=c)
+
+
+def _node(ctx, **values):
+    import rclpy
+    from rclpy.parameter import Parameter
+    return rclpy.create_node('probe', context=ctx, parameter_overrides=[
+        Parameter(k, value=v) for k, v in values.items()])
+
+
+def test_declare_puts_the_rule_and_its_range_in_the_descriptor(ctx):
+    from hoist_msgs_py.node_runtime import declare
+    node = _node(ctx)
+    try:
+        assert declare(node, 'settle_s', 0.5, 'settle time, s',
+                       rule=finite_rule('nonnegative')) == 0.5
+        assert declare(node, 'port', 25000, 'UDP port', rule=int_rule(1, 65535)) == 25000
+        d = node.describe_parameter('settle_s')
+        assert d.description == 'settle time, s' and d.additional_constraints == 'finite and >= 0'
+        assert d.floating_point_range[0].from_value == 0.0
+        i = node.describe_parameter('port')
+        assert (i.integer_range[0].from_value, i.integer_range[0].to_value) == (1, 65535)
+        from rclpy.parameter import Parameter
+        r = node.set_parameters([Parameter('port', value=70000)])[0]
+        assert not r.successful                     # rclpy enforces the range by itself
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('name,value,default,rule,text', [
+    ('port', 0, 25000, int_rule(1, 65535), "parameter 'port' must be in [1, 65535] (got 0)"),
+    ('settle_s', -1.0, 0.5, finite_rule('nonnegative'),
+     "parameter 'settle_s' must be finite and >= 0 (got -1.0)"),
+    ('gain', 5, 5.0, finite_rule('positive'), "parameter 'gain' must be of type double"),
+    ('mode', 'fast', 'slow', one_of(('slow', 'lockstep')),
+     "parameter 'mode' must be one of slow, lockstep (got 'fast')"),
+])
+def test_declare_refuses_a_bad_value_naming_the_parameter_and_the_rule(
+        ctx, name, value, default, rule, text):
+    from hoist_msgs_py.node_runtime import declare
+    node = _node(ctx, **{name: value})
+    try:
+        with pytest.raises(ParameterRuleError) as err:
+            declare(node, name, default, 'x', rule=rule)
+        assert str(err.value).startswith(text), str(err.value)
+    finally:
+        node.destroy_node()
