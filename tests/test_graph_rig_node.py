@@ -105,12 +105,10 @@ class InProcessRig:
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
-        # The process's part (node_runtime.run_node): an executor of its own, spun until the
-        # rig sets its exit code.
-        from rclpy.executors import SingleThreadedExecutor
-
-        from hoist_msgs_py.node_runtime import spin
-        ex = SingleThreadedExecutor(context=self.context)
+        # The process's part (node_runtime.run_node): the executor the rig's `executor`
+        # parameter names, spun until the rig sets its exit code.
+        from hoist_msgs_py.node_runtime import make_executor, spin
+        ex = make_executor(self.rig.executor_name, self.context)
         ex.add_node(self.rig)
         try:
             self.rc = spin(ex, [self.rig], 0.1)
