@@ -223,6 +223,8 @@ class RigNode(Node):
 
     # ------------------------------------------------------------- callbacks
     def _on_command(self, msg: JointState) -> None:
+        # Not node_runtime.SampleIntake: a non-finite command is the safety layer's to refuse
+        # and count (rejected_nonfinite), and commands carry no order of their own to keep.
         try:
             _, u = from_msg(VALVE_COMMAND, msg)
         except RecordError as exc:
