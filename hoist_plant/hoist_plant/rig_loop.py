@@ -39,7 +39,7 @@ longer a ``spin_once`` with a timeout up to the watchdog's deadline but a timer 
 :attr:`RigLoop.tick_period_s` (at most 5 ms), so the watchdog trips up to one tick late; the
 real-time tick is the node's timer of period dt; rcl skips the periods a late timer missed, so a
 loop behind its schedule steps up to :data:`CATCH_UP_STEPS` samples per timer call while a step
-costs less than half a period (the old loop stepped back to back and took one callback between
+costs less than a period (the old loop stepped back to back and took one callback between
 two steps; a subscription takes one message per executor round, so a slow loop that stepped
 twice per round would fall behind its commands), and counts an overrun.
 """
@@ -447,7 +447,7 @@ class RigLoop:
             if self.phase != 'realtime' or t0 < self._t_next - 0.5 * self.dt_s:
                 break
             self._step_realtime()
-            if self._wall() - t0 > 0.5 * self.dt_s:
+            if self._wall() - t0 > self.dt_s:
                 break           # a slow step: take the callbacks (commands) before the next
         if self.phase == 'realtime':
             self.publish_status()
