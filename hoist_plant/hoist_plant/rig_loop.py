@@ -41,7 +41,10 @@ real-time tick is the node's timer of period dt; rcl skips the periods a late ti
 loop behind its schedule steps up to :data:`CATCH_UP_STEPS` samples per timer call while a step
 costs less than a period (the old loop stepped back to back and took one callback between
 two steps; a subscription takes one message per executor round, so a slow loop that stepped
-twice per round would fall behind its commands), and counts an overrun.
+twice per round would fall behind its commands), and counts an overrun. (A guard condition the
+loop triggers when behind would let it step again right after the ready callbacks, as the old
+loop did; this wheel's EventsExecutor refuses guard conditions: "Guard conditions not
+supported".)
 """
 
 from __future__ import annotations
