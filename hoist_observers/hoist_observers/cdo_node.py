@@ -12,8 +12,7 @@ import sys
 from typing import Any, Optional, Sequence
 
 from hoist_msgs_py.contract import CDO_ESTIMATE
-from hoist_observers.design_params import (ParameterRuleError, array_rule, declare,
-                                           run_node)
+from hoist_msgs_py.node_runtime import ParameterRuleError, array_rule, declare, run_node
 from hoist_observers.tdo_node import ObserverNode
 
 
