@@ -15,6 +15,10 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-pandas</exec_depend>
+  <!-- hoist-sweep / hoist-tune (issue 11) also need dask[distributed], optuna and pyarrow:
+       pinned in the repository's requirements.txt (pip), no rosdep keys relied on. -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -27,6 +27,8 @@ setup(
             'controller = hoist_control.controller_node:main',
             'hoist-experiment = hoist_control.experiment:main',
             'hoist-analyze = hoist_control.analyze:main',
+            'hoist-sweep = hoist_control.sweep:main',
+            'hoist-tune = hoist_control.tune:main',
         ],
     },
 )

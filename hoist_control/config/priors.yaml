@@ -34,17 +34,17 @@ parameters:
     dist: uniform
     low: -0.2
     high: 0.2
-    set: [valve.null_bias_v[0]]
+    set: ['valve.null_bias_v[0]']
   null_shift_2_v:            # docs/fidelity.md:31, the other valve, drawn independently
     dist: uniform
     low: -0.2
     high: 0.2
-    set: [valve.null_bias_v[1]]
+    set: ['valve.null_bias_v[1]']
   rope_ea_n:                 # docs/fidelity.md:32 "0.75e6-1.45e6 N"; one rope stock for both ropes
     dist: uniform
     low: 0.75e+6
     high: 1.45e+6
-    set: [ropes.ea_n[0], ropes.ea_n[1]]
+    set: ['ropes.ea_n[0]', 'ropes.ea_n[1]']
   rope_ea_known:             # docs/fidelity.md:32 "known (true = design) and unknown (design keeps 1.4e6)"
     dist: choice
     values: [true, false]

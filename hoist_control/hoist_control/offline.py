@@ -52,6 +52,11 @@ def _loop_for(rig_kernel: Callable) -> Callable:
     loop = _LOOPS.get(rig_kernel)
     if loop is not None:
         return loop
+    if rig_kernel is _rig_module().rig_step_kernel:
+        # the rig model's loop is compiled once and cached on disk (hoist_control.batch)
+        from hoist_control.batch import closed_loop_rig
+        _LOOPS[rig_kernel] = closed_loop_rig
+        return closed_loop_rig
 
     @nb.njit(cache=False)
     def closed_loop(k0, k1, y, rig_state, rig_params, noise, truth_row,
