@@ -121,7 +121,7 @@ def cluster(scheduler: Optional[str] = None, workers: Optional[int] = None) -> I
         return
     n = workers or max(1, os.cpu_count() or 1)
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=None, silence_logs=logging.ERROR) as lc, \
+                      dashboard_address=':0', silence_logs=logging.ERROR) as lc, \
             Client(lc) as client:
         yield client
 

@@ -4,7 +4,6 @@ import json
 import math
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pandas as pd
@@ -16,32 +15,10 @@ from hoist_control.metrics import compute_metrics
 from hoist_control.offline import run_offline
 from hoist_control.priors import PriorsError, load_priors
 
-TINY = textwrap.dedent("""\
-    base_scenario: short.yaml
-    parameters:
-      tension_lag_hz: {dist: log_uniform, low: 10.0, high: 100.0,
-                       set: [sensors.tension_filter_hz]}
-      input_delay_samples: {dist: choice, values: [0, 1, 2], set: [valve.input_delay_samples]}
-      null_shift_1_v: {dist: uniform, low: -0.2, high: 0.2, set: ['valve.null_bias_v[0]']}
-      rope_ea_n: {dist: uniform, low: 0.75e+6, high: 1.45e+6,
-                  set: ['ropes.ea_n[0]', 'ropes.ea_n[1]']}
-      rope_ea_known: {dist: choice, values: [true, false],
-                      if_true: {ropes.nominal_ea_n: rope_ea_n}}
-      drum_mismatch_m:
-        dist: uniform
-        low: 1.5e-5
-        high: 6.0e-5
-        set:
-          - {key: 'drums.radius_m[0]', offset: 0.2, scale: 1.0}
-          - {key: 'drums.radius_m[1]', offset: 0.2, scale: -1.0}
-    """)
-
 
 @pytest.fixture
-def tiny(tmp_path):
-    p = tmp_path / 'priors.yaml'
-    p.write_text(TINY)
-    return load_priors(p)
+def tiny(tiny_priors_path):
+    return load_priors(tiny_priors_path)
 
 
 def test_wilson_interval_reference_values():
