@@ -12,7 +12,9 @@ rigs ``0 .. N-1`` of seed S, drawn from the priors as in ``hoist-sweep``; a tria
 (scored :data:`INFEASIBLE`) if it breaks a condition after (19), the project's margin
 (:func:`margin_check`), or diverges on any training rig. The best feasible gains and the fixed
 ones then run on the test rigs ``TEST_OFFSET + j`` (disjoint from the training rigs for any N).
-Writes ``DIR/tuning.json`` (trials, best, fixed-vs-tuned test metrics, per test rig) and
+``hoist-tune --compare DIR [DIR ...]`` prints the fixed-vs-tuned table of several runs and how
+often each tuned controller beats each other one on the same test rigs. Writes
+``DIR/tuning.json`` (trials, best, fixed-vs-tuned test metrics, per test rig) and
 ``DIR/gains.yaml``, a ROS 2 params file for the ``controller`` node (and the ``tdo`` / ``cdo``
 nodes' observer parameters). Exit status 0; 2 for a bad flag or priors file; 1 if the cluster
 cannot be reached or no trial was feasible.
@@ -37,7 +39,8 @@ from hoist_control.priors import Priors, PriorsError, load_priors
 from hoist_control.stats import mean_interval, wilson_interval
 
 __all__ = ['SEARCH_SPACE', 'TEST_OFFSET', 'INFEASIBLE', 'MARGIN_FACTORS', 'settings_of',
-           'margin_check', 'tune', 'gains_yaml', 'fair_comparison_markdown', 'main']
+           'margin_check', 'tune', 'gains_yaml', 'fair_comparison_markdown',
+           'head_to_head_markdown', 'compare_main', 'main']
 
 #: Test rig j is rig ``TEST_OFFSET + j`` of the seed (training rigs are 0 .. N-1).
 TEST_OFFSET = 1_000_000
@@ -361,23 +364,62 @@ def gains_yaml(controller: str, settings: Mapping[str, Any], report: Mapping[str
 def fair_comparison_markdown(reports: Sequence[Mapping[str, Any]]) -> str:
     """Return the fixed-vs-tuned table of several tuning reports (same test rigs)."""
     def ci(m: float, c: Sequence[float]) -> str:
-        return f'{m:.2f} [{c[0]:.2f}, {c[1]:.2f}]'
+        return f'{m:.1f} [{c[0]:.1f}, {c[1]:.1f}]'
 
-    lines = ['| controller | fixed: mean RMSE [95 %] | tuned: mean RMSE [95 %] | '
-             'fixed: mean peak | tuned: mean peak | diverged fixed / tuned | '
-             'tuned better on | tuned / fixed RMSE (mean ratio) |',
-             '|---|---|---|---|---|---|---|---|']
+    lines = ['| controller | RMSE fixed: mean [95 %] / median | RMSE tuned: mean [95 %] / '
+             'median | peak fixed / tuned: median | diverged fixed / tuned | '
+             'tuned better on [95 %] | tuned / fixed RMSE, mean of ratios [95 %] |',
+             '|---|---|---|---|---|---|---|']
     for r in reports:
         t = r['test']
         f, u, p = t['fixed'], t['tuned'], t['paired']
         lines.append(
-            f'| {r["controller"]} | {ci(f["mean_rmse_n"], f["mean_rmse_ci95"])} | '
-            f'{ci(u["mean_rmse_n"], u["mean_rmse_ci95"])} | {f["mean_peak_n"]:.1f} | '
-            f'{u["mean_peak_n"]:.1f} | {f["diverged"]} / {u["diverged"]} of {f["rigs"]} | '
+            f'| {r["controller"]} | {ci(f["mean_rmse_n"], f["mean_rmse_ci95"])} / '
+            f'{f["median_rmse_n"]:.1f} | {ci(u["mean_rmse_n"], u["mean_rmse_ci95"])} / '
+            f'{u["median_rmse_n"]:.1f} | {f["median_peak_n"]:.0f} / {u["median_peak_n"]:.0f} | '
+            f'{f["diverged"]} / {u["diverged"]} of {f["rigs"]} | '
             f'{p["tuned_better_share"]:.0%} [{p["tuned_better_ci95"][0]:.0%}, '
             f'{p["tuned_better_ci95"][1]:.0%}] | '
-            f'{ci(p["mean_rmse_ratio_tuned_over_fixed"], p["mean_rmse_ratio_ci95"])} |')
+            f'{p["mean_rmse_ratio_tuned_over_fixed"]:.2f} [{p["mean_rmse_ratio_ci95"][0]:.2f}, '
+            f'{p["mean_rmse_ratio_ci95"][1]:.2f}] |')
     return '\n'.join(lines) + '\n'
+
+
+def head_to_head_markdown(reports: Sequence[Mapping[str, Any]], which: str = 'tuned') -> str:
+    """Return, for every pair of reports on the same test rigs, how often A beats B (RMSE)."""
+    lines = [f'| A ({which}) | B ({which}) | A < B on RMSE [95 %] | mean RMSE A / B | '
+             'median RMSE A / B |', '|---|---|---|---|---|']
+    for i, a in enumerate(reports):
+        for b in reports[i + 1:]:
+            ra, rb = a['test_per_rig'], b['test_per_rig']
+            if ra['rig'] != rb['rig']:
+                continue
+            x = np.array(ra[f'{which}_rmse_n'])
+            y = np.array(rb[f'{which}_rmse_n'])
+            k = int(np.sum(np.nan_to_num(x, nan=np.inf) < np.nan_to_num(y, nan=np.inf)))
+            lo, hi = wilson_interval(k, x.size)
+            ok = np.isfinite(x) & np.isfinite(y)
+            lines.append(f'| {a["controller"]} | {b["controller"]} | {k / x.size:.0%} '
+                         f'[{lo:.0%}, {hi:.0%}] ({k}/{x.size}) | '
+                         f'{np.mean(x[ok]):.1f} / {np.mean(y[ok]):.1f} | '
+                         f'{np.median(x):.1f} / {np.median(y):.1f} |')
+    return '\n'.join(lines) + '\n'
+
+
+def compare_main(dirs: Sequence[str]) -> int:
+    """Print the fair-comparison tables of the tuning reports in ``dirs``."""
+    reports = []
+    for d in dirs:
+        p = Path(d) / 'tuning.json'
+        try:
+            reports.append(json.loads(p.read_text(encoding='utf-8')))
+        except (OSError, ValueError) as exc:
+            print(f'hoist-tune --compare: cannot read {p}: {exc}', file=sys.stderr)
+            return 2
+    print(fair_comparison_markdown(reports))
+    print(head_to_head_markdown(reports, 'tuned'))
+    print(head_to_head_markdown(reports, 'fixed'))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -404,6 +446,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``hoist-tune``."""
     from hoist_control.sweep import SweepError
 
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == '--compare':
+        return compare_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     assert args.controller in CONTROLLERS

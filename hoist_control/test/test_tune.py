@@ -89,3 +89,11 @@ def test_bad_flags_exit_2(argv, words, capsys):
     with pytest.raises(SystemExit) as exc:
         tune.main(argv)
     assert exc.value.code == 2 and words in capsys.readouterr().err
+
+
+def test_compare_prints_the_fair_table_and_head_to_head(mdobc_run, capsys, tmp_path):
+    out, _ = mdobc_run
+    assert tune.main(['--compare', str(out), str(out)]) == 0
+    text = capsys.readouterr().out
+    assert '| mdobc | mdobc | 0% ' in text and 'tuned better on' in text
+    assert tune.main(['--compare', str(tmp_path / 'none')]) == 2
