@@ -209,6 +209,8 @@ def read_results(out: Path, rigs: Optional[int] = None, controllers: Sequence[st
     if not frames:
         return pd.DataFrame()
     df = pd.concat(frames, ignore_index=True)
+    # parts of runs with other --rigs may overlap; a rig's rows depend on (seed, rig) only
+    df = df.drop_duplicates(['rig', 'controller'], keep='first')
     if rigs is not None:
         df = df[df['rig'] < rigs]
     order = {c: j for j, c in enumerate(controllers or CONTROLLERS)}
@@ -357,20 +359,20 @@ def run_sweep(priors: Priors, rigs: int, controllers: Sequence[str], seed: int, 
     sim_this = [0.0]
     interrupted = False
     if todo:
-        with cluster(scheduler, workers) as client, \
-                tqdm(total=sum(b - a + 1 for a, b in todo), unit='rig', disable=not progress,
-                     desc='hoist-sweep') as bar:
-            def on_done(key, rows):
-                write_part(out_p, key[0], key[1], rows)
-                sim_this[0] += sum(r['sim_s'] for r in rows)
-                bar.update(key[1] - key[0] + 1)
+        try:        # an interrupt anywhere here (also while the cluster stops) keeps the parts
+            with cluster(scheduler, workers) as client, \
+                    tqdm(total=sum(b - a + 1 for a, b in todo), unit='rig',
+                         disable=not progress, desc='hoist-sweep') as bar:
+                def on_done(key, rows):
+                    write_part(out_p, key[0], key[1], rows)
+                    sim_this[0] += sum(r['sim_s'] for r in rows)
+                    bar.update(key[1] - key[0] + 1)
 
-            tasks = [((a, b), (priors, seed, list(range(a, b + 1)), list(controllers)))
-                     for a, b in todo]
-            try:
+                tasks = [((a, b), (priors, seed, list(range(a, b + 1)), list(controllers)))
+                         for a, b in todo]
                 run_tasks(client, tasks, on_done)
-            except KeyboardInterrupt:
-                interrupted = True
+        except KeyboardInterrupt:
+            interrupted = True
     wall = time.perf_counter() - t0
     history.append({'batches_run': len(todo), 'wall_s': wall, 'sim_s': sim_this[0],
                     'interrupted': interrupted,
@@ -380,7 +382,8 @@ def run_sweep(priors: Priors, rigs: int, controllers: Sequence[str], seed: int, 
     df = read_results(out_p, rigs, controllers)
     summary: Dict[str, Any] = {
         'rigs': int(df['rig'].nunique()) if len(df) else 0, 'rigs_requested': int(rigs),
-        'complete': not interrupted and (df['rig'].nunique() if len(df) else 0) == rigs,
+        'complete': (df['rig'].nunique() if len(df) else 0) == rigs,
+        'interrupted': interrupted,
         'controllers': list(controllers), 'seed': int(seed),
         'priors_file': man['priors_file'], 'priors_sha256': man['priors_sha256'],
         'sim_s': float(df['sim_s'].sum()) if len(df) else 0.0,

@@ -193,3 +193,34 @@ def test_one_worker_or_two_give_identical_results_and_resume_continues(tiny, tmp
     # another seed into the same directory is refused
     with pytest.raises(sweep.SweepDirError, match='another seed'):
         sweep.run_sweep(tiny, 4, names, 6, str(two), workers=1, progress=False)
+
+
+def test_ctrl_c_keeps_the_finished_batches_and_a_rerun_continues(tiny, tmp_path,
+                                                                 monkeypatch):
+    out = tmp_path / 'cut'
+    real = sweep.write_part
+    calls = []
+
+    def write_then_interrupt(*args):
+        calls.append(real(*args))
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, 'write_part', write_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(tiny, 5, ['pi'], 1, str(out), workers=1, batch=1, progress=False,
+                        figures=False)
+    summ = json.loads((out / 'summary.json').read_text())
+    assert summ['rigs'] == 2 and not summ['complete']
+    assert len(pd.read_parquet(out / 'results.parquet')) == 2
+    monkeypatch.setattr(sweep, 'write_part', real)
+    # a larger batch size is refused; more rigs with the same settings continue
+    with pytest.raises(sweep.SweepDirError, match='another batch'):
+        sweep.run_sweep(tiny, 5, ['pi'], 1, str(out), workers=1, batch=2, progress=False)
+    s = sweep.run_sweep(tiny, 6, ['pi'], 1, str(out), workers=1, batch=1, progress=False,
+                        figures=False)
+    assert s['complete'] and s['rigs'] == 6
+    man = json.loads((out / 'sweep.json').read_text())
+    assert man['runs'][0]['interrupted'] and man['runs'][-1]['batches_run'] == 4
+    df = pd.read_parquet(out / 'results.parquet')
+    assert df['rig'].tolist() == list(range(6))
