@@ -151,14 +151,14 @@ def margin_check(controller: str, gains: Gains, scenario: Any) -> Optional[str]:
     return None
 
 
-def _constraints(controller: str, settings: Mapping[str, Any], scenario: Any
-                 ) -> Optional[str]:
+def _constraints(controller: str, settings: Mapping[str, Any], scenario: Any,
+                 margin: bool = True) -> Optional[str]:
     if controller != 'pi':
         try:
             check_stability_conditions(settings['gains'])
         except GainError as exc:
             return f'(19): {exc}'
-    return margin_check(controller, settings['gains'], scenario)
+    return margin_check(controller, settings['gains'], scenario) if margin else None
 
 
 def _evaluate(client: Any, priors: Priors, seed: int, rigs: Sequence[int], controller: str,
@@ -207,8 +207,11 @@ def _paired(fixed: Sequence[Mapping[str, Any]], tuned: Sequence[Mapping[str, Any
 
 def tune(priors: Priors, controller: str, train_rigs: int, test_rigs: int, trials: int,
          seed: int, out: str, scheduler: Optional[str] = None, workers: Optional[int] = None,
-         batch: int = 2, progress: bool = True) -> Dict[str, Any]:
+         batch: int = 2, progress: bool = True, margin: bool = True) -> Dict[str, Any]:
     """Tune ``controller``; write ``out``/tuning.json and gains.yaml; return the report.
+
+    ``margin=False`` drops the margin rule (a sensitivity run; docs/robustness.md keeps the
+    rule as the default and labels such runs).
 
     Raises
     ------
@@ -245,7 +248,7 @@ def tune(priors: Priors, controller: str, train_rigs: int, test_rigs: int, trial
             except (GainError, ValueError) as exc:
                 entry.update(feasible=False, reason=str(exc), value=INFEASIBLE)
                 return INFEASIBLE
-            reason = _constraints(controller, st, base)
+            reason = _constraints(controller, st, base, margin)
             if reason:
                 entry.update(feasible=False, reason=reason, value=INFEASIBLE)
                 return INFEASIBLE
@@ -284,7 +287,8 @@ def tune(priors: Priors, controller: str, train_rigs: int, test_rigs: int, trial
     report = {
         'controller': controller, 'seed': seed, 'priors_file': priors.path,
         'train_rigs': train, 'test_rigs': [test[0], test[-1]] if test else [],
-        'trials': trials, 'search_space': {k: list(v) for k, v in space.items()},
+        'trials': trials, 'margin_rule': margin,
+        'search_space': {k: list(v) for k, v in space.items()},
         'sampler': f'optuna.samplers.TPESampler(seed={seed}), optuna {optuna.__version__}',
         'fixed_params': fixed_params, 'fixed_train_mean_rmse_n': fixed_train.get('value'),
         'fixed_train_feasible': fixed_train.get('feasible'),
@@ -439,6 +443,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_arguments(parser)
     parser.add_argument('--batch', type=_positive_int('--batch'), default=2,
                         help='rigs per dask task (default 2)')
+    parser.add_argument('--no-margin', action='store_true',
+                        help="drop the project's margin rule (a labelled sensitivity run; "
+                             '(19) and no divergence still apply)')
     return parser
 
 
@@ -458,7 +465,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f'--priors: {exc}')
     try:
         rep = tune(priors, args.controller, args.train_rigs, args.test_rigs, args.trials,
-                   args.seed, args.out, args.scheduler, args.workers, args.batch)
+                   args.seed, args.out, args.scheduler, args.workers, args.batch,
+                   margin=not args.no_margin)
     except (SweepError, RuntimeError) as exc:
         print(f'hoist-tune: {exc}', file=sys.stderr)
         return 1

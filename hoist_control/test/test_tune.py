@@ -97,3 +97,13 @@ def test_compare_prints_the_fair_table_and_head_to_head(mdobc_run, capsys, tmp_p
     text = capsys.readouterr().out
     assert '| mdobc | mdobc | 0% ' in text and 'tuned better on' in text
     assert tune.main(['--compare', str(tmp_path / 'none')]) == 2
+
+
+def test_no_margin_drops_only_the_margin_rule(tiny):
+    big = tune.settings_of('pi', {'kp_v_per_n': 0.05, 'ki_v_per_n_s': 0.5})
+    base = tiny.base()
+    assert 'margin' in tune._constraints('pi', big, base)
+    assert tune._constraints('pi', big, base, margin=False) is None
+    bad = tune.settings_of('bc', {'k1': 900.0})
+    object.__setattr__(bad['gains'], 'k2', (-1.0, -1.0))
+    assert '(19)' in tune._constraints('bc', bad, base, margin=False)
