@@ -38,7 +38,8 @@ from hoist_observers.tdo import Tdo, TdoParams, tdo_step_kernel
 from hoist_plant import profile as _profile_module
 from hoist_plant import rig as _rig_module
 from hoist_plant import sensors as _sensors_module
-from hoist_plant.rig import RigModel, Y_T1, Y_T2, rig_step_kernel
+from hoist_msgs_py.contract import RIG_MEASUREMENT
+from hoist_plant.rig import RigModel, rig_step_kernel
 
 __all__ = ['closed_loop_rig', 'metrics_loop', 'RigResult', 'run_rig_metrics', 'run_batch',
            'DIVERGED_PEAK_N']
@@ -116,8 +117,8 @@ def metrics_loop(n, y0, rig_state0, rig_params, noise, truth0, tdo_state0, tdo_p
 
 
 _C_N_STATE = _controllers_module.N_STATE
-_Y_T1 = Y_T1
-_Y_T2 = Y_T2
+_Y_T1 = RIG_MEASUREMENT.index('tension_1')
+_Y_T2 = RIG_MEASUREMENT.index('tension_2')
 
 
 def _sources_digest() -> str:

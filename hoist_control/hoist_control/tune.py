@@ -27,7 +27,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -75,18 +75,23 @@ def settings_of(controller: str, params: Mapping[str, float]) -> Dict[str, Any]:
 
     g = Gains()
     kw: Dict[str, Any] = {}
-    for k in ('k1', 'k2', 'k3', 'lambda_s'):
+    for k in ('k1', 'k2', 'k3'):
         if k in params:
             kw[k] = (float(params[k]),) * 2
     for k in ('kp_v_per_n', 'ki_v_per_n_s'):
         if k in params:
             kw[k] = float(params[k])
-    if 'k_d' in params:
-        kd = float(params['k_d'])
-        kw['cdo_gain_matrix'] = ((kd, K_D_OFF), (K_D_OFF, kd))
-    g = replace(g, **kw)
-    return {'gains': g, 'tdo': TdoParams(lambda_s=g.lambda_s),
-            'cdo': CdoParams(gain_matrix=g.cdo_gain_matrix)}
+    tdo = TdoParams(lambda_s=(float(params['lambda_s']),) * 2 if 'lambda_s' in params
+                    else g.lambda_s)
+    kd = float(params['k_d']) if 'k_d' in params else None
+    cdo = CdoParams(gain_matrix=((kd, K_D_OFF), (K_D_OFF, kd)) if kd is not None
+                    else g.cdo_gain_matrix)
+    if 'tdo' in {f.name for f in fields(Gains)}:
+        # Gains holding the observers' parameter objects (the issue-8 layout)
+        kw.update(tdo=tdo, cdo=cdo)
+    else:
+        kw.update(lambda_s=tdo.lambda_s, cdo_gain_matrix=cdo.gain_matrix)
+    return {'gains': replace(g, **kw), 'tdo': tdo, 'cdo': cdo}
 
 
 def _design_stable(controller: str, design: Any, gains: Gains, valve_bandwidth_hz: float,
