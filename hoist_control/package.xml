@@ -8,6 +8,12 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <!-- hoist-sweep / hoist-tune (issue 11): pandas + pyarrow (parquet), dask.distributed,
+       optuna; pinned in requirements.txt; pip-only ones by rosdistro's '-pip' convention. -->
+  <exec_depend>python3-pandas</exec_depend>
+  <exec_depend>python3-pyarrow-pip</exec_depend>
+  <exec_depend>python3-dask-pip</exec_depend>
+  <exec_depend>python3-optuna-pip</exec_depend>
   <exec_depend>hoist_msgs_py</exec_depend>
   <exec_depend>hoist_plant</exec_depend>
   <exec_depend>hoist_observers</exec_depend>
@@ -15,10 +21,6 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-pandas</exec_depend>
-  <!-- hoist-sweep / hoist-tune (issue 11) also need dask[distributed], optuna and pyarrow:
-       pinned in the repository's requirements.txt (pip), no rosdep keys relied on. -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
