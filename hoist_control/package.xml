@@ -8,6 +8,12 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <!-- hoist-sweep / hoist-tune (issue 11): pandas + pyarrow (parquet), dask.distributed,
+       optuna; pinned in requirements.txt; pip-only ones by rosdistro's '-pip' convention. -->
+  <exec_depend>python3-pandas</exec_depend>
+  <exec_depend>python3-pyarrow-pip</exec_depend>
+  <exec_depend>python3-dask-pip</exec_depend>
+  <exec_depend>python3-optuna-pip</exec_depend>
   <exec_depend>hoist_msgs_py</exec_depend>
   <exec_depend>hoist_plant</exec_depend>
   <exec_depend>hoist_observers</exec_depend>
