@@ -215,10 +215,10 @@ class BagSource:
 
     @staticmethod
     def _scan_channels(files: Sequence[Path]) -> List[Tuple[str, str]]:
-        pairs = set()
-        for _, schema, channel, _ in _stream_records(files, channels_only=True):
-            pairs.add((channel.topic, schema))
-        return sorted(pairs)
+        # The lean chunk walk: a chunk is walked record by record only if it may hold
+        # channels (its message index does not cover it), so a long bag is scanned fast.
+        from hoist_msgs_py.mcap_chunks import McapChunks
+        return McapChunks(files).scan_channels()
 
     def messages(self) -> Iterator[Tuple[Topic, int, bytes]]:
         """Yield ``(contract topic, log time ns, raw CDR)`` of the selected topics.

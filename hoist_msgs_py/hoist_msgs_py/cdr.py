@@ -30,7 +30,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 
 __all__ = ['CdrError', 'ENCAPSULATION_LE', 'encode_joint_state', 'encode_clock', 'cdr_stamp_ns',
-           'decode_joint_state', 'decode_joint_states']
+           'decode_joint_state', 'decode_joint_states', 'decode_joint_state_rows']
 
 #: Encapsulation header of little-endian plain CDR.
 ENCAPSULATION_LE = b'\x00\x01\x00\x00'
@@ -234,10 +234,7 @@ def decode_joint_states(datas: Sequence[bytes], names: Sequence[str],
         idx = np.asarray(fast, dtype=np.int64)
         blob = np.frombuffer(b''.join([datas[i] for i in fast]), dtype=np.uint8)
         blob = blob.reshape(len(fast), size)
-        sec = np.ascontiguousarray(blob[:, 4:8]).view('<i4').ravel().astype(np.int64)
-        nsec = np.ascontiguousarray(blob[:, 8:12]).view('<u4').ravel().astype(np.int64)
-        stamps[idx] = sec * _NS + nsec
-        values[idx] = np.ascontiguousarray(blob[:, off:end]).view('<f8')
+        stamps[idx], values[idx] = _cut_rows(blob, off, n_ch)
     if len(fast) != n:
         done = np.zeros(n, dtype=bool)
         done[fast] = True
@@ -247,3 +244,54 @@ def decode_joint_states(datas: Sequence[bytes], names: Sequence[str],
     if bad.any():
         return stamps[~bad], values[~bad]
     return stamps, values
+
+
+def _cut_rows(blob: np.ndarray, off: int, n_ch: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Cut stamps and positions out of ``(n, size)`` little-endian records of one layout."""
+    sec = np.ascontiguousarray(blob[:, 4:8]).view('<i4').ravel().astype(np.int64)
+    nsec = np.ascontiguousarray(blob[:, 8:12]).view('<u4').ravel().astype(np.int64)
+    values = np.ascontiguousarray(blob[:, off:off + 8 * n_ch]).view('<f8')
+    return sec * _NS + nsec, values.reshape(blob.shape[0], n_ch)
+
+
+def decode_joint_state_rows(rows: np.ndarray, names: Sequence[str],
+                            skipped: Optional[List[str]] = None
+                            ) -> Tuple[np.ndarray, np.ndarray]:
+    """Decode JointState messages of one size given as the rows of a ``uint8`` matrix.
+
+    The batch form of :func:`decode_joint_states` for a reader that cuts the messages of a
+    topic out of its storage chunks at once (``hoist_msgs_py.bag_stream``): when every row
+    has the layout of the first (same names, frame id and tail, little endian), the stamps and
+    values are cut out without one Python step per message; otherwise the rows are decoded by
+    :func:`decode_joint_states`, with the same results and errors.
+
+    Parameters
+    ----------
+    rows : numpy.ndarray
+        ``(n, size)`` uint8, one serialized message per row.
+    names : sequence of str
+        The channels every message must carry, in order.
+    skipped : list of str, optional
+        As for :func:`decode_joint_states`.
+
+    Returns
+    -------
+    stamps_ns, values : numpy.ndarray
+        As for :func:`decode_joint_states`.
+    """
+    names = tuple(names)
+    n_ch = len(names)
+    n = rows.shape[0]
+    if n and rows.shape[1] >= 16 and rows[0, 1] == 1:
+        try:
+            _, got, vals, off = decode_joint_state(rows[0].tobytes())
+        except CdrError:
+            got, off = None, 0
+        end = off + 8 * n_ch
+        if got == names and vals.shape == (n_ch,) and end <= rows.shape[1]:
+            same = np.all(rows[:, 12:off] == rows[0, 12:off], axis=1)
+            same &= np.all(rows[:, end:] == rows[0, end:], axis=1)
+            same &= np.all(rows[:, :4] == rows[0, :4], axis=1)
+            if same.all():
+                return _cut_rows(rows, off, n_ch)
+    return decode_joint_states([r.tobytes() for r in rows], names, skipped)
