@@ -44,8 +44,9 @@ def test_analyze_reproduces_the_metrics_of_the_recorded_runs_exactly(tmp_path, o
     assert doc['mode'] == 'bag' and set(doc['controllers']) == {'none', 'mdobc'}
     for name, m in direct.items():
         got = doc['controllers'][name]
-        assert (got['peak_n'], got['rmse_n'], got['steps'], got['sim_s']) == (
-            m.peak_n, m.rmse_n, m.steps, m.sim_s), name
+        # The peak is bit-identical; the streamed RMSE sums the squares batch by batch.
+        assert (got['peak_n'], got['steps'], got['sim_s']) == (m.peak_n, m.steps, m.sim_s), name
+        assert got['rmse_n'] == pytest.approx(m.rmse_n, rel=1e-12, abs=0.0), name
     table = (tmp_path / 'an' / 'table3.md').read_text()
     assert '| MDOBC |' in table
     found = json.loads((tmp_path / 'an' / 'bags.json').read_text())

@@ -109,6 +109,8 @@ def _phase_legend(fig, spans: Phases) -> None:
 
 
 def _peak_rmse(record: RunRecord) -> Tuple[float, float]:
+    if 'table3' in record.meta:          # an envelope record of a streamed session
+        return record.meta['table3']
     from hoist_control.metrics import compute_metrics
     try:
         m = compute_metrics(record)
@@ -118,6 +120,8 @@ def _peak_rmse(record: RunRecord) -> Tuple[float, float]:
 
 
 def _difference(record: RunRecord) -> Tuple[np.ndarray, np.ndarray]:
+    if 'difference_envelope' in record.meta:
+        return record.meta['difference_envelope']
     f1 = record.channel(RIG_MEASUREMENT, 'tension_1')
     f2 = record.channel(RIG_MEASUREMENT, 'tension_2')
     return record.t_s(RIG_MEASUREMENT), f1 - f2
@@ -257,3 +261,82 @@ def write_figures(fig_dir: os.PathLike | str, records: Mapping[str, RunRecord],
 
 def _safe(name: str) -> str:
     return ''.join(ch if ch.isalnum() or ch in '-_.' else '_' for ch in name) or 'run'
+
+
+def cycle_trend_figure(path: Path, rows_of: Mapping[str, Sequence[Mapping[str, float]]]
+                       ) -> Path:
+    """Draw the per-cycle peak and RMSE against the cycle number, one line per run.
+
+    Parameters
+    ----------
+    path : Path
+        The PNG to write.
+    rows_of : mapping
+        ``{run name: [cycle row, ...]}``, rows as
+        :meth:`hoist_control.session.CycleStats.row` (``cycle``, ``peak_n``, ``rmse_n``).
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 6.5), dpi=100)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    fig.subplots_adjust(left=0.08, right=0.985, bottom=0.09, top=0.92, hspace=0.12)
+    fig.suptitle('Per hoisting cycle: peak and RMSE of $F_{z1} - F_{z2}$', fontsize=12)
+    for name, rows in rows_of.items():
+        k = [r['cycle'] for r in rows]
+        style = dict(marker='o', ms=3, lw=0.9, label=display_name(name))
+        top.plot(k, [r['peak_n'] for r in rows], **style)
+        bottom.plot(k, [r['rmse_n'] for r in rows], **style)
+    top.set(ylabel='peak [N]')
+    bottom.set(ylabel='RMSE [N]', xlabel='cycle')
+    for ax in (top, bottom):
+        ax.grid(True, lw=0.3, alpha=0.6)
+    if rows_of:
+        top.legend(loc='best', fontsize=8, ncol=min(len(rows_of), 6))
+    from matplotlib.ticker import MaxNLocator
+    bottom.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.savefig(path, pil_kwargs={'compress_level': 1})
+    return path
+
+
+def write_session_figures(fig_dir: os.PathLike | str, envelopes: Mapping[str, RunRecord],
+                          spans_of: Mapping[str, Phases],
+                          rows_of: Mapping[str, Sequence[Mapping[str, float]]],
+                          zooms: Mapping[str, Tuple[RunRecord, Phases, int]]) -> List[Path]:
+    """Write the figures of streamed sessions (:func:`hoist_control.analyze.analyze`).
+
+    Parameters
+    ----------
+    fig_dir : path-like
+        Directory (created if missing).
+    envelopes : mapping
+        ``{name: envelope record}`` (:meth:`hoist_control.session.SessionAnalysis.
+        envelope_record`): drawn as ``run_<name>.png`` and in ``comparison_difference.png``.
+    spans_of : mapping
+        ``{name: phase spans}`` to shade.
+    rows_of : mapping
+        ``{name: cycle rows}`` for ``cycle_trend.png``.
+    zooms : mapping
+        ``{name: (record of the worst cycle at full resolution, its spans, cycle number)}``,
+        drawn as ``run_<name>_worst_cycle.png``.
+
+    Returns
+    -------
+    list of Path
+        The figures written.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+
+    fig_dir = Path(fig_dir)
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    out = [run_figure(fig_dir / f'run_{_safe(name)}.png', name, rec, spans_of.get(name, []))
+           for name, rec in envelopes.items()]
+    for name, (rec, spans, k) in zooms.items():
+        out.append(run_figure(fig_dir / f'run_{_safe(name)}_worst_cycle.png',
+                              f'{display_name(name)}, cycle {k} (largest peak)', rec, spans))
+    if envelopes:
+        out.append(comparison_figure(fig_dir / 'comparison_difference.png', envelopes,
+                                     spans_of))
+    if rows_of:
+        out.append(cycle_trend_figure(fig_dir / 'cycle_trend.png', rows_of))
+    return out

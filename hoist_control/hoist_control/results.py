@@ -152,18 +152,8 @@ def write_results(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Ma
         ``{controller_name: RunMetrics}``.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     metrics = {name: compute_metrics(rec, wall_s.get(name)) for name, rec in records.items()}
-    aborted = aborted_runs(records)
-    doc = {'mode': mode, 'scenario': _json_value(dict(scenario_dict)),
-           'controllers': {name: _json_value(metrics[name].as_dict()) for name in
-                           _ordered(metrics)}}
-    for name, reason in aborted.items():
-        doc['controllers'][name]['aborted'] = reason
-    (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
-    name = str(scenario_dict.get('name', '')) if isinstance(scenario_dict, Mapping) else ''
-    (out / 'table3.md').write_text(table3_markdown(metrics, mode, name, aborted),
-                                   encoding='utf-8')
+    write_tables(out, mode, scenario_dict, metrics, aborted_runs(records))
     if figures:
         try:
             from hoist_control.figures import write_figures
@@ -173,3 +163,81 @@ def write_results(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Ma
         else:
             write_figures(out / 'figures', dict(records))
     return metrics
+
+
+def write_tables(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Mapping[str, Any],
+                 metrics: Mapping[str, RunMetrics],
+                 aborted: Optional[Mapping[str, str]] = None) -> None:
+    """Write ``metrics.json`` and ``table3.md`` of ``metrics`` into ``out_dir`` (created).
+
+    The part of :func:`write_results` a streamed analysis shares: it has the metrics, not the
+    records.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    aborted = dict(aborted or {})
+    doc = {'mode': mode, 'scenario': _json_value(dict(scenario_dict)),
+           'controllers': {name: _json_value(metrics[name].as_dict()) for name in
+                           _ordered(metrics)}}
+    for name, reason in aborted.items():
+        doc['controllers'][name]['aborted'] = reason
+    (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')
+    name = str(scenario_dict.get('name', '')) if isinstance(scenario_dict, Mapping) else ''
+    (out / 'table3.md').write_text(table3_markdown(metrics, mode, name, aborted),
+                                   encoding='utf-8')
+
+
+#: Columns of ``cycles.csv`` after ``run``, in order (see ``CycleStats.row``).
+CYCLE_COLUMNS = ('cycle', 't_start_s', 't_end_s', 'samples', 'peak_n', 'rmse_n', 't_peak_s',
+                 'idle_peak_n', 'idle_rmse_n', 'hoist_peak_n', 'hoist_rmse_n', 'stop_peak_n',
+                 'stop_rmse_n', 'lower_peak_n', 'lower_rmse_n')
+
+
+def cycles_csv(rows_of: Mapping[str, Any]) -> str:
+    """Return ``cycles.csv``: one line per run and cycle (empty where a phase is absent)."""
+    lines = [','.join(('run',) + CYCLE_COLUMNS)]
+    for name in _ordered(rows_of):
+        for row in rows_of[name]:
+            cells = [name]
+            for key in CYCLE_COLUMNS:
+                v = row[key]
+                cells.append('' if isinstance(v, float) and not math.isfinite(v) else repr(v))
+            lines.append(','.join(cells))
+    return '\n'.join(lines) + '\n'
+
+
+def cycles_markdown(rows_of: Mapping[str, Any]) -> str:
+    """Return ``cycles.md``: per run, a table of the cycles and the drift over them."""
+    lines = ['# Per hoisting cycle: peak and RMSE of the tension difference F_z1 - F_z2', '',
+             'A cycle starts where the hoist phase starts (the first also holds the idle '
+             'before it) and runs to the next one. Peaks and RMSEs in N; per phase: '
+             'hoist / stop / lower.', '']
+    for name in _ordered(rows_of):
+        rows = rows_of[name]
+        lines += [f'## {LABELS.get(name, name)}', '',
+                  '| Cycle | Start / s | End / s | Peak | RMSE | Peak at / s | Peak hoist / '
+                  'stop / lower | RMSE hoist / stop / lower |',
+                  '|---:|---:|---:|---:|---:|---:|---|---|']
+        for r in rows:
+            by = ' / '.join(_fmt(r[f'{p}_peak_n']) for p in ('hoist', 'stop', 'lower'))
+            br = ' / '.join(_fmt(r[f'{p}_rmse_n']) for p in ('hoist', 'stop', 'lower'))
+            lines.append(f'| {r["cycle"]} | {_fmt(r["t_start_s"], 3)} | '
+                         f'{_fmt(r["t_end_s"], 3)} | {_fmt(r["peak_n"])} | '
+                         f'{_fmt(r["rmse_n"])} | {_fmt(r["t_peak_s"], 3)} | {by} | {br} |')
+        if len(rows) > 1:
+            first, last = rows[0], rows[-1]
+            worst = max(rows, key=lambda r: r['peak_n'])
+            lines += ['', f'Cycles: {len(rows)}; largest peak in cycle {worst["cycle"]} '
+                      f'({_fmt(worst["peak_n"])} N); last over first: peak '
+                      f'{_fmt(_ratio(last["peak_n"], first["peak_n"]), 3)}, RMSE '
+                      f'{_fmt(_ratio(last["rmse_n"], first["rmse_n"]), 3)}.']
+        lines.append('')
+    return '\n'.join(lines)
+
+
+def write_cycles(out_dir: Union[str, os.PathLike], rows_of: Mapping[str, Any]) -> None:
+    """Write ``cycles.csv`` and ``cycles.md`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'cycles.csv').write_text(cycles_csv(rows_of), encoding='utf-8')
+    (out / 'cycles.md').write_text(cycles_markdown(rows_of), encoding='utf-8')
