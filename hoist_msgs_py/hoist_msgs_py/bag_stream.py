@@ -316,13 +316,15 @@ def _cut(data: bytes, offs: np.ndarray):
     u8 = np.frombuffer(data, dtype=np.uint8)
     lengths = u8[offs[:, None] + np.arange(1, 9)].copy().view('<u8').ravel().astype(np.int64)
     sizes = lengths - (MESSAGE_HEADER_BYTES - 9)
-    mv = memoryview(data)
-    starts = (offs + MESSAGE_HEADER_BYTES).tolist()
-    if sizes.size and np.all(sizes == sizes[0]):
+    starts = offs + MESSAGE_HEADER_BYTES
+    if sizes.size and np.all(sizes == sizes[0]) and int(starts.max()) + int(sizes[0]) <= u8.size:
+        # One gather in C: the rows of a strided view (row i = the bytes from i on).
         size = int(sizes[0])
-        blob = b''.join([mv[s:s + size] for s in starts])
-        return np.frombuffer(blob, dtype=np.uint8).reshape(len(starts), size)
-    return [bytes(mv[s:s + int(n)]) for s, n in zip(starts, sizes.tolist())]
+        windows = np.lib.stride_tricks.as_strided(u8, shape=(u8.size - size + 1, size),
+                                                  strides=(1, 1), writeable=False)
+        return windows[starts]
+    mv = memoryview(data)
+    return [bytes(mv[s:s + int(n)]) for s, n in zip(starts.tolist(), sizes.tolist())]
 
 
 def _take(s: TopicSeries, mask: np.ndarray) -> TopicSeries:
