@@ -29,7 +29,8 @@ SCIENCE_CORES = (
     'hoist_control.registry', 'hoist_control.gains', 'hoist_control.controllers',
     'hoist_control.tuning', 'hoist_control.offline')
 ANALYSIS = ('hoist_control.registry', 'hoist_control.metrics', 'hoist_control.results',
-            'hoist_control.figures', 'hoist_control.analyze', 'hoist_msgs_py.bag_reader')
+            'hoist_control.figures', 'hoist_control.analyze', 'hoist_control.session',
+            'hoist_msgs_py.bag_reader', 'hoist_msgs_py.bag_stream', 'hoist_msgs_py.mcap_chunks')
 
 _BLOCKER = """
 import sys
@@ -96,3 +97,5 @@ sys.exit(status)
     assert metrics['controllers'] and all(
         v['rmse_n'] is not None for v in metrics['controllers'].values())
     assert (out / 'table3.md').is_file() and any((out / 'figures').glob('*.png'))
+    assert (out / 'cycles.csv').read_text().count('\n') == 2          # header and one cycle
+    assert (out / 'figures' / 'cycle_trend.png').is_file()
