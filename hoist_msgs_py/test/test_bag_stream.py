@@ -1,4 +1,4 @@
-"""BagStream: the batches of a bag equal read_run's series, in bounded batches, whatever the bag."""
+"""BagStream: its batches equal read_run's series, in bounded batches, whatever the bag."""
 
 import pathlib
 import warnings
