@@ -28,6 +28,7 @@ _EXPORTS = {
     'compute_metrics': 'hoist_control.metrics',
     'write_results': 'hoist_control.results',
     'write_figures': 'hoist_control.figures',
+    'SessionAnalysis': 'hoist_control.session',
     'GraphError': 'hoist_control.graph',
     'run_graph': 'hoist_control.graph',
 }

@@ -46,6 +46,7 @@ _EXPORTS = {
     'BagTruncatedWarning': 'hoist_msgs_py.bag_reader',
     'BagSource': 'hoist_msgs_py.bag_reader',
     'read_run': 'hoist_msgs_py.bag_reader',
+    'BagStream': 'hoist_msgs_py.bag_stream',
     'BagWriteError': 'hoist_msgs_py.bag_writer',
     'BagWriter': 'hoist_msgs_py.bag_writer',
     'WriterParams': 'hoist_msgs_py.bag_writer',
