@@ -222,3 +222,8 @@ def test_the_progress_bar_goes_to_stderr_and_can_be_turned_off(tmp_path, capsys)
     assert analyze_main([str(FIXTURE), '--out', str(tmp_path / 'b'), '--no-figures',
                          '--no-progress']) == 0
     assert capsys.readouterr().err == ''
+
+
+def test_a_bad_zoom_length_is_refused_with_a_clear_error(tmp_path, capsys):
+    assert analyze_main([str(FIXTURE), '--out', str(tmp_path / 'a'), '--zoom-max-s', '0']) == 2
+    assert '--zoom-max-s must be > 0 s, got 0.0' in capsys.readouterr().err

@@ -278,6 +278,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     """Run ``hoist-analyze``; return the exit code (0 done, 2 bad bag or flag)."""
     args = build_parser().parse_args(argv)
     out = Path(args.out)
+    if not args.zoom_max_s > 0:
+        print(f'hoist-analyze: --zoom-max-s must be > 0 s, got {args.zoom_max_s}',
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         result = analyze(args.bags, out, args.names, args.namespace, not args.no_figures,
                          progress=not args.no_progress, zoom_max_s=args.zoom_max_s)
