@@ -227,3 +227,22 @@ def test_the_progress_bar_goes_to_stderr_and_can_be_turned_off(tmp_path, capsys)
 def test_a_bad_zoom_length_is_refused_with_a_clear_error(tmp_path, capsys):
     assert analyze_main([str(FIXTURE), '--out', str(tmp_path / 'a'), '--zoom-max-s', '0']) == 2
     assert '--zoom-max-s must be > 0 s, got 0.0' in capsys.readouterr().err
+
+
+def test_the_worst_cycle_is_read_again_at_full_resolution_and_capped_around_its_peak(tmp_path):
+    from hoist_control.analyze import stream_run
+    peaks = [300.0, 250.0, 410.0, 120.0]
+    record, _, _ = cycles_run(peaks)
+    write_run(tmp_path / 'cycles', record)
+    run, _ = stream_run(str(tmp_path / 'cycles'))
+    zoom, spans, k = run.zoom
+    y = zoom.series[c.RIG_MEASUREMENT.name]
+    first = 2 * CYCLE + 40                                   # cycle 3 starts at its hoist
+    np.testing.assert_array_equal(y.stamps_ns, np.arange(first, 3 * CYCLE + 40) * 1_000_000)
+    np.testing.assert_array_equal(y.values, record.series[c.RIG_MEASUREMENT.name].values[
+        first:3 * CYCLE + 40])
+    assert k == 3 and [p for _, _, p in spans] == [H, S, L, I0]
+    run, _ = stream_run(str(tmp_path / 'cycles'), zoom_max_s=0.02)
+    t = run.zoom[0].series[c.RIG_MEASUREMENT.name].stamps_ns
+    peak_ns = (2 * CYCLE + 100) * 1_000_000
+    assert t[0] == peak_ns - 10_000_000 and t[-1] == peak_ns + 10_000_000
