@@ -26,6 +26,7 @@ setup(
         'console_scripts': [
             'recorder = hoist_msgs_py.recorder_node:main',
             'hoist-replay = hoist_msgs_py.replay_node:main',
+            'live_view = hoist_msgs_py.live_view_node:main',
         ],
     },
 )

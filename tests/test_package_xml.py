@@ -21,6 +21,7 @@ ROSDEP_KEYS = {
     'matplotlib': 'python3-matplotlib', 'numba': 'python3-numba', 'tqdm': 'python3-tqdm',
     # pip-only libraries: rosdistro's '<name>-pip' convention
     'rosbags': 'python3-rosbags-pip', 'mcap': 'python3-mcap-pip',
+    'foxglove': 'python3-foxglove-sdk-pip',
     # ROS packages: their own names
     'rclpy': 'rclpy', 'rcl_interfaces': 'rcl_interfaces', 'sensor_msgs': 'sensor_msgs',
     'std_msgs': 'std_msgs', 'std_srvs': 'std_srvs', 'rosgraph_msgs': 'rosgraph_msgs',

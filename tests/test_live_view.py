@@ -1,0 +1,272 @@
+"""The live view: contract topics served to a Foxglove WebSocket client, equal to the bag.
+
+Core tests (no ROS): the schemas are our bags' schemas, the log-time rule, bad parameters, and
+the server's frames and drop-oldest behaviour with a real WebSocket client. The system test
+replays the fixture bag (``hoist-replay``) into a ``live_view`` process and checks, with a client
+speaking the Foxglove WebSocket protocol, that every contract topic is advertised with its
+``ros2msg`` schema and that the decoded messages equal the bag's, stamp for stamp. Own ROS
+domain 93, localhost discovery.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hoist_msgs_py import contract as c
+from hoist_msgs_py.bag_reader import BagSource
+from hoist_msgs_py.cdr import cdr_stamp_ns, decode_joint_state, encode_clock, encode_joint_state
+from hoist_msgs_py.live_view import (SUBPROTOCOL, LiveViewError, LiveViewServer, LogClock,
+                                     live_channels, message_definition)
+
+REPO = Path(__file__).resolve().parents[1]
+FIXTURE = REPO / 'bags' / 'fixtures' / 'tiny'
+BIN = Path(sys.executable).parent
+#: This module's ROS domain (93-95: the live view's range).
+DOMAIN_ID = 93
+
+
+def _mcap_schemas(path: Path) -> dict:
+    from mcap.reader import make_reader
+    with open(next(path.glob('*.mcap')), 'rb') as fh:
+        summary = make_reader(fh).get_summary()
+    return {s.name: (s.encoding, s.data.decode()) for s in summary.schemas.values()}
+
+
+def test_schemas_are_the_ones_our_bags_carry():
+    bag = _mcap_schemas(FIXTURE)
+    for name, (encoding, text) in bag.items():
+        assert encoding == 'ros2msg'
+        assert message_definition(name) == text
+    joint = message_definition(c.RECORD_TYPE)
+    sep = '=' * 80 + '\n'
+    assert joint.startswith('std_msgs/Header header\n')
+    assert f'{sep}MSG: std_msgs/Header\n' in joint
+    assert f'{sep}MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec' in joint
+    diag = message_definition(c.DIAGNOSTICS.msg_type)
+    assert 'MSG: diagnostic_msgs/DiagnosticStatus' in diag
+    assert 'MSG: diagnostic_msgs/KeyValue' in diag
+
+
+def test_channels_cover_the_contract_in_the_namespace_and_refuse_unknown_topics():
+    chans = live_channels('/rig2')
+    assert [ch.topic for ch in chans] == list(c.ALL_TOPICS)
+    assert chans[0].resolved == '/rig2/rig/measurement'
+    assert {ch.resolved for ch in chans} >= {'/clock', '/diagnostics'}
+    assert [ch.resolved for ch in live_channels('/hoist', ['/clock', 'tdo/estimate'])] == \
+        ['/clock', '/hoist/tdo/estimate']
+    with pytest.raises(LiveViewError, match=r"parameter topics: unknown \['rig/nope'\]"):
+        live_channels('/hoist', ['rig/nope'])
+    with pytest.raises(LiveViewError, match='empty list'):
+        live_channels('/hoist', [])
+
+
+@pytest.mark.parametrize('kwargs,message', [
+    ({'port': 70000}, "parameter 'port' must be an integer in 0..65535"),
+    ({'port': True}, "parameter 'port' must be an integer"),
+    ({'host': 'rig.example'}, "parameter 'host' must be an IP address"),
+    ({'backlog': 0}, "parameter 'backlog' must be an integer >= 1"),
+])
+def test_bad_server_parameters_are_refused_by_name(kwargs, message):
+    with pytest.raises(LiveViewError, match=re.escape(message)):
+        LiveViewServer(live_channels('/hoist'), **kwargs)
+
+
+def test_log_time_is_the_stamp_and_off_clock_diagnostics_take_the_newest_sample():
+    clock = LogClock()
+    y = encode_joint_state(5_000_000, ['a'], [1.0])
+    assert clock.log_time(c.RIG_MEASUREMENT, y) == 5_000_000
+    assert clock.log_time(c.CLOCK, encode_clock(6_000_000)) == 6_000_000
+    on_clock = encode_joint_state(6_000_000, [], [])       # stands in for a DiagnosticArray
+    assert clock.log_time(c.DIAGNOSTICS, on_clock) == 6_000_000
+    wall = encode_joint_state(1_765_000_000 * 10**9, [], [])
+    assert clock.log_time(c.DIAGNOSTICS, wall) == 6_000_000
+    assert clock.newest_ns == 6_000_000                    # diagnostics never move the clock
+    assert clock.log_time(c.RIG_MEASUREMENT, b'\x00\x01') == 6_000_000   # too short
+
+
+class Client:
+    """A minimal Foxglove WebSocket protocol client (the ``websockets`` sync client)."""
+
+    def __init__(self, url: str, timeout_s: float = 30.0) -> None:
+        from websockets.sync.client import connect
+        self._cm = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=timeout_s)
+        self.ws = self._cm.__enter__()
+        assert self.ws.subprotocol == SUBPROTOCOL
+        self.server_info = json.loads(self.ws.recv(timeout=timeout_s))
+        self.channels: dict = {}
+        self.frames: list = []
+        self.sub_topic: dict = {}
+
+    def wait_channels(self, n: int, timeout_s: float = 30.0) -> dict:
+        end = time.monotonic() + timeout_s
+        while len(self.channels) < n and time.monotonic() < end:
+            self._recv(max(end - time.monotonic(), 0.01))
+        return self.channels
+
+    def subscribe(self, topics) -> None:
+        subs = []
+        for i, topic in enumerate(topics):
+            subs.append({'id': 100 + i, 'channelId': self.channels[topic]['id']})
+            self.sub_topic[100 + i] = topic
+        self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
+
+    def _recv(self, timeout_s: float) -> bool:
+        try:
+            msg = self.ws.recv(timeout=timeout_s)
+        except TimeoutError:
+            return False
+        if isinstance(msg, bytes):
+            assert msg[0] == 0x01, f'binary opcode {msg[0]} is not messageData'
+            sub_id, stamp = struct.unpack_from('<IQ', msg, 1)
+            self.frames.append((self.sub_topic[sub_id], stamp, msg[13:]))
+        else:
+            op = json.loads(msg)
+            if op['op'] == 'advertise':
+                self.channels.update({ch['topic']: ch for ch in op['channels']})
+        return True
+
+    def collect(self, done, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while not done() and time.monotonic() < end:
+            self._recv(min(0.2, max(end - time.monotonic(), 0.01)))
+
+    def close(self) -> None:
+        self._cm.__exit__(None, None, None)
+
+
+def test_server_frames_and_a_slow_client_loses_only_old_messages():
+    chans = live_channels('/hoist', ['rig/measurement'])
+    server = LiveViewServer(chans, port=0, backlog=8).start()
+    try:
+        client = Client(server.url)
+        assert client.server_info['op'] == 'serverInfo'
+        ch = client.wait_channels(1)['/hoist/rig/measurement']
+        assert (ch['encoding'], ch['schemaEncoding']) == ('cdr', 'ros2msg')
+        assert ch['schemaName'] == c.RECORD_TYPE and ch['schema'] == chans[0].schema
+        client.subscribe(['/hoist/rig/measurement'])
+        client.collect(lambda: server.subscriptions.watched(), 10)
+        assert server.subscriptions.watched() == {'/hoist/rig/measurement'}
+        # The client reads nothing while 200 large messages are logged: log() returns at once
+        # each time (no test timeout), and the server drops the oldest for this client.
+        big = [encode_joint_state(c.stamp_to_ns(k), ['x'], [float(k)]) + bytes(256 * 1024)
+               for k in range(200)]
+        for data in big:
+            server.log('/hoist/rig/measurement', data)
+        client.collect(lambda: False, 3.0)
+        got = [decode_joint_state(p)[2][0] for _, _, p in client.frames]
+        assert 0 < len(got) < 200, len(got)
+        assert got == sorted(got) and got[-1] == 199.0       # the newest always arrives
+        assert all(stamp == cdr_stamp_ns(p) for _, stamp, p in client.frames)
+        client.close()
+        assert server.forwarded['/hoist/rig/measurement'] == 200
+    finally:
+        server.stop()
+
+
+def _ros_env() -> dict:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    return env
+
+
+def _wait_url(log: Path, proc: subprocess.Popen, timeout_s: float) -> str:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        m = re.search(r'on (ws://127\.0\.0\.1:\d+)', log.read_text(errors='replace'))
+        if m:
+            return m.group(1)
+        assert proc.poll() is None, log.read_text(errors='replace')
+        time.sleep(0.1)
+    raise AssertionError(f'live_view did not log its url in {timeout_s} s:\n{log.read_text()}')
+
+
+def test_a_client_sees_every_topic_and_decodes_the_replayed_bag(tmp_path):
+    env = _ros_env()
+    procs = []
+
+    def start(argv, name):
+        log = tmp_path / f'{name}.log'
+        with open(log, 'w') as fh:
+            procs.append(subprocess.Popen([str(a) for a in argv], stdout=fh,
+                                          stderr=subprocess.STDOUT, env=env))
+        return procs[-1], log
+
+    client = None
+    try:
+        view, view_log = start([BIN / 'live_view', '--ros-args', '-r', '__ns:=/hoist',
+                                '-p', 'port:=0', '-p', 'backlog:=100000'], 'live_view')
+        url = _wait_url(view_log, view, 60)
+        client = Client(url)
+        assert client.server_info['op'] == 'serverInfo'
+        resolved = c.topics_by_name('/hoist')
+        channels = client.wait_channels(len(resolved))
+        assert set(channels) == set(resolved)
+        for name, topic in resolved.items():
+            ch = channels[name]
+            assert ch['encoding'] == 'cdr' and ch['schemaEncoding'] == 'ros2msg', ch
+            assert ch['schemaName'] == topic.msg_type
+            assert ch['schema'] == message_definition(topic.msg_type)
+        client.subscribe(sorted(resolved))
+        # The node subscribes to the ROS topics once the client has subscribed (on demand):
+        # the replay waits for its rig/measurement subscription, then 2 s for the rest.
+        replay, replay_log = start([BIN / 'hoist-replay', FIXTURE, '--rate', '0.5',
+                                    '--wait-for-subscribers', '1', '--delay', '2'], 'replay')
+        counts = {}
+
+        def done() -> bool:
+            counts.clear()
+            for topic, _, _ in client.frames:
+                counts[topic] = counts.get(topic, 0) + 1
+            return all(counts.get(resolved_name, 0) >= 100 for resolved_name, t in
+                       resolved.items() if t in c.RECORD_TOPICS) and replay.poll() is not None
+        client.collect(done, 90)
+        assert replay.wait(30) == 0, replay_log.read_text()
+        client.collect(lambda: False, 0.5)
+    finally:
+        if client is not None:
+            client.close()
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(2)
+        for p in procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    assert view.returncode == 0, view_log.read_text()
+    expected = {}
+    for topic, log_ns, data in BagSource(FIXTURE).messages():
+        expected.setdefault(resolved_name_of(topic), {})[log_ns] = bytes(data)
+    got = {}
+    for topic, stamp, payload in client.frames:
+        got.setdefault(topic, []).append((stamp, payload))
+    for topic in c.RECORD_TOPICS:
+        name = resolved_name_of(topic)
+        frames = got.get(name, [])
+        assert [s for s, _ in frames] == sorted(expected[name]), name
+        for stamp, payload in frames:
+            k_stamp, names, values, _ = decode_joint_state(payload)
+            b_stamp, b_names, b_values, _ = decode_joint_state(expected[name][stamp])
+            assert (k_stamp, names) == (b_stamp, b_names) == (stamp, topic.channel_names)
+            np.testing.assert_array_equal(values, b_values)
+    clock = got.get('/clock', [])                          # best effort: most, never others
+    assert len(clock) >= 50, len(clock)
+    assert all(s == cdr_stamp_ns(p) for s, p in clock)
+    assert {s for s, _ in clock} <= set(expected['/clock'])
+    diag = got.get('/diagnostics', [])                     # the live view's own status
+    assert diag, 'no /diagnostics frame (the live_view publishes its status at 1 Hz)'
+
+
+def resolved_name_of(topic) -> str:
+    return topic.name if topic.name.startswith('/') else f'/hoist/{topic.name}'
