@@ -94,6 +94,31 @@ def test_log_time_is_the_stamp_and_off_clock_diagnostics_take_the_newest_sample(
     assert clock.log_time(c.RIG_MEASUREMENT, b'\x00\x01') == 6_000_000   # too short
 
 
+def test_the_layout_in_docs_is_the_contract_s_and_indexes_the_right_channels():
+    from hoist_msgs_py.live_view import foxglove_layout
+    layout = foxglove_layout('/hoist')
+    assert json.loads((REPO / 'docs' / 'foxglove-layout.json').read_text()) == layout, \
+        'regenerate: python -m hoist_msgs_py.live_view > docs/foxglove-layout.json'
+    by_name = c.topics_by_name('/hoist')
+    seen = set()
+    for panel in layout['configById'].values():
+        for p in panel.get('paths', []):
+            m = re.fullmatch(r'(/hoist/[a-z_/]+)\.position\[(\d+)\]', p['value'])
+            if m is None:
+                assert p['value'].startswith('/studio_script/'), p
+                continue
+            topic, i = by_name[m.group(1)], int(m.group(2))
+            channel = re.search(r'\((\w+),', p['label']).group(1)
+            assert topic.index(channel) == i, p
+            seen.add((topic.name, channel))
+    assert {('rig/measurement', 'tension_1'), ('rig/measurement', 'tension_2'),
+            ('rig/measurement', 'cylinder_position_1'), ('tdo/estimate', 'delta_hat_2'),
+            ('cdo/estimate', 'd_hat_h1'), ('controller/valve_command', 'valve_voltage_2'),
+            ('rig/applied_voltage', 'valve_voltage_1')} <= seen
+    script = layout['userNodes']['tension-difference']['sourceCode']
+    assert 'p[0] - p[1]' in script and '"/hoist/rig/measurement"' in script
+
+
 class Client:
     """A minimal Foxglove WebSocket protocol client (the ``websockets`` sync client)."""
 
@@ -106,10 +131,11 @@ class Client:
         self.channels: dict = {}
         self.frames: list = []
         self.sub_topic: dict = {}
+        self.closed = False
 
     def wait_channels(self, n: int, timeout_s: float = 30.0) -> dict:
         end = time.monotonic() + timeout_s
-        while len(self.channels) < n and time.monotonic() < end:
+        while len(self.channels) < n and not self.closed and time.monotonic() < end:
             self._recv(max(end - time.monotonic(), 0.01))
         return self.channels
 
@@ -121,9 +147,13 @@ class Client:
         self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
 
     def _recv(self, timeout_s: float) -> bool:
+        from websockets.exceptions import ConnectionClosed
         try:
             msg = self.ws.recv(timeout=timeout_s)
         except TimeoutError:
+            return False
+        except ConnectionClosed:                # the server stopped: what came is kept
+            self.closed = True
             return False
         if isinstance(msg, bytes):
             assert msg[0] == 0x01, f'binary opcode {msg[0]} is not messageData'
@@ -137,7 +167,7 @@ class Client:
 
     def collect(self, done, timeout_s: float) -> None:
         end = time.monotonic() + timeout_s
-        while not done() and time.monotonic() < end:
+        while not done() and not self.closed and time.monotonic() < end:
             self._recv(min(0.2, max(end - time.monotonic(), 0.01)))
 
     def close(self) -> None:
@@ -270,3 +300,73 @@ def test_a_client_sees_every_topic_and_decodes_the_replayed_bag(tmp_path):
 
 def resolved_name_of(topic) -> str:
     return topic.name if topic.name.startswith('/') else f'/hoist/{topic.name}'
+
+
+@pytest.mark.parametrize('argv,words', [
+    (['--mode', 'graph', '--live-view', '70000', '--out', 'x'],
+     'port must be an integer in 1..65535'),
+    (['--mode', 'graph', '--live-view', 'web', '--out', 'x'], "(got 'web')"),
+    (['--live-view', '8765', '--out', 'x'], '--live-view: only with --mode graph'),
+])
+def test_bad_live_view_flags_are_named(argv, words, capsys):
+    from hoist_control import experiment
+    with pytest.raises(SystemExit) as exc:
+        experiment.main(argv)
+    assert exc.value.code == 2
+    assert words in capsys.readouterr().err
+
+
+def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_scenario):
+    """``run_graph(..., live_view_port=P)``: a client's frames equal the recorded bag's."""
+    import socket
+    import threading
+
+    from hoist_control.graph import graph_environment, run_graph
+
+    with socket.socket() as s:                  # a free port (the graph binds it right after)
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    base = dict(os.environ, ROS_DOMAIN_ID='95', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = graph_environment(base=base)
+    box, stop = {}, threading.Event()
+
+    def watch() -> None:
+        end = time.monotonic() + 120
+        while not stop.is_set() and time.monotonic() < end:
+            try:
+                client = Client(f'ws://127.0.0.1:{port}', timeout_s=5)
+            except OSError:
+                time.sleep(0.2)
+                continue
+            box['client'] = client
+            client.subscribe(sorted(client.wait_channels(len(c.ALL_TOPICS))))
+            client.collect(stop.is_set, 600)
+            client.close()
+            return
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    try:
+        records, _ = run_graph(tiny_scenario, ['pi'], tmp_path, progress=False, env=env,
+                               live_view_port=port)
+    finally:
+        stop.set()
+        thread.join(30)
+    record = records['pi']
+    assert 'aborted' not in record.meta, record.meta
+    assert record.meta['live_view'] == f'serving ws://127.0.0.1:{port}'
+    client = box.get('client')
+    assert client is not None, (tmp_path / 'logs' / 'live_view.log').read_text()
+    assert client.server_info['op'] == 'serverInfo'
+    bag = {}
+    for topic, log_ns, data in BagSource(tmp_path / 'bags' / 'pi').messages():
+        if topic in c.RECORD_TOPICS:
+            bag[(resolved_name_of(topic), log_ns)] = bytes(data)
+    got = [(t, s, p) for t, s, p in client.frames if t.startswith('/hoist/')]
+    topics = {t for t, _, _ in got}
+    assert topics == {resolved_name_of(t) for t in c.RECORD_TOPICS}, topics
+    for topic, stamp, payload in got:           # a slow client may miss some, never alter one
+        _, names, values, _ = decode_joint_state(payload)
+        _, b_names, b_values, _ = decode_joint_state(bag[(topic, stamp)])
+        assert names == b_names
+        np.testing.assert_array_equal(values, b_values)

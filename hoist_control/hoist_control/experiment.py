@@ -4,9 +4,12 @@
 
     hoist-experiment --mode offline|graph --controllers all|none,pi,... --out DIR
                      [--scenario FILE] [--seed N] [--timing lockstep|realtime]
+                     [--live-view PORT]
 
 ``--mode offline`` runs the closed loop in-process (:func:`hoist_control.offline.run_offline`);
-``--mode graph`` starts the ROS node graph (:func:`hoist_control.graph.run_graph`). Both write
+``--mode graph`` starts the ROS node graph (:func:`hoist_control.graph.run_graph`); with
+``--live-view PORT`` also the ``live_view`` node, serving every topic to Foxglove on
+``ws://127.0.0.1:PORT`` (docs/live-view.md). Both write
 ``DIR/metrics.json``, ``DIR/table3.md`` and ``DIR/figures/`` (:mod:`hoist_control.results`)
 and print the table. Exit status: 0; 2 for bad arguments; 1 if the graph could not run; 3 if
 a run was aborted (a node died or the rig went to its safe state; the results written cover
@@ -65,6 +68,17 @@ def _seed(text: str) -> int:
     return value
 
 
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'port must be an integer in 1..65535 (got {text!r})') \
+            from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f'port must be an integer in 1..65535 (got {value})')
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of ``hoist-experiment``."""
     parser = argparse.ArgumentParser(
@@ -82,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="seed of the rig's randomness (default: the scenario's)")
     parser.add_argument('--timing', choices=('lockstep', 'realtime'), default='lockstep',
                         help='graph mode only: lock-step (default) or real time')
+    parser.add_argument('--live-view', type=_port, default=None, metavar='PORT',
+                        help='graph mode only: serve every topic live to Foxglove on '
+                        'ws://127.0.0.1:PORT (the live_view node; docs/live-view.md)')
     return parser
 
 
@@ -123,14 +140,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         parser.error(f'--scenario: {exc}')
+    if args.live_view is not None and args.mode != 'graph':
+        parser.error('--live-view: only with --mode graph (the offline mode has no topics)')
     if args.mode == 'offline':
         records, wall = run_offline_all(scenario, args.controllers, args.seed)
     else:
         from hoist_control.graph import GraphError, run_graph
 
+        live = {} if args.live_view is None else {'live_view_port': args.live_view}
+
         try:
             records, wall = run_graph(scenario, list(args.controllers), args.out,
-                                      seed=args.seed, timing=args.timing, progress=True)
+                                      seed=args.seed, timing=args.timing, progress=True,
+                                      **live)
         except GraphError as exc:
             print(f'hoist-experiment: the graph failed: {exc}', file=sys.stderr)
             return 1

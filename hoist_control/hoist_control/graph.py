@@ -587,7 +587,9 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
         ``prefer`` ('venv' or 'ament'), ``env`` (full environment of the processes),
         ``rig_overrides`` (rig parameters to set, e.g. ``{'command_timeout_s': 0.05}``),
         ``gains`` (a :class:`hoist_control.gains.Gains` with the observers' parameters, written
-        to the ``tdo``, ``cdo`` and ``controller`` params files; default ``Gains()``).
+        to the ``tdo``, ``cdo`` and ``controller`` params files; default ``Gains()``),
+        ``live_view_port`` (start the ``live_view`` node on this port beside the graph for the
+        whole experiment: :func:`start_live_view`).
 
     Returns
     -------
@@ -603,13 +605,62 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
     """
     if timing not in ('lockstep', 'realtime'):
         raise GraphError(f"timing must be 'lockstep' or 'realtime', got {timing!r}")
+    live_port = options.pop('live_view_port', None)
     records: Dict[str, Any] = {}
     wall: Dict[str, float] = {}
-    for name in controller_names:
-        record, wall_s, _ = run_one(name, scenario, Path(out_dir), seed=seed, timing=timing,
-                                    progress=progress, **options)
-        if scenario_path is not None:
-            record.meta['scenario_path'] = str(scenario_path)
-        records[name] = record
-        wall[name] = wall_s
+    viewer: Optional[NodeProcess] = None
+    try:
+        if live_port is not None:
+            # One viewer for the whole experiment, on the graph's domain: a client stays
+            # connected from one controller's run to the next.
+            options['env'] = dict(options.get('env') or graph_environment())
+            viewer = start_live_view(int(live_port), Path(out_dir), options['env'],
+                                     options.get('namespace', contract.DEFAULT_NAMESPACE),
+                                     options.get('prefer', 'venv'))
+        for name in controller_names:
+            record, wall_s, _ = run_one(name, scenario, Path(out_dir), seed=seed,
+                                        timing=timing, progress=progress, **options)
+            if scenario_path is not None:
+                record.meta['scenario_path'] = str(scenario_path)
+            if viewer is not None:
+                record.meta['live_view'] = live_view_state(viewer, int(live_port))
+            records[name] = record
+            wall[name] = wall_s
+    finally:
+        if viewer is not None:
+            stop_nodes([viewer])
     return records, wall
+
+
+#: Niceness of the live view process: the graph's nodes come first on a loaded machine.
+LIVE_VIEW_NICENESS = 10
+
+
+def start_live_view(port: int, out_dir: Path, env: Mapping[str, str],
+                    namespace: str = contract.DEFAULT_NAMESPACE,
+                    prefer: str = 'venv') -> NodeProcess:
+    """Start the ``live_view`` node beside the graph (``--live-view PORT``).
+
+    It is not one of the graph's nodes: the runner never waits for it, and its death is
+    reported (:func:`live_view_state`), never a reason to stop a run. It runs at niceness
+    :data:`LIVE_VIEW_NICENESS` and serves ``ws://127.0.0.1:PORT``; its output goes to
+    ``OUT/logs/live_view.log``.
+    """
+    ns = '/' + namespace.strip('/')
+    pfile = write_params_file(Path(out_dir) / 'graph' / 'live_view.yaml', f'{ns}/live_view',
+                              {'port': int(port)})
+    proc = start_node('live_view', find_executable('hoist_msgs_py', 'live_view', prefer), ns,
+                      pfile, Path(out_dir) / 'logs' / 'live_view.log', env,
+                      niceness=LIVE_VIEW_NICENESS)
+    sys.stderr.write(f'live view: ws://127.0.0.1:{port} (log {proc.log_path})\n')
+    return proc
+
+
+def live_view_state(viewer: NodeProcess, port: int) -> str:
+    """Return ``'serving ws://...'`` or why the live view is not serving (it exited)."""
+    rc = viewer.popen.poll()
+    if rc is None:
+        return f'serving ws://127.0.0.1:{port}'
+    text = f'live_view exited with code {rc}: {viewer.tail(3)}'
+    sys.stderr.write(f'live view: {text}\n')
+    return text

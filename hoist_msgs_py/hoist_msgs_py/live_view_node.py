@@ -32,7 +32,8 @@ from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, DEFAULT_PORT
 
 #: Exit status of a refused parameter.
 EXIT_BAD_PARAMETER = 2
-#: Subscriber-side history depth of the sample streams: slack for a briefly late viewer.
+#: Subscriber-side history depth of every topic (/clock's best-effort one too): slack for a
+#: briefly late viewer, whose executor takes what DDS delivered in bursts.
 LIVE_VIEW_DEPTH = 1000
 #: How often the node applies the clients' subscribe/unsubscribe to its ROS subscriptions, s.
 SYNC_PERIOD_S = 0.05
@@ -118,14 +119,13 @@ def _make_node(**kwargs: Any) -> Any:
 
         def _subscribe(self, resolved: str) -> None:
             ch = self._channels[resolved]
-            depth = LIVE_VIEW_DEPTH if ch.topic.qos.reliability == 'reliable' else None
             log = self.server.log
 
             def on_message(data: bytes) -> None:
                 log(resolved, data)
             self._subs[resolved] = self.create_subscription(
                 self._message_class(ch.topic.msg_type), resolved, on_message,
-                self._qos(ch.topic.qos, depth), raw=True)
+                self._qos(ch.topic.qos, LIVE_VIEW_DEPTH), raw=True)
 
         def _sync(self) -> None:
             """Follow the clients' subscriptions (runs in the executor, never in the SDK)."""

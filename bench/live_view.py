@@ -1,0 +1,169 @@
+"""Live view: a Foxglove client's message rate, and the graph's pace with and without it.
+
+Runs the graph (rig_sim, tdo, cdo, controller, recorder) three times per timing: without the
+``live_view`` node, with it but no client, and with it and one WebSocket client subscribed to
+every topic (a ``websockets`` client in a thread of this process, speaking the Foxglove
+protocol). Prints for each run the lock-step steps/s (``--timing lockstep``) or the rig's
+real-time figures from its /diagnostics (``--timing realtime``: latency p50/p99/max, tick
+overruns), and for the client the messages/s it received per topic while the rig ran, with
+the load average.
+
+    .venv/bin/python bench/live_view.py [--scenario short|paper|FILE] [--timing both]
+        [--repeat N] [--command-timeout-s S]
+"""
+
+import argparse
+import json
+import os
+import socket
+import struct
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from hoist_control.graph import graph_environment, run_one, start_live_view, stop_nodes
+from hoist_msgs_py.live_view import SUBPROTOCOL
+from hoist_plant.scenario import load_scenario, packaged_scenario_path
+
+
+def free_port() -> int:
+    """Return a TCP port free on 127.0.0.1 now (the live view binds it right after)."""
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def load(name: str):
+    if name == 'paper':
+        return load_scenario()
+    if name == 'short':
+        return load_scenario(packaged_scenario_path('short.yaml'))
+    return load_scenario(name)
+
+
+class CountingClient(threading.Thread):
+    """Subscribe to every advertised channel; count the frames per topic and when they came."""
+
+    def __init__(self, url: str) -> None:
+        super().__init__(daemon=True)
+        self.url = url
+        self.stop_event = threading.Event()
+        self.frames = {}          # topic -> [count, first wall s, last wall s]
+        self.error = None
+
+    def run(self) -> None:
+        from websockets.sync.client import connect
+        try:
+            with connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=60) as ws:
+                topics = {}
+                while not self.stop_event.is_set():
+                    try:
+                        msg = ws.recv(timeout=0.2)
+                    except TimeoutError:
+                        continue
+                    if isinstance(msg, str):
+                        op = json.loads(msg)
+                        if op['op'] == 'advertise':
+                            subs = []
+                            for ch in op['channels']:
+                                topics[ch['id']] = ch['topic']
+                                subs.append({'id': ch['id'], 'channelId': ch['id']})
+                            ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
+                        continue
+                    (sub_id,) = struct.unpack_from('<I', msg, 1)
+                    now = time.monotonic()
+                    entry = self.frames.setdefault(topics[sub_id], [0, now, now])
+                    entry[0] += 1
+                    entry[2] = now
+        except Exception as exc:  # noqa: BLE001 - reported in the figures
+            self.error = repr(exc)
+
+
+def wait_port(port: int, timeout_s: float = 60.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        with socket.socket() as s:
+            if s.connect_ex(('127.0.0.1', port)) == 0:
+                return
+        time.sleep(0.2)
+    raise RuntimeError(f'the live view did not listen on {port} within {timeout_s} s')
+
+
+def one_run(case: str, scenario, controller: str, timing: str, env: dict,
+            rig_overrides: dict) -> dict:
+    load0 = os.getloadavg()[0]
+    port = free_port()
+    with tempfile.TemporaryDirectory() as out:
+        viewer = client = None
+        try:
+            if case != 'no live view':
+                viewer = start_live_view(port, Path(out), env)
+                wait_port(port)
+            if case == 'live view + 1 client':
+                client = CountingClient(f'ws://127.0.0.1:{port}')
+                client.start()
+                time.sleep(1.0)
+            _, wall, facts = run_one(controller, scenario, Path(out), timing=timing,
+                                     progress=False, env=env, rig_overrides=rig_overrides)
+        finally:
+            if client is not None:
+                client.stop_event.set()
+                client.join(5)
+            if viewer is not None:
+                stop_nodes([viewer])
+    return {'case': case, 'wall': wall, 'facts': facts, 'client': client,
+            'load': (load0, os.getloadavg()[0])}
+
+
+def report(r: dict, timing: str) -> None:
+    f, st = r['facts'], r['facts'].get('rig_status', {})
+    line = f'  {r["case"]:<22} load {r["load"][0]:.2f}->{r["load"][1]:.2f}  '
+    if timing == 'lockstep':
+        line += f'steps {f.get("steps")}  {f.get("steps_per_s", float("nan")):.0f} steps/s'
+    else:
+        line += (f'latency p50 {float(st.get("latency_p50_ms", "nan")):.3f} ms  p99 '
+                 f'{float(st.get("latency_p99_ms", "nan")):.3f} ms  max '
+                 f'{float(st.get("latency_max_ms", "nan")):.3f} ms  overruns '
+                 f'{st.get("overruns")}')
+    if 'aborted' in f:
+        line += f'  ABORTED: {f["aborted"]}'
+    print(line)
+    client = r['client']
+    if client is not None:
+        if client.error:
+            print(f'    client error: {client.error}')
+        for topic, (n, t0, t1) in sorted(client.frames.items()):
+            rate = (n - 1) / (t1 - t0) if n > 1 and t1 > t0 else float('nan')
+            print(f'    client {topic:<34} {n:>7} messages  {rate:8.0f} /s')
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--scenario', default='short')
+    ap.add_argument('--controller', default='mdobc')
+    ap.add_argument('--timing', choices=('lockstep', 'realtime', 'both'), default='both')
+    ap.add_argument('--repeat', type=int, default=1, help='cycle through the cases N times')
+    ap.add_argument('--command-timeout-s', type=float, default=None,
+                    help='real time: rig watchdog (default: the rig default, 20 ms)')
+    args = ap.parse_args()
+    scenario = load(args.scenario)
+    base = dict(os.environ)
+    base.setdefault('ROS_DOMAIN_ID', '94')
+    base.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env = graph_environment(base=base)
+    timings = ('lockstep', 'realtime') if args.timing == 'both' else (args.timing,)
+    print(f'scenario {scenario.name}, controller {args.controller}, {os.cpu_count()} cpus, '
+          f'domain {env["ROS_DOMAIN_ID"]}')
+    for timing in timings:
+        print(f'{timing}:')
+        overrides = ({} if timing == 'lockstep' or args.command_timeout_s is None
+                     else {'command_timeout_s': args.command_timeout_s})
+        for _ in range(args.repeat):
+            for case in ('no live view', 'live view, no client', 'live view + 1 client'):
+                report(one_run(case, scenario, args.controller, timing, env, overrides),
+                       timing)
+
+
+if __name__ == '__main__':
+    main()
