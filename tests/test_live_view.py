@@ -141,9 +141,10 @@ class Client:
 
     def subscribe(self, topics) -> None:
         subs = []
-        for i, topic in enumerate(topics):
-            subs.append({'id': 100 + i, 'channelId': self.channels[topic]['id']})
-            self.sub_topic[100 + i] = topic
+        for topic in topics:
+            sub_id = 100 + len(self.sub_topic)         # never reused while subscribed
+            subs.append({'id': sub_id, 'channelId': self.channels[topic]['id']})
+            self.sub_topic[sub_id] = topic
         self.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
 
     def _recv(self, timeout_s: float) -> bool:
@@ -247,7 +248,13 @@ def test_a_client_sees_every_topic_and_decodes_the_replayed_bag(tmp_path):
             assert ch['encoding'] == 'cdr' and ch['schemaEncoding'] == 'ros2msg', ch
             assert ch['schemaName'] == topic.msg_type
             assert ch['schema'] == message_definition(topic.msg_type)
-        client.subscribe(sorted(resolved))
+        # On demand: watching /diagnostics alone, the node subscribes to it alone (its own
+        # status says so: the status is what it serves on /diagnostics).
+        client.subscribe(['/diagnostics'])
+        client.collect(lambda: any(t == '/diagnostics' for t, _, _ in client.frames), 60)
+        status = _live_view_status(client.frames)
+        assert status['subscribed'] == '/diagnostics' and status['clients'] == '1', status
+        client.subscribe(sorted(set(resolved) - {'/diagnostics'}))
         # The node subscribes to the ROS topics once the client has subscribed (on demand):
         # the replay waits for its rig/measurement subscription, then 2 s for the rest.
         replay, replay_log = start([BIN / 'hoist-replay', FIXTURE, '--rate', '0.5',
@@ -296,6 +303,18 @@ def test_a_client_sees_every_topic_and_decodes_the_replayed_bag(tmp_path):
     assert {s for s, _ in clock} <= set(expected['/clock'])
     diag = got.get('/diagnostics', [])                     # the live view's own status
     assert diag, 'no /diagnostics frame (the live_view publishes its status at 1 Hz)'
+
+
+def _live_view_status(frames) -> dict:
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for topic, _, payload in frames:
+        if topic == '/diagnostics':
+            msg = store.deserialize_cdr(payload, c.DIAGNOSTICS.msg_type)
+            for st in msg.status:
+                if st.name == '/hoist/live_view: server':
+                    return {kv.key: kv.value for kv in st.values}
+    raise AssertionError('no status of the live_view on /diagnostics')
 
 
 def resolved_name_of(topic) -> str:
