@@ -389,3 +389,25 @@ def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_sc
         _, b_names, b_values, _ = decode_joint_state(bag[(topic, stamp)])
         assert names == b_names
         np.testing.assert_array_equal(values, b_values)
+
+
+def test_a_port_in_use_is_an_error_naming_host_and_port():
+    first = LiveViewServer(live_channels('/hoist', ['/clock']), port=0).start()
+    try:
+        with pytest.raises(LiveViewError, match=rf'cannot serve on 127\.0\.0\.1:{first.port} '
+                                                r'\(parameters host and port\)'):
+            LiveViewServer(live_channels('/hoist', ['/clock']), port=first.port).start()
+    finally:
+        first.stop()
+
+
+@pytest.mark.parametrize('param,message', [
+    ('port:=70000', "live_view: parameter 'port' must be an integer in 0..65535"),
+    ('topics:=[rig/nope]', "live_view: parameter topics: unknown ['rig/nope']"),
+    ('backlog:=many', "live_view: parameter 'backlog' must be of type integer"),
+])
+def test_the_node_refuses_a_bad_parameter_with_status_2(param, message):
+    proc = subprocess.run([str(BIN / 'live_view'), '--ros-args', '-p', param], env=_ros_env(),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert message in proc.stderr
