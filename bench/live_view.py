@@ -1,12 +1,13 @@
 """Live view: a Foxglove client's message rate, and the graph's pace with and without it.
 
-Runs the graph (rig_sim, tdo, cdo, controller, recorder) three times per timing: without the
-``live_view`` node, with it but no client, and with it and one WebSocket client subscribed to
-every topic (a ``websockets`` client in a thread of this process, speaking the Foxglove
-protocol). Prints for each run the lock-step steps/s (``--timing lockstep``) or the rig's
-real-time figures from its /diagnostics (``--timing realtime``: latency p50/p99/max, tick
-overruns), and for the client the messages/s it received per topic while the rig ran, with
-the load average.
+First the cost of one ``LiveViewServer.log`` call (the node's whole callback), without a client
+and with one subscribed. Then runs the graph (rig_sim, tdo, cdo, controller, recorder) three
+times per timing: without the ``live_view`` node, with it but no client, and with it and one
+WebSocket client subscribed to every topic (a ``websockets`` client in a thread of this
+process, speaking the Foxglove protocol). Prints for each run the lock-step steps/s
+(``--timing lockstep``) or the rig's real-time figures from its /diagnostics (``--timing
+realtime``: latency p50/p99/max, tick overruns), and for the client the messages/s it received
+per topic while the rig ran, with the load average.
 
     .venv/bin/python bench/live_view.py [--scenario short|paper|FILE] [--timing both]
         [--repeat N] [--command-timeout-s S]
@@ -138,6 +139,41 @@ def report(r: dict, timing: str) -> None:
             print(f'    client {topic:<34} {n:>7} messages  {rate:8.0f} /s')
 
 
+def log_cost(n: int = 20000) -> None:
+    """Print the cost of LiveViewServer.log per message, without and with a reading client."""
+    from hoist_msgs_py.cdr import encode_joint_state
+    from hoist_msgs_py.contract import RIG_MEASUREMENT
+    from hoist_msgs_py.live_view import LiveViewServer, live_channels
+
+    server = LiveViewServer(live_channels('/hoist', ['rig/measurement']), port=0).start()
+    topic = '/hoist/rig/measurement'
+    data = [encode_joint_state(k * 10**6, RIG_MEASUREMENT.channel_names,
+                               [float(k)] * len(RIG_MEASUREMENT.channels)) for k in range(n)]
+    try:
+        t0 = time.perf_counter()
+        for d in data:
+            server.log(topic, d)
+        idle = (time.perf_counter() - t0) / n * 1e6
+        client = CountingClient(server.url)
+        client.start()
+        end = time.monotonic() + 30
+        while not server.subscriptions.watched() and time.monotonic() < end:
+            time.sleep(0.05)
+        t0 = time.perf_counter()
+        for d in data:
+            server.log(topic, d)
+        busy = (time.perf_counter() - t0) / n * 1e6
+        time.sleep(1.0)
+        client.stop_event.set()
+        client.join(5)
+        got = client.frames.get(topic, [0])[0]
+    finally:
+        server.stop()
+    print(f'LiveViewServer.log of a {len(data[0])}-byte measurement: {idle:.2f} us without a '
+          f'client, {busy:.2f} us with one subscribed (it received {got} of {n}; the rest '
+          f'dropped as the oldest of its queue); load {os.getloadavg()[0]:.2f}')
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--scenario', default='short')
@@ -153,6 +189,7 @@ def main() -> None:
     base.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env = graph_environment(base=base)
     timings = ('lockstep', 'realtime') if args.timing == 'both' else (args.timing,)
+    log_cost()
     print(f'scenario {scenario.name}, controller {args.controller}, {os.cpu_count()} cpus, '
           f'domain {env["ROS_DOMAIN_ID"]}')
     for timing in timings:

@@ -15,7 +15,8 @@ receives to :meth:`LiveViewServer.log`; this module owns everything else:
 - **Slow clients lose old messages, never the graph its pace.** The Foxglove SDK's server
   (Rust, its own threads) queues at most ``backlog`` outgoing data messages per client and
   drops the oldest when the queue is full; :meth:`LiveViewServer.log` only copies the bytes
-  into those queues (about 1 us per message, measured) and never waits for a socket. A client
+  into those queues (a few microseconds per message, ``bench/live_view.py``) and never waits
+  for a socket. A client
   that stops reading its control messages (advertisements, status) is disconnected by the SDK.
 - **On demand.** :class:`Subscriptions` tracks which channels some client subscribed to (the
   SDK's listener calls it from its own thread); the node subscribes to a ROS topic only while a
