@@ -24,8 +24,9 @@ receives to :meth:`LiveViewServer.log`; this module owns everything else:
   data path (the way foxglove_bridge works).
 
 The WebSocket subprotocol of foxglove-sdk 0.30 is :data:`SUBPROTOCOL` (``foxglove.sdk.v1``, the
-Foxglove WebSocket protocol v1 messages); the SDK refuses a handshake offering only the older
-``foxglove.websocket.v1``. The Foxglove app offers both. See ``docs/live-view.md``.
+Foxglove WebSocket protocol v1 messages, the subprotocol of foxglove_bridge 3.x too); the SDK
+refuses a handshake offering only the older ``foxglove.websocket.v1``, so clients that know only
+that one cannot connect. See ``docs/live-view.md``.
 """
 
 from __future__ import annotations
