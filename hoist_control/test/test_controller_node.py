@@ -25,32 +25,12 @@ from hoist_observers.design_model import DesignModel
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.tdo import Tdo
 
+from controller_inputs import DESIGN, measurements  # noqa: E402,I100
+
 DOMAIN = 63
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-DESIGN = dict(piston_area_m2=1.88e-3, moving_mass_kg=110.0, damping_n_s_per_m=25000.0,
-              leakage_m3_per_s_pa=6.9e-13, total_volume_m3=0.38e-3, bulk_modulus_pa=6.9e8,
-              supply_pressure_pa=15e6, rated_pressure_drop_pa=21e6, rated_flow_m3_per_s=5e-4,
-              max_voltage_v=10.0, sin_gamma=0.5, rope_ea_n=1.4e6, rope_free_length_m=4.8,
-              stroke_m=0.2, gravity_mps2=9.81, nominal_drum_radius_m=0.2)
 DESIGN_OVERRIDES = [Parameter(f'design.{k}', value=float(v)) for k, v in DESIGN.items()]
-
-
-def measurements(n, seed=1):
-    rng = np.random.default_rng(seed)
-    ys = np.zeros((n, len(RIG_MEASUREMENT.channels)))
-    t = np.arange(n) * 1e-3
-    idx = RIG_MEASUREMENT.index
-    ys[:, idx('tension_1')] = 1000.0 + 30.0 * np.sin(7 * t) + rng.normal(0, 2, n)
-    ys[:, idx('tension_2')] = 1000.0 - 30.0 * np.sin(7 * t) + rng.normal(0, 2, n)
-    ys[:, idx('cylinder_velocity_1')] = 1e-3 * np.cos(5 * t)
-    ys[:, idx('cylinder_velocity_2')] = -1e-3 * np.cos(5 * t)
-    ys[:, idx('load_pressure_1')] = 1.3e6 + rng.normal(0, 1e4, n)
-    ys[:, idx('load_pressure_2')] = 1.3e6 + rng.normal(0, 1e4, n)
-    ys[:, idx('drum_rope_velocity_1')] = 0.5
-    ys[:, idx('drum_rope_velocity_2')] = 0.5 + 1e-3
-    ys[:, idx('sample_index')] = np.arange(n)
-    return ys
 
 
 class Harness:
@@ -250,7 +230,7 @@ def test_on_set_callback_accepts_a_stable_change_and_rebuilds_the_core(harness):
     assert h.node.gain_values['k1'] == [120.0, 110.0]
     assert h.node.core.gains.k1 == (120.0, 110.0) and h.node.core.name == 'cdo_bc'
     assert h.node.controller_name == 'cdo_bc'
-    assert h.node._tdo.used is False and h.node._cdo.used is True
+    assert h.node.sync.links['tdo'].used is False and h.node.sync.links['cdo'].used is True
     assert all(r.successful for r in _set(h, [Parameter('estimate_timeout_s', value=0.3)]))
     assert h.node._wait_timer.timer_period_ns == 300_000_000
 
@@ -389,6 +369,6 @@ def test_a_new_run_after_later_samples_resets_and_drops_the_old_runs_estimates()
         assert [h.commands[k].tolist() for k in range(3)] == \
             [first[k].tolist() for k in range(3)]
         assert h.node.diagnostic_values()['run_restarts'] == 1
-        assert not h.node._tdo.estimates          # the old run's 2 and 5 are gone
+        assert not h.node.sync.links['tdo'].estimates         # the old run's 2 and 5 are gone
     finally:
         h.close()
