@@ -22,49 +22,23 @@ A bad value exits with status 2 and a message naming the parameter.
 from __future__ import annotations
 
 import sys
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
-from hoist_msgs_py import dds_transport
 from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS
 from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, DEFAULT_PORT, LiveChannel,
                                      LiveViewError, LiveViewServer, backlog_rule, host_rule,
                                      live_channels, port_rule)
+from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
+                                        finite_rule, run_node, status, warn_unknown_overrides)
 
-#: Exit status of a refused parameter.
-EXIT_BAD_PARAMETER = 2
+#: What ends the node at start with exit status 2 and a message naming the parameter.
+REFUSED = (ParameterRuleError, LiveViewError)
+
 #: Subscriber-side history depth of every topic (/clock's best-effort one too): slack for a
 #: briefly late viewer, whose executor takes what DDS delivered in bursts.
 LIVE_VIEW_DEPTH = 1000
 #: How often the node applies the clients' subscribe/unsubscribe to its ROS subscriptions, s.
 SYNC_PERIOD_S = 0.05
-
-
-def _declare(node: Any, name: str, default: Any, description: str,
-             rule: Optional[Callable[[Any], Optional[str]]] = None,
-             constraints: str = '') -> Any:
-    """Declare a read-only described parameter and return its value checked by ``rule``."""
-    from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-    from rclpy.parameter import Parameter
-
-    ptype = Parameter.Type.from_parameter_value(default)
-    desc = ParameterDescriptor(name=name, type=ptype.value, description=description,
-                               additional_constraints=constraints, read_only=True)
-    try:
-        value = node.declare_parameter(name, default, desc).value
-    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        raise LiveViewError(f'parameter {name!r} must be of type {ptype.name.lower()} '
-                            f'({exc})') from None
-    broken = rule(value) if rule is not None else None
-    if broken:
-        raise LiveViewError(f'parameter {name!r} {broken} (got {value!r})')
-    return value
-
-
-def _period_rule(value: Any) -> Optional[str]:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-        return 'must be a number >= 0 (0: never)'
-    return None
 
 
 def _make_node(**kwargs: Any) -> Any:
@@ -79,21 +53,26 @@ def _make_node(**kwargs: Any) -> Any:
 
         def __init__(self) -> None:
             super().__init__('live_view', namespace=DEFAULT_NAMESPACE, **kwargs)
-            port = _declare(self, 'port', DEFAULT_PORT, 'TCP port of the WebSocket server '
-                            '(0: any free port, logged)', port_rule, '0..65535')
-            host = _declare(self, 'host', DEFAULT_HOST, 'Interface to bind: 127.0.0.1 this '
-                            'machine only; 0.0.0.0 every interface (anyone who can reach the '
-                            'port sees the rig; see docs/live-view.md)', host_rule,
-                            'an IP address of this machine')
-            names = _declare(self, 'topics', [t.name for t in ALL_TOPICS],
-                             'Contract topics to serve (names as in contract.py)')
-            backlog = _declare(self, 'backlog', DEFAULT_BACKLOG, 'Data messages queued per '
-                               'client; when full the oldest is dropped', backlog_rule, '>= 1')
-            self.on_demand = _declare(self, 'on_demand', True, 'Subscribe to a ROS topic only '
-                                      'while a client is subscribed to its channel')
-            period = _declare(self, 'diagnostics_period_s', 1.0, 'Publish the status on '
-                              '/diagnostics every this many wall seconds (0: never)',
-                              _period_rule, '>= 0')
+            port = declare(self, 'port', DEFAULT_PORT, 'TCP port of the WebSocket server '
+                           '(0: any free port, logged)', rule=port_rule,
+                           constraints='0..65535', read_only=True)
+            host = declare(self, 'host', DEFAULT_HOST, 'Interface to bind: 127.0.0.1 this '
+                           'machine only; 0.0.0.0 every interface (anyone who can reach the '
+                           'port sees the rig; see docs/live-view.md)', rule=host_rule,
+                           constraints='an IP address of this machine', read_only=True)
+            names = declare(self, 'topics', [t.name for t in ALL_TOPICS],
+                            'Contract topics to serve (names as in contract.py)',
+                            read_only=True)
+            backlog = declare(self, 'backlog', DEFAULT_BACKLOG, 'Data messages queued per '
+                              'client; when full the oldest is dropped', rule=backlog_rule,
+                              constraints='>= 1', read_only=True)
+            self.on_demand = declare(self, 'on_demand', True, 'Subscribe to a ROS topic only '
+                                     'while a client is subscribed to its channel',
+                                     read_only=True)
+            period = declare(self, 'diagnostics_period_s', 1.0, 'Publish the status on '
+                             '/diagnostics every this many wall seconds (0: never), s',
+                             rule=finite_rule('nonnegative'), read_only=True)
+            warn_unknown_overrides(self)
             channels = live_channels(self.get_namespace(), list(names))
             self.server = LiveViewServer(channels, host=host, port=int(port),
                                          backlog=int(backlog)).start()
@@ -145,18 +124,11 @@ def _make_node(**kwargs: Any) -> Any:
             return sorted(self._subs)
 
         def _publish_status(self) -> None:
-            from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-            msg = DiagnosticArray()
-            msg.header.stamp = self.get_clock().now().to_msg()
-            status = DiagnosticStatus(level=DiagnosticStatus.OK,
-                                      name=f'{self.get_fully_qualified_name()}: server',
-                                      hardware_id='live_view',
-                                      message=f'serving on {self.server.url}')
             values = self.server.status_values()
             values['subscribed'] = ' '.join(self.subscribed_topics())
-            status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-            msg.status = [status]
-            self._diag_pub.publish(msg)
+            st = status(f'{self.get_fully_qualified_name()}: server', 'ok',
+                        f'serving on {self.server.url}', values, hardware_id='live_view')
+            self._diag_pub.publish(diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
         def destroy_node(self) -> None:
             """Stop the WebSocket server, then destroy the node."""
@@ -167,32 +139,8 @@ def _make_node(**kwargs: Any) -> Any:
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:
-    """Run ``live_view`` until SIGINT or SIGTERM (the Jazzy talker idiom); the exit status."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    from hoist_msgs_py.process import refuse_and_exit
-
-    dds_transport.configure()
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = _make_node()
-        except LiveViewError as exc:
-            refuse_and_exit('live_view', str(exc), EXIT_BAD_PARAMETER)
-        from rclpy.experimental import EventsExecutor
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run ``live_view`` until SIGINT or SIGTERM (the node runtime's talker idiom)."""
+    return run_node('live_view', _make_node, args, refuse=REFUSED)
 
 
 if __name__ == '__main__':
