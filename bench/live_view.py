@@ -23,7 +23,8 @@ import threading
 import time
 from pathlib import Path
 
-from hoist_control.graph import graph_environment, run_one, start_live_view, stop_nodes
+from hoist_control.graph import (cpu_seconds, graph_environment, run_one, start_live_view,
+                                 stop_nodes)
 from hoist_msgs_py.live_view import SUBPROTOCOL
 from hoist_plant.scenario import load_scenario, packaged_scenario_path
 
@@ -105,8 +106,11 @@ def one_run(case: str, scenario, controller: str, timing: str, env: dict,
                 client = CountingClient(f'ws://127.0.0.1:{port}')
                 client.start()
                 time.sleep(1.0)
+            cpu0 = cpu_seconds(viewer.popen.pid) if viewer is not None else float('nan')
             _, wall, facts = run_one(controller, scenario, Path(out), timing=timing,
                                      progress=False, env=env, rig_overrides=rig_overrides)
+            viewer_cpu = (cpu_seconds(viewer.popen.pid) - cpu0 if viewer is not None
+                          else float('nan'))
         finally:
             if client is not None:
                 client.stop_event.set()
@@ -114,7 +118,7 @@ def one_run(case: str, scenario, controller: str, timing: str, env: dict,
             if viewer is not None:
                 stop_nodes([viewer])
     return {'case': case, 'wall': wall, 'facts': facts, 'client': client,
-            'load': (load0, os.getloadavg()[0])}
+            'load': (load0, os.getloadavg()[0]), 'viewer_cpu_s': viewer_cpu}
 
 
 def report(r: dict, timing: str) -> None:
@@ -127,6 +131,10 @@ def report(r: dict, timing: str) -> None:
                  f'{float(st.get("latency_p99_ms", "nan")):.3f} ms  max '
                  f'{float(st.get("latency_max_ms", "nan")):.3f} ms  overruns '
                  f'{st.get("overruns")}')
+    steps = f.get('steps') or 0
+    if r['viewer_cpu_s'] == r['viewer_cpu_s'] and steps:       # not NaN: a viewer ran
+        line += (f'  live_view CPU {r["viewer_cpu_s"]:.2f} s '
+                 f'({r["viewer_cpu_s"] / steps * 1e6:.0f} us/step)')
     if 'aborted' in f:
         line += f'  ABORTED: {f["aborted"]}'
     print(line)
