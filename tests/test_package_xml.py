@@ -22,6 +22,8 @@ ROSDEP_KEYS = {
     # pip-only libraries: rosdistro's '<name>-pip' convention
     'rosbags': 'python3-rosbags-pip', 'mcap': 'python3-mcap-pip',
     'pandas': 'python3-pandas', 'dask': 'python3-dask-pip', 'optuna': 'python3-optuna-pip',
+    'foxglove': 'python3-foxglove-sdk-pip',
+    'lz4': 'python3-lz4', 'zstandard': 'python3-zstandard',
     # ROS packages: their own names
     'rclpy': 'rclpy', 'rcl_interfaces': 'rcl_interfaces', 'sensor_msgs': 'sensor_msgs',
     'std_msgs': 'std_msgs', 'std_srvs': 'std_srvs', 'rosgraph_msgs': 'rosgraph_msgs',
