@@ -120,8 +120,11 @@ def cluster(scheduler: Optional[str] = None, workers: Optional[int] = None) -> I
             client.close()
         return
     n = workers or max(1, os.cpu_count() or 1)
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=':0', silence_logs=logging.ERROR) as lc, \
+    # On loopback only, no dashboard. A task's error reaches the client as its exception; the
+    # workers' own logs are silenced below CRITICAL because their heartbeats race the
+    # scheduler's shutdown at the end of every sweep and log a CommClosedError traceback.
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host='127.0.0.1',
+                      dashboard_address=None, silence_logs=logging.CRITICAL) as lc, \
             Client(lc) as client:
         yield client
 
