@@ -57,10 +57,11 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from hoist_plant.backend import RigBackend, RigBackendError
-from hoist_plant.safety import SafetyLimits, SafetySupervisor
+from hoist_plant.safety import SafetyLimits, SafetySupervisor, refusal_text
 
 __all__ = ['RigLoop', 'RigLoopParams', 'TIMING_MODES', 'EXIT_OK', 'EXIT_FAULT',
-           'EXIT_BACKEND_ERROR', 'EXIT_START_TIMEOUT', 'WARMUP_WATCHDOG_S', 'LOCKSTEP_TICK_S']
+           'EXIT_BACKEND_ERROR', 'EXIT_START_TIMEOUT', 'WARMUP_WATCHDOG_S', 'LOCKSTEP_TICK_S',
+           'REJECTION_LOG_PERIOD_S', 'RESET_WAITING']
 
 #: Exit codes of a rig process (2, a refused parameter, is the node runtime's).
 EXIT_OK = 0
@@ -76,6 +77,10 @@ LOCKSTEP_TICK_S = 0.005
 #: Real time: samples stepped at most per timer call when the loop is behind its schedule
 #: and a step is cheap (rcl skips the periods a late timer missed).
 CATCH_UP_STEPS = 2
+#: At most one WARN line summing up refused (and clamped) commands per this wall time, s.
+REJECTION_LOG_PERIOD_S = 1.0
+#: The state after a successful reset until a command is applied again.
+RESET_WAITING = 'reset: waiting for a fresh command'
 
 
 @dataclass(frozen=True)
@@ -155,6 +160,10 @@ class RigLoop:
         self.phase = 'open'          # open, start, lockstep, realtime, fault, done, exit
         self.exit_code: Optional[int] = None
         self.malformed = 0
+        # The rejection summary: counts by reason since the last WARN line, newest offender.
+        self._rej: Dict[str, int] = {}
+        self._rej_newest: str = ''
+        self._t_rej_log = -math.inf
         self._y: Optional[np.ndarray] = None
         self._cmd_stamp: Optional[int] = None        # newest valid command's sample
         self._t_pub: Dict[int, float] = {}           # k -> wall time y[k] was published
@@ -206,7 +215,13 @@ class RigLoop:
         """
         now = self._wall()
         if not self.safety.command(u_v, k, now_k=self.k):
+            self._note_rejection(self.safety.verdict or 'refused',
+                                 f'command stamped {k} (rig at sample {self.k})')
             return False
+        if self.safety.verdict == 'clamped':
+            self._note_rejection('clamped', f'command stamped {k} (rig at sample {self.k})')
+        if self.state == RESET_WAITING:
+            self.state = 'running'
         self._cmd_stamp = k
         t_pub = self._t_pub.pop(k, None)
         if t_pub is not None:
@@ -218,15 +233,44 @@ class RigLoop:
         return True
 
     def reject_malformed(self, reason: str) -> None:
-        """Count a valve command the contract refused (the first five are logged)."""
+        """Count a valve command the contract refused (logged in the rejection summary)."""
         self.malformed += 1
-        if self.malformed <= 5:
-            self._log.warning(f'malformed valve command rejected: {reason}')
+        self.safety.note_refused('malformed')
+        self._note_rejection('malformed', reason)
+
+    def _note_rejection(self, reason: str, what: str) -> None:
+        """Count a refused or clamped command; log the summary if one is due."""
+        self._rej[reason] = self._rej.get(reason, 0) + 1
+        self._rej_newest = f'{reason}: {what}'
+        self._log_rejections()
+
+    def _log_rejections(self) -> None:
+        """Log one WARN line with the counts since the last one, at most every second."""
+        if not self._rej:
+            return
+        now = self._wall()
+        if now - self._t_rej_log < REJECTION_LOG_PERIOD_S:
+            return
+        since = ('' if not math.isfinite(self._t_rej_log)
+                 else f' in the last {now - self._t_rej_log:.1f} s')
+        refused = {r: n for r, n in self._rej.items() if r != 'clamped'}
+        parts = []
+        if refused:
+            parts.append(f'{sum(refused.values())} refused ({refusal_text(refused)})')
+        if self._rej.get('clamped'):
+            parts.append(f'{self._rej["clamped"]} clamped')
+        self._log.warning(f'valve commands{since}: {", ".join(parts)}; newest: '
+                          f'{self._rej_newest}')
+        self._t_rej_log = now
+        self._rej = {}
 
     def reset_fault(self) -> Tuple[bool, str]:
         """Clear a latched fault (the reset service); in lock-step y[k] is published again."""
+        was_faulted = self.safety.faulted
         ok, message = self.safety.reset()
         self._log.info(f'reset_fault: {message}')
+        if ok and was_faulted and self.state == 'fault':
+            self.state = RESET_WAITING         # 'running' again with the next applied command
         if ok and self.phase == 'fault':
             self._resume()
         self.publish_status(force=True)
@@ -261,6 +305,7 @@ class RigLoop:
             self._end(EXIT_BACKEND_ERROR, linger=False)
 
     def _tick(self) -> None:
+        self._log_rejections()
         phase = self.phase
         if phase == 'open':
             self._open()
@@ -389,7 +434,6 @@ class RigLoop:
 
     def _resume(self) -> None:
         """After a reset in lock-step: publish y[k] again and wait for its command."""
-        self.state = 'running'
         self.phase = 'lockstep'
         k = self.k
         self._t_pub.pop(k, None)
@@ -482,8 +526,6 @@ class RigLoop:
             self._report_fault(k - 1)
             if self.phase != 'realtime':
                 return                                  # lingering before exit 3
-        elif was_faulted and not self.safety.faulted:
-            self.state = 'running'
         if done:
             self._finish()
             return

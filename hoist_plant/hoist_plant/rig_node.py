@@ -228,7 +228,8 @@ class RigNode(Node):
         try:
             _, u = from_msg(VALVE_COMMAND, msg)
         except RecordError as exc:
-            self.loop.reject_malformed(str(exc))
+            st = msg.header.stamp
+            self.loop.reject_malformed(f'{exc} (stamp {st.sec} s {st.nanosec} ns)')
             return
         self.loop.command(u, sample_of(msg, self.loop.dt_s))
 

@@ -13,10 +13,16 @@ The supervisor's rules (see ``docs/timing.md``):
 - A command must be stamped within a plausible window around the rig's own sample ``k`` (when the
   caller says which sample that is): never after ``k`` (no command can be computed from a
   sample not yet published: counted *future*), and not more than ``max_lag_samples`` before it
-  (counted *stale*). Without the window one command stamped hours ahead was taken as fresh and
-  made every later, correct command stale: the watchdog then tripped on a living controller.
+  nor before sample 0 (counted *stale*). Without the window one command stamped hours ahead
+  was taken as fresh and made every later, correct command stale: the watchdog then tripped
+  on a living controller.
 - The watchdog is armed by the first fresh command (or :meth:`SafetySupervisor.arm`). When
-  armed and no fresh command came for ``command_timeout_s`` of wall time, it latches a fault.
+  armed and no fresh command came for ``command_timeout_s`` of wall time, it latches a fault;
+  the fault text says how many commands came meanwhile and were refused, by reason (a
+  controller whose commands are all stamped in the future or too old is alive but refused,
+  which is another repair than a dead one).
+- Every command leaves its verdict in :attr:`SafetySupervisor.verdict` (``'applied'``,
+  ``'clamped'``, ``'non-finite'``, ``'future'``, ``'stale'``), for the caller's log summary.
 - A measurement beyond a limit (tension, tension difference, chamber or load pressure,
   cylinder stroke) or not finite latches a fault.
 - :meth:`SafetySupervisor.estop` latches a fault at once.
@@ -135,6 +141,17 @@ class SafetyCounters:
     faults: Dict[str, int] = field(default_factory=dict)
 
 
+#: Why a command was refused, in the order the fault text and the log summary list them
+#: (``'malformed'`` is the caller's: a message the contract refused before it got here).
+REFUSAL_REASONS = ('malformed', 'non-finite', 'stale', 'future')
+
+
+def refusal_text(counts: Dict[str, int]) -> str:
+    """Return ``'37 future, 2 stale'`` for a count per reason (zero counts left out)."""
+    order = list(REFUSAL_REASONS) + sorted(set(counts) - set(REFUSAL_REASONS))
+    return ', '.join(f'{counts[r]} {r}' for r in order if counts.get(r, 0) > 0)
+
+
 class SafetySupervisor:
     """The rig's safety state machine (see the module docstring for the rules).
 
@@ -168,6 +185,10 @@ class SafetySupervisor:
         self._fault_kind: Optional[str] = None
         self._last_violation: Optional[str] = None
         self.events: List[str] = []
+        #: The verdict on the last command (see the module docstring), None before the first.
+        self.verdict: Optional[str] = None
+        #: Commands refused since the last fresh one (or the last reset), by reason.
+        self.refused_since_fresh: Dict[str, int] = {}
 
     # ------------------------------------------------------------------ state
     @property
@@ -223,22 +244,33 @@ class SafetySupervisor:
         u = np.asarray(u_v, dtype=np.float64)
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             self.counters.rejected_nonfinite += 1
-            return False
+            return self._refuse('non-finite')
         if now_k is not None and stamp_k > now_k:
             self.counters.future += 1
-            return False
-        if ((self._u_stamp is not None and stamp_k <= self._u_stamp)
+            return self._refuse('future')
+        if ((self._u_stamp is not None and stamp_k <= self._u_stamp) or stamp_k < 0
                 or (now_k is not None and self.max_lag_samples is not None
                     and stamp_k < now_k - self.max_lag_samples)):
             self.counters.stale += 1
-            return False
+            return self._refuse('stale')
         c, clamped = clamp_command(u, self.limits.voltage_max_v)
         if clamped:
             self.counters.clamped += 1
+        self.verdict = 'clamped' if clamped else 'applied'
+        self.refused_since_fresh = {}
         self._u = c
         self._u_stamp = int(stamp_k)
         self._last_fresh_s = self._clock()
         return True
+
+    def _refuse(self, reason: str) -> bool:
+        self.verdict = reason
+        self.note_refused(reason)
+        return False
+
+    def note_refused(self, reason: str) -> None:
+        """Count a command refused before it got here (``'malformed'``) for the fault text."""
+        self.refused_since_fresh[reason] = self.refused_since_fresh.get(reason, 0) + 1
 
     def arm(self) -> None:
         """Arm the watchdog now, as if a fresh command had just arrived."""
@@ -249,9 +281,13 @@ class SafetySupervisor:
         if self._fault is None and self._last_fresh_s is not None:
             age = self._clock() - self._last_fresh_s
             if age > self.timeout_s:
+                refused = self.refused_since_fresh
+                n = sum(refused.values())
+                tail = (f'; {n} command{"s" if n != 1 else ""} refused meanwhile: '
+                        f'{refusal_text(refused)}' if n else '; no command came meanwhile')
                 self._latch('watchdog', f'watchdog: no fresh command for {age * 1e3:.1f} ms '
                             f'(timeout {self.timeout_s * 1e3:.1f} ms; last command stamped '
-                            f'{self._u_stamp})')
+                            f'{self._u_stamp}){tail}')
         return self.faulted
 
     def watchdog_deadline(self) -> Optional[float]:
@@ -303,6 +339,7 @@ class SafetySupervisor:
         self._u = np.zeros(2)              # 0 V until the next fresh command
         self._u_stamp = None               # a re-sent command of the same sample is fresh
         self._last_fresh_s = None          # re-arm with the next fresh command
+        self.refused_since_fresh = {}
         self.events.append(f'reset (was: {old})')
         return True, f'fault cleared (was: {old})'
 

@@ -7,6 +7,7 @@ the watchdog, the start conditions, the profile length learnt at open, backend e
 """
 
 import math
+import re
 import subprocess
 import sys
 
@@ -15,7 +16,7 @@ import numpy as np
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
 from hoist_plant.backend import RigBackend, RigBackendError
 from hoist_plant.rig_loop import (EXIT_BACKEND_ERROR, EXIT_FAULT, EXIT_OK, EXIT_START_TIMEOUT,
-                                  RigLoop, RigLoopParams)
+                                  RESET_WAITING, RigLoop, RigLoopParams)
 from hoist_plant.safety import SafetyLimits
 
 A_V1 = RIG_APPLIED.index('valve_voltage_1')
@@ -56,6 +57,26 @@ class Backend(RigBackend):
         self.closes += 1
 
 
+class Log:
+    """An rclpy-like logger that keeps (level, text, fake time)."""
+
+    def __init__(self, world):
+        self.world = world
+        self.lines = []
+
+    def info(self, msg):
+        self.lines.append(('info', msg, self.world.t))
+
+    def warning(self, msg):
+        self.lines.append(('warning', msg, self.world.t))
+
+    def error(self, msg):
+        self.lines.append(('error', msg, self.world.t))
+
+    def warnings(self, word='valve commands'):
+        return [(t, m) for lvl, m, t in self.lines if lvl == 'warning' and word in m]
+
+
 class World:
     """The loop with a fake wall clock, and what it published."""
 
@@ -71,9 +92,10 @@ class World:
                     start_measurement_subscribers=1, start_command_publishers=1)
         base.update(params)
         self.conn = list(connections)
+        self.log = Log(self)
         self.loop = RigLoop(self.backend, RigLoopParams(**base), lambda: self.t,
                             self.publish_sample, self.publish_applied, self.report,
-                            lambda: tuple(self.conn))
+                            lambda: tuple(self.conn), log=self.log)
 
     def publish_sample(self, k, y, with_clock):
         assert y[Y_K] == k
@@ -166,6 +188,111 @@ def test_lockstep_watchdog_latches_at_sample_k_until_reset_then_y_k_again():
     applied = dict(w.applied[-7:])
     assert sorted(applied) == list(range(5, 12))
     assert all(v[A_V1] == 1.0 and v[A_SAFE] == 0 for v in applied.values())
+
+
+def test_after_a_reset_the_status_stops_saying_fault_once_commands_are_applied():
+    """Both timings: 'reset: waiting ...' at the reset, 'running' with the next command."""
+    # lock-step: a watchdog fault at sample 5, then a reset
+    w = World(backend=Backend(40))
+    w.run_lockstep(lambda k: None if k == 5 else [1.0, 1.0], n_ticks=100)
+    assert w.loop.state == 'fault' and w.status[-1][0] == 'error'
+    ok, _ = w.loop.reset_fault()
+    assert ok and w.loop.state == RESET_WAITING
+    level, text, values = w.status[-1]
+    assert level == 'ok' and 'fault' not in text.replace('reset_fault', '')
+    assert values['safe_state'] == 0 and values['state'] == RESET_WAITING
+    w.loop.command([1.0, 1.0], 5)
+    assert w.loop.state == 'running' and w.loop.k == 6
+    n_status = len(w.status)
+    for k in range(6, 16):                          # 15 ms apart: the periodic status
+        w.advance(0.015)
+        w.loop.command([1.0, 1.0], k)
+    assert len(w.status) > n_status and w.status[-1][:2] == ('ok', 'running')
+    # real time: a watchdog fault (no commands), a reset, commands again
+    w = World(backend=Backend(None), timing='realtime', exit_at_end=False)
+    w.advance(0.0005)
+    for _ in range(10):
+        w.loop.command([2.0, 2.0], w.loop.k)
+        w.advance(0.001)
+    for _ in range(40):                             # silence: the watchdog trips
+        w.advance(0.001)
+    assert w.loop.state == 'fault' and w.status[-1][0] == 'error'
+    assert w.loop.phase == 'realtime'
+    ok, _ = w.loop.reset_fault()
+    assert ok and w.status[-1][0] == 'ok' and w.status[-1][1] == RESET_WAITING
+    for _ in range(300):
+        w.loop.command([2.0, 2.0], w.loop.k)
+        w.advance(0.001)
+    assert w.loop.state == 'running' and not w.loop.safety.faulted
+    assert w.status[-1][:2] == ('ok', 'running')
+    assert w.applied[-1][1][A_V1] == 2.0 and w.applied[-1][1][A_SAFE] == 0
+
+
+def test_rejected_commands_are_summed_up_in_one_warning_per_second():
+    """Every reason is counted in a rate-limited WARN line, the newest offender named."""
+    w = World(backend=Backend(None), timing='realtime', exit_at_end=False,
+              limits=SafetyLimits(command_timeout_s=5.0))
+    w.advance(0.0005)
+    sent = {'malformed': 0, 'non-finite': 0, 'future': 0, 'stale': 0, 'clamped': 0}
+    for i in range(3000):                           # 3 s of a faulty client at 1 kHz
+        k = w.loop.k
+        kind = ('malformed', 'non-finite', 'future', 'stale', 'clamped', 'ok')[i % 6]
+        if kind == 'malformed':
+            w.loop.reject_malformed('expected 2 channels, got 3')
+        elif kind == 'non-finite':
+            w.loop.command([math.nan, 1.0], k)
+        elif kind == 'future':
+            w.loop.command([1.0, 1.0], k + 10_000_000)
+        elif kind == 'stale':
+            w.loop.command([1.0, 1.0], k - 1000)
+        elif kind == 'clamped':
+            w.loop.command([50.0, 1.0], k)
+        else:
+            w.loop.command([1.0, 1.0], k)
+        if kind != 'ok':
+            sent[kind] += 1
+        w.advance(0.001)
+    lines = w.log.warnings()
+    times = [t for t, _ in lines]
+    assert 3 <= len(lines) <= 4, lines              # the first at once, then one per second
+    assert all(b - a >= 1.0 - 1e-9 for a, b in zip(times, times[1:]))
+    assert 'newest: ' in lines[-1][1] and 'stamped' in lines[-1][1]
+    w.advance(1.5)                                  # the rest is flushed on a tick
+    lines = w.log.warnings()
+    total = dict.fromkeys(sent, 0)
+    for _, m in lines:
+        for reason in sent:
+            total[reason] += sum(int(n) for n in re.findall(rf'(\d+) {reason}\b', m))
+    assert total == sent
+    w.advance(5.0)
+    assert len(w.log.warnings()) == len(lines)      # nothing refused: nothing more said
+    v = w.loop.diagnostic_values()
+    assert (v['rejected_malformed'], v['rejected_nonfinite'], v['future'], v['stale'],
+            v['clamped']) == tuple(sent[r] for r in ('malformed', 'non-finite', 'future',
+                                                     'stale', 'clamped'))
+
+
+def test_a_watchdog_fault_says_commands_kept_coming_but_were_refused():
+    w = World(backend=Backend(None), timing='realtime', exit_at_end=False)
+    w.advance(0.0005)
+    for _ in range(5):
+        w.loop.command([1.0, 1.0], w.loop.k)
+        w.advance(0.001)
+    n = 0
+    while not w.loop.safety.faulted and n < 100:
+        w.loop.command([1.0, 1.0], w.loop.k + 100_000)      # all future-stamped
+        n += 1
+        w.advance(0.001)
+    reason = w.loop.safety.fault_reason
+    assert reason.startswith('watchdog: no fresh command for ')
+    assert f'; {n} commands refused meanwhile: {n} future' in reason, reason
+    # a dead controller: nothing came
+    w = World(backend=Backend(None), timing='realtime', exit_at_end=False)
+    w.advance(0.0005)
+    w.loop.command([1.0, 1.0], 0)
+    for _ in range(40):
+        w.advance(0.001)
+    assert w.loop.safety.fault_reason.endswith('; no command came meanwhile')
 
 
 def test_estop_latches_and_exit_on_fault_after_the_linger():
