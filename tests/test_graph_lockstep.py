@@ -122,3 +122,14 @@ def test_graph_bag_carries_the_scenario_for_hoist_analyze(graph_run):
     assert json.loads(custom[SCENARIO_KEY]) == expected
     assert scenario_of(records) == expected          # what hoist-analyze writes
     assert expected['profile']['hoist_height_m'] == 0.1   # the tiny profile, not a name only
+
+
+def test_the_rig_starts_only_once_the_recorder_matched_every_recorded_topic(graph_run):
+    """The runner releases the rig (rig/start) after the recorder's /diagnostics showed a
+    publisher on every sample topic and /clock; the rig's log shows the release first."""
+    _, out, _, _ = graph_run
+    from hoist_control.registry import CONTROLLERS
+    for name in CONTROLLERS:
+        log = (out / 'logs' / name / 'rig.log').read_text()
+        assert 'rig/start: released' in log, log[-2000:]
+        assert log.index('rig/start: released') < log.index('running lockstep'), log[-2000:]

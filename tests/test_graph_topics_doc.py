@@ -34,7 +34,10 @@ def contract_tables() -> str:
               f'| `{ns}/{contract.RESET_FAULT_SERVICE}` | `std_srvs/srv/Trigger` | clear a '
               'latched fault (refused while a limit is still crossed) |',
               f'| `{ns}/{contract.ESTOP_SERVICE}` | `std_srvs/srv/Trigger` | e-stop: valves '
-              'to 0 V and latch a fault at once |']
+              'to 0 V and latch a fault at once |',
+              f'| `{ns}/{contract.START_SERVICE}` | `std_srvs/srv/Trigger` | release a rig '
+              'started with `start.hold` (the graph runner, once the recorder matched every '
+              'topic) |']
     for t in contract.RECORD_TOPICS:
         lines += ['', f'### `{t.name}`', '', t.description, '',
                   '| Index | `name[i]` | Unit | Meaning |', '|---|---|---|---|']

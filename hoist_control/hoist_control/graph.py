@@ -255,6 +255,7 @@ class _Watcher:
     rig_status: Dict[str, str] = field(default_factory=dict)
     rig_message: str = ''
     rig_level: int = 0
+    recorder_status: Dict[str, str] = field(default_factory=dict)
 
     def __enter__(self) -> '_Watcher':
         import rclpy
@@ -283,6 +284,8 @@ class _Watcher:
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
+            if st.name.endswith('/recorder: bag'):
+                self.recorder_status = {kv.key: kv.value for kv in st.values}
             if st.name.endswith(': rig'):
                 self.rig_status = {kv.key: kv.value for kv in st.values}
                 self.rig_message = st.message
@@ -297,6 +300,31 @@ class _Watcher:
             if left <= 0:
                 break
             self.executor.spin_once(timeout_sec=left)
+
+    def unmatched_by_recorder(self, topics: Sequence[str]) -> List[str]:
+        """Return which of ``topics`` (resolved) the recorder reports no publisher on yet."""
+        st = self.recorder_status
+        return [t for t in topics if int(st.get(f'publishers {t}', '0') or 0) < 1]
+
+    def call_trigger(self, service: str, timeout_s: float) -> Tuple[bool, str]:
+        """Call a std_srvs/Trigger service of the graph; (False, why) if it did not answer."""
+        from std_srvs.srv import Trigger
+        client = self.node.create_client(Trigger, service)
+        try:
+            t_end = time.monotonic() + timeout_s
+            while not client.service_is_ready():
+                if time.monotonic() > t_end:
+                    return False, f'service {service} not available within {timeout_s:g} s'
+                self.spin(0.05)
+            future = client.call_async(Trigger.Request())
+            while not future.done():
+                if time.monotonic() > t_end:
+                    return False, f'service {service} did not answer within {timeout_s:g} s'
+                self.executor.spin_once(timeout_sec=0.05)
+            res = future.result()
+            return bool(res.success), str(res.message)
+        finally:
+            self.node.destroy_client(client)
 
     def missing_links(self, expected: Sequence[Tuple[str, str, str]]) -> List[str]:
         """Return what of ``expected`` (kind, topic, node) the graph does not show yet."""
@@ -321,6 +349,17 @@ def expected_links(namespace: str) -> List[Tuple[str, str, str]]:
     links += [('pub', r[contract.TDO_ESTIMATE], 'tdo'), ('pub', r[contract.CDO_ESTIMATE], 'cdo'),
               ('pub', r[contract.VALVE_COMMAND], 'controller')]
     return links
+
+
+def recorded_topics(namespace: str) -> List[str]:
+    """Return the resolved topics the recorder must have matched a publisher on before sample 0.
+
+    Every sample topic (``RECORD_TOPICS``: the graph always runs both observers, so their
+    estimates are recorded whichever controller runs) and ``/clock``; ``/diagnostics`` is the
+    status, not the run.
+    """
+    names = {t: n for n, t in contract.topics_by_name(namespace).items()}
+    return [names[t] for t in contract.RECORD_TOPICS + (contract.CLOCK,)]
 
 
 def _scenario_yaml(scenario: Any, path: Path) -> Path:
@@ -359,7 +398,10 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
         # Settle after the rig's own matches: the other pairs (recorder <-> controller above
         # all) may still be discovering on a loaded machine; once a recorder matched the
         # controller's commands only after 1.6 s of running (0.5 s settle).
+        # And the rig waits for rig/start, which the runner calls once the recorder has matched
+        # a publisher on every topic it records (the settle time stays as a floor).
         'start.settle_s': START_SETTLE_S, 'start.timeout_s': CONNECT_TIMEOUT_S,
+        'start.hold': True,
         'first_command_timeout_s': 30.0 if lockstep else 0.0,
         'max_steps': int(max_steps), 'executor': executor,
         'realtime_warmup_samples': 0 if lockstep else REALTIME_WARMUP_SAMPLES,
@@ -446,6 +488,8 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
                                         out_dir / 'logs' / controller / f'{name}.log', env,
                                         niceness=(niceness or {}).get(name, 0)))
             rig = procs[-1]
+            if params['rig'].get('start.hold', False):
+                _wait_recorder_then_start(watch, procs, ns)
             if progress:
                 from tqdm import tqdm
                 bar = tqdm(total=n_total, desc=f'graph {controller}', unit='step',
@@ -557,6 +601,38 @@ def _wait_connected(watch: _Watcher, procs: Sequence[NodeProcess], ns: str) -> N
     culprit = next((p for p in procs if any(m.startswith(p.name + ' ') for m in missing)), None)
     raise _fail(f'the graph did not connect within {CONNECT_TIMEOUT_S:g} s: '
                 + '; '.join(missing), procs, culprit)
+
+
+def _wait_recorder_then_start(watch: _Watcher, procs: Sequence[NodeProcess], ns: str) -> None:
+    """Wait until the recorder matched every topic it records, then release the rig.
+
+    Raises
+    ------
+    GraphError
+        If a node dies meanwhile, or the recorder has not matched every topic within
+        ``CONNECT_TIMEOUT_S`` (the message names the unmatched topics), or rig/start fails.
+    """
+    topics = recorded_topics(ns)
+    t_end = time.monotonic() + CONNECT_TIMEOUT_S
+    unmatched = topics
+    while time.monotonic() < t_end:
+        for p in procs:
+            if p.popen.poll() is not None:
+                raise _fail(f'node {p.name!r} exited with code {p.popen.returncode} while the '
+                            'graph was starting', procs, p)
+        unmatched = watch.unmatched_by_recorder(topics)
+        if not unmatched:
+            break
+        watch.spin(0.1)
+    else:
+        seen = 'no recorder status seen' if not watch.recorder_status else 'the recorder reports'
+        raise _fail(f'the recorder did not match a publisher within {CONNECT_TIMEOUT_S:g} s on: '
+                    f'{", ".join(unmatched)} ({seen})', procs,
+                    next((p for p in procs if p.name == 'recorder'), None))
+    ok, message = watch.call_trigger(f'{ns}/{contract.START_SERVICE}',
+                                     max(1.0, t_end - time.monotonic()))
+    if not ok:
+        raise _fail(f'rig/start failed: {message}', procs, procs[-1])
 
 
 def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,

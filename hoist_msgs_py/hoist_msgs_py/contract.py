@@ -255,6 +255,9 @@ SCENARIO_NAME_METADATA_KEY = 'scenario'
 #: Services of the rig (std_srvs/srv/Trigger), relative names.
 RESET_FAULT_SERVICE = 'rig/reset_fault'
 ESTOP_SERVICE = 'rig/estop'
+#: Releases a rig started with ``start.hold`` (the graph runner calls it once the recorder has
+#: matched a publisher on every topic it must record).
+START_SERVICE = 'rig/start'
 
 
 def topics_by_name(namespace: str = DEFAULT_NAMESPACE) -> Dict[str, Topic]:

@@ -4,7 +4,11 @@ Subscribes to each topic of :data:`hoist_msgs_py.contract.ALL_TOPICS` (relative 
 node's namespace, ``/clock`` and ``/diagnostics`` absolute) with ``raw=True`` and hands the
 serialized bytes to :class:`hoist_msgs_py.bag_writer.BagWriter`, which writes them unchanged.
 SIGINT and SIGTERM close the bag cleanly (summary, index, ``metadata.yaml``); the message counts
-per topic are logged then and published on ``/diagnostics`` while recording.
+per topic are logged then and published on ``/diagnostics`` while recording, with the number of
+publishers each recording subscription has matched (``publishers <topic>``) and the topics
+with none (``unmatched``): the graph runner starts the rig once nothing it must record is
+unmatched (:func:`hoist_control.graph.run_one`). The status is published at once whenever a
+match count changes, and every ``diagnostics_period_s`` otherwise.
 
 Example::
 
@@ -31,6 +35,8 @@ from hoist_msgs_py.ros_qos import qos_profile
 
 #: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
 RECORDER_DEPTH = 1000
+#: How often the recorder looks at its subscriptions' match counts, s (a change is published).
+MATCH_POLL_S = 0.1
 
 
 def message_class(msg_type: str) -> type:
@@ -103,16 +109,23 @@ class Recorder(Node):
         self.writer.open()
         self._fqn = self.get_fully_qualified_name()
         self._t0 = time.monotonic()
-        for topic in self._topics:
-            self.create_subscription(
-                message_class(topic.msg_type), self.writer.resolved[topic],
-                self._make_callback(topic), qos_profile(topic.qos, RECORDER_DEPTH), raw=True)
+        self._subs = {topic.name: self.create_subscription(
+            message_class(topic.msg_type), self.writer.resolved[topic],
+            self._make_callback(topic), qos_profile(topic.qos, RECORDER_DEPTH), raw=True)
+            for topic in self._topics}
         self._diag_pub = None
+        self._matched: Dict[str, int] = {}
         if p_diag > 0:
             from diagnostic_msgs.msg import DiagnosticArray
             self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                    qos_profile(DIAGNOSTICS.qos))
-            self.create_timer(float(p_diag), self._publish_status)
+            # Wall-clock timers: with use_sim_time the node's clock stands still until the rig
+            # publishes /clock, and the graph runner waits for this status before it lets the
+            # rig start.
+            from rclpy.clock import Clock, ClockType
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.create_timer(float(p_diag), self._publish_status, clock=steady)
+            self.create_timer(MATCH_POLL_S, self._on_match_poll, clock=steady)
         self.get_logger().info(f'recording {len(self._topics)} topics of '
                                f'{self.get_namespace()} to {self.writer.path}')
 
@@ -137,10 +150,24 @@ class Recorder(Node):
             return False
         return bool(msg.status) and all(s.name.startswith(self._fqn) for s in msg.status)
 
+    def matched_publishers(self) -> Dict[str, int]:
+        """Return the publishers each recording subscription has matched, by resolved topic."""
+        return {self.writer.resolved[t]: self._subs[t.name].get_publisher_count()
+                for t in self._topics}
+
+    def _on_match_poll(self) -> None:
+        matched = self.matched_publishers()
+        if matched != self._matched:
+            self._matched = matched
+            self._publish_status()
+
     def status_values(self) -> Dict[str, str]:
-        """Return the counts (received, written per topic) and the writer's state."""
-        values = {f'received {self.writer.resolved[t]}': str(self.writer.received[t.name])
-                  for t in self._topics}
+        """Return the counts (received, written, matched publishers per topic), writer state."""
+        matched = self.matched_publishers()
+        values = {f'publishers {name}': str(n) for name, n in matched.items()}
+        values['unmatched'] = ','.join(name for name, n in matched.items() if n == 0)
+        values.update({f'received {self.writer.resolved[t]}': str(self.writer.received[t.name])
+                       for t in self._topics})
         values.update({f'written {self.writer.resolved[t]}': str(self.writer.written[t.name])
                        for t in self._topics})
         values.update({f'bad stamp {self.writer.resolved[t]}': str(self.writer.relogged[t.name])

@@ -98,6 +98,7 @@ class RigLoopParams:
     start_command_publishers: int = 0
     start_settle_s: float = 0.0
     start_timeout_s: float = 0.0
+    start_hold: bool = False
     first_command_timeout_s: float = 0.0
     exit_linger_s: float = 0.3
     realtime_warmup_samples: int = 0
@@ -175,6 +176,7 @@ class RigLoop:
         self._t_run0: Optional[float] = None
         self._t0_start = 0.0
         self._t_met: Optional[float] = None
+        self._released = False                        # start.hold: rig/start was called
         self._first_deadline: Optional[float] = None
         self._k_stop: Optional[int] = None
         self._t_wait0 = 0.0
@@ -276,6 +278,14 @@ class RigLoop:
         self.publish_status(force=True)
         return ok, message
 
+    def release_start(self) -> Tuple[bool, str]:
+        """Let a rig held by ``start_hold`` begin (the start service); idempotent."""
+        if self.phase not in ('open', 'start'):
+            return True, f'already started (state {self.state})'
+        self._released = True
+        self._log.info('rig/start: released')
+        return True, 'released: sample 0 follows once the start counts and settle time are met'
+
     def estop(self) -> None:
         """Latch the e-stop (valves at 0 V) and handle the fault at once."""
         self.safety.estop()
@@ -343,6 +353,20 @@ class RigLoop:
         n_sub, n_pub = self._connections()
         met = n_sub >= p.start_measurement_subscribers and n_pub >= p.start_command_publishers
         now = self._wall()
+        held = p.start_hold and not self._released
+        self.state = 'waiting for rig/start' if met and held else 'waiting for graph'
+        if met and held:
+            met = False
+            self._t_met = now if self._t_met is None else self._t_met   # settle meanwhile
+            if p.start_timeout_s > 0 and now - self._t0_start > p.start_timeout_s:
+                msg = (f'not released within start.timeout_s = {p.start_timeout_s:g} s '
+                       '(start.hold: nobody called rig/start)')
+                self._log.error(msg)
+                self.publish_status(force=True, message=msg)
+                self._end(EXIT_START_TIMEOUT, linger=False)
+                return
+            self.publish_status()
+            return
         if met:
             self._t_met = now if self._t_met is None else self._t_met
             if now - self._t_met >= p.start_settle_s:

@@ -11,7 +11,8 @@ contract (the control_toolbox ``PidROS`` half; the loop is the ``Pid`` half):
 - the loop publishes ``RIG_MEASUREMENT`` y[k], ``/clock`` = k dt, ``RIG_APPLIED`` and the
   ``/diagnostics`` status through the callables this node gives it;
 - ``RESET_FAULT_SERVICE`` and ``ESTOP_SERVICE`` call :meth:`RigLoop.reset_fault` and
-  :meth:`RigLoop.estop`.
+  :meth:`RigLoop.estop`; ``START_SERVICE`` calls :meth:`RigLoop.release_start` (a rig started
+  with ``start.hold`` waits for it before sample 0).
 
 The timing modes, the safety layer and the exit codes are the loop's (``docs/timing.md``). The
 node never spins: the process that holds it owns the executor
@@ -83,6 +84,9 @@ _PARAMS = (
      'once the counts above are met, wait this long before sample 0, s'),
     ('start.timeout_s', 0.0, finite_rule('nonnegative'),
      'give up (exit 5) if the start counts are not met in this time, s (0: wait for ever)'),
+    ('start.hold', False, None,
+     'before sample 0, wait also for a call of rig/start (the graph runner calls it once the '
+     'recorder has matched a publisher on every topic it records); start.timeout_s bounds it'),
     ('first_command_timeout_s', 0.0, finite_rule('nonnegative'),
      'lock-step: fault if the first command has not come this '
      'long after sample 0, s (0: wait for ever; the watchdog arms with the first command)'),
@@ -126,6 +130,7 @@ def declare_rig_parameters(node: Any) -> RigLoopParams:
         start_measurement_subscribers=v['start.measurement_subscribers'],
         start_command_publishers=v['start.command_publishers'],
         start_settle_s=v['start.settle_s'], start_timeout_s=v['start.timeout_s'],
+        start_hold=v['start.hold'],
         first_command_timeout_s=v['first_command_timeout_s'],
         exit_linger_s=v['exit_linger_s'],
         realtime_warmup_samples=v['realtime_warmup_samples'],
@@ -177,6 +182,8 @@ class RigNode(Node):
                             quiet_at_shutdown(self, self._on_reset))
         self.create_service(Trigger, contract.ESTOP_SERVICE,
                             quiet_at_shutdown(self, self._on_estop))
+        self.create_service(Trigger, contract.START_SERVICE,
+                            quiet_at_shutdown(self, self._on_start))
         # Message templates: names filled once by records.to_msg, values refreshed per sample.
         self._msg_y = to_msg(RIG_MEASUREMENT, 0, [0.0] * len(RIG_MEASUREMENT.channels))
         self._msg_applied = to_msg(RIG_APPLIED, 0, [0.0] * len(RIG_APPLIED.channels))
@@ -236,6 +243,11 @@ class RigNode(Node):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         response.success, response.message = self.loop.reset_fault()
+        return response
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        response.success, response.message = self.loop.release_start()
         return response
 
     def _on_estop(self, request: Trigger.Request, response: Trigger.Response

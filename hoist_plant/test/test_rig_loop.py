@@ -166,6 +166,24 @@ def test_the_loop_waits_for_the_graph_and_gives_up_after_start_timeout():
     assert w.y == [0] and w.loop.state == 'running'
 
 
+def test_start_hold_waits_for_the_release_and_is_bounded_by_start_timeout():
+    w = World(start_settle_s=0.1, start_hold=True, start_timeout_s=1.0)
+    for _ in range(30):
+        w.advance(0.01)
+    assert w.y == [] and w.loop.state == 'waiting for rig/start'
+    ok, _ = w.loop.release_start()
+    assert ok
+    w.advance(0.01)
+    assert w.y == [0] and w.loop.state == 'running'      # settled meanwhile: at once
+    ok, msg = w.loop.release_start()
+    assert ok and 'already started' in msg
+    w = World(start_hold=True, start_timeout_s=0.5)
+    for _ in range(100):
+        w.advance(0.01)
+    assert w.loop.exit_code == EXIT_START_TIMEOUT and w.y == []
+    assert 'rig/start' in w.status[-1][1]
+
+
 def test_lockstep_watchdog_latches_at_sample_k_until_reset_then_y_k_again():
     w = World(backend=Backend(12))
     state = {'stall': True}
