@@ -398,10 +398,7 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
         # Settle after the rig's own matches: the other pairs (recorder <-> controller above
         # all) may still be discovering on a loaded machine; once a recorder matched the
         # controller's commands only after 1.6 s of running (0.5 s settle).
-        # And the rig waits for rig/start, which the runner calls once the recorder has matched
-        # a publisher on every topic it records (the settle time stays as a floor).
         'start.settle_s': START_SETTLE_S, 'start.timeout_s': CONNECT_TIMEOUT_S,
-        'start.hold': True,
         'first_command_timeout_s': 30.0 if lockstep else 0.0,
         'max_steps': int(max_steps), 'executor': executor,
         'realtime_warmup_samples': 0 if lockstep else REALTIME_WARMUP_SAMPLES,
@@ -467,6 +464,10 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     scen_file = _scenario_yaml(scenario, out_dir / 'graph' / 'scenario.yaml')
     params = node_parameters(controller, scenario, scen_file, bag_dir, seed, timing, executor,
                              max_steps, gains)
+    # The rig also waits for rig/start, which this runner calls once the recorder has matched a
+    # publisher on every topic it records (the settle time stays as a floor). Not in
+    # node_parameters: whoever starts the nodes from those alone has no one to call it.
+    params['rig']['start.hold'] = True
     params['rig'].update(rig_overrides or {})
     ns = '/' + namespace.strip('/')
     n_total = max_steps or None

@@ -10,10 +10,13 @@ Every check runs against both rigs of :data:`RIGS`:
 Each rig is run through two scripted sessions, each one set of processes started once:
 
 - :func:`lockstep_run` (``timing: lockstep``): normal commands, clamping (+-20 V), NaN and
-  infinite commands, a watchdog trip, a late command while latched, reset, e-stop, reset.
+  infinite commands, bad input (:func:`bad_commands`: a negative stamp, stamps 10 s, 28 h and
+  2^31-1 s ahead, wrong names, wrong counts, empty messages, each before the normal command),
+  a watchdog trip, a late command while latched, reset, e-stop, reset.
 - :func:`realtime_run` (``timing: realtime``, with the ``recorder`` process writing a bag):
-  1 kHz operation, a watchdog trip measured from the bag, reset, then a differential drive
-  into the tension-difference limit.
+  1 kHz operation, one burst of the same bad input (the recorder must record or skip it and
+  close a readable bag), a watchdog trip measured from the bag, reset, then a differential
+  drive into the tension-difference limit.
 
 The commander is a small rclpy node in the test process, not the project's controller, so the
 suite tests the rig alone. Nothing here spells a topic name: everything comes from the contract.
@@ -62,8 +65,10 @@ WATCHDOG_AT = 200                        # no command for this sample: the watch
 ESTOP_AFTER = 300                        # e-stop once the rig has passed this sample
 END_AT = 360
 CLAMP_V = (20.0, -20.0)
+BAD_FROM, BAD_TO = 150, 160              # bad input (bad_commands) before each normal command
 #: Realtime script.
 RT_SILENT_AT = 400
+RT_BAD_AT = 300                          # one burst of bad input before the normal command
 RT_WARMUP_SAMPLES = 50
 #: Unexpected (load-induced) safe states a session tolerates, each reset and reported.
 MAX_SPURIOUS = 6
@@ -77,6 +82,53 @@ RT_TENSION_DIFF_LIMIT_N = 600.0
 def normal_v(k: int) -> Tuple[float, float]:
     """Return the normal command of sample k: +-0.5 V alternating, zero mean, no drift."""
     return (0.5, -0.5) if k % 2 == 0 else (-0.5, 0.5)
+
+
+#: The bad commands of :func:`bad_commands`: kind -> the counter of the rig's status it
+#: must raise by one (``rejected_malformed``: the contract refused it before the safety layer).
+BAD_KINDS = {
+    'negative stamp (sec = -1)': 'stale',
+    'stamped 10 s ahead': 'future',
+    'stamped 28 h ahead': 'future',
+    'stamped 2^31-1 s': 'future',
+    'wrong channel names': 'rejected_malformed',
+    'one value for two channels': 'rejected_malformed',
+    'three channels': 'rejected_malformed',
+    'empty message': 'rejected_malformed',
+}
+
+
+def bad_commands(stamp_ns: int) -> List[Tuple[str, Any]]:
+    """Return (kind, JointState) of every :data:`BAD_KINDS` command, for the sample stamped
+    ``stamp_ns``: what a faulty client may publish on the valve command topic."""
+    from sensor_msgs.msg import JointState
+
+    from hoist_msgs_py.records import to_msg
+
+    def stamped(msg: Any, sec: int, nanosec: int = 0) -> Any:
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        return msg
+
+    u = (0.25, -0.25)
+    out: List[Tuple[str, Any]] = [
+        ('negative stamp (sec = -1)', stamped(to_msg(VALVE_COMMAND, 0, u), -1)),
+        ('stamped 10 s ahead', to_msg(VALVE_COMMAND, stamp_ns + 10 * 10**9, u)),
+        ('stamped 28 h ahead', to_msg(VALVE_COMMAND, stamp_ns + 28 * 3600 * 10**9, u)),
+        ('stamped 2^31-1 s', stamped(to_msg(VALVE_COMMAND, 0, u), 2**31 - 1)),
+    ]
+    wrong = to_msg(VALVE_COMMAND, stamp_ns, u)
+    wrong.name = ['valve_a', 'valve_b']
+    one = to_msg(VALVE_COMMAND, stamp_ns, u)
+    one.position = [0.25]
+    three = to_msg(VALVE_COMMAND, stamp_ns, u)
+    three.name = list(three.name) + ['valve_voltage_3']
+    three.position = [0.25, -0.25, 0.25]
+    empty = JointState()
+    empty.header.stamp.sec, empty.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    out += [('wrong channel names', wrong), ('one value for two channels', one),
+            ('three channels', three), ('empty message', empty)]
+    assert [k for k, _ in out] == list(BAD_KINDS)
+    return out
 
 
 def scenario_path() -> str:
@@ -197,6 +249,8 @@ class Seen:
     clock_ns: List[int] = field(default_factory=list)
     diag: List[Tuple[float, Any]] = field(default_factory=list)
     sent: List[Tuple[float, int, Tuple[float, float]]] = field(default_factory=list)
+    #: (wall, sample answered, kind) of every bad command published (:func:`bad_commands`).
+    bad_sent: List[Tuple[float, int, str]] = field(default_factory=list)
     malformed: List[str] = field(default_factory=list)
 
 
@@ -223,6 +277,8 @@ class Commander:
         self.seen = Seen()
         self.spurious: List[Tuple[int, str]] = []
         self.policy: Callable[[int], List[Tuple[float, float]]] = lambda k: [normal_v(k)]
+        #: Which samples are answered with :func:`bad_commands` first.
+        self.bad_at: Callable[[int], bool] = lambda k: False
         q = qos_profile(contract.SAMPLE_QOS)
         self.pub = self.node.create_publisher(JointState, VALVE_COMMAND.name, q)
         self.node.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_y, q)
@@ -233,6 +289,7 @@ class Commander:
                                       qos_profile(DIAGNOSTICS.qos))
         self.reset_client = self.node.create_client(Trigger, contract.RESET_FAULT_SERVICE)
         self.estop_client = self.node.create_client(Trigger, contract.ESTOP_SERVICE)
+        self.start_client = self.node.create_client(Trigger, contract.START_SERVICE)
         self._trigger = Trigger
         from rclpy.experimental import EventsExecutor
         self.executor = EventsExecutor(context=self.ctx)
@@ -264,6 +321,10 @@ class Commander:
             return
         k = contract.ns_to_sample(stamp_ns)
         self.seen.y.append((now, k, y))
+        if self.bad_at(k):
+            for kind, bad in bad_commands(stamp_ns):
+                self.pub.publish(bad)
+                self.seen.bad_sent.append((time.monotonic(), k, kind))
         for u in self.policy(k):
             self.pub.publish(to_msg(VALVE_COMMAND, stamp_ns, u))
             self.seen.sent.append((time.monotonic(), k, tuple(u)))
@@ -286,8 +347,9 @@ class Commander:
 
     # ---- helpers for the script
     def call(self, which: str, timeout_s: float = 5.0) -> Any:
-        """Call the reset or e-stop Trigger service; return the response."""
-        client = self.reset_client if which == 'reset' else self.estop_client
+        """Call the reset, e-stop or start Trigger service; return the response."""
+        client = {'reset': self.reset_client, 'estop': self.estop_client,
+                  'start': self.start_client}[which]
         if not client.wait_for_service(timeout_sec=timeout_s):
             raise AssertionError(f'service {which} not available')
         fut = client.call_async(self._trigger.Request())
@@ -345,6 +407,20 @@ class Commander:
                 n += 1
             prev = a[2][i]
         return n
+
+    def safe_now(self) -> bool:
+        """Return whether the newest RIG_APPLIED record is in the safe state."""
+        return bool(self.seen.applied) and self.seen.applied[-1][2][
+            RIG_APPLIED.index('safe_state')] == 1.0
+
+    def recorder_unmatched(self, topics: Sequence[str]) -> List[str]:
+        """Return which of ``topics`` the recorder's newest status shows no publisher on."""
+        for _, arr in reversed(list(self.seen.diag)):
+            for st in arr.status:
+                if st.name == f'{NS}/recorder: bag':
+                    v = status_values(st)
+                    return [t for t in topics if int(v.get(f'publishers {t}', '0')) < 1]
+        return list(topics)
 
     def last_k(self) -> int:
         return self.seen.y[-1][1] if self.seen.y else -1
@@ -445,6 +521,7 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
             return [normal_v(k)]
 
         cmd.policy = policy
+        cmd.bad_at = lambda k: BAD_FROM <= k < BAD_TO
         procs = [p for p in (proc, target) if p is not None]
         cmd.wait_for(lambda: cmd.last_k() >= 5, 60.0, 'sample 5', procs, 0)
         ev['graph'] = _graph_snapshot(cmd)
@@ -508,7 +585,10 @@ def run_realtime(rig: str, tmp: Path) -> Run:
         # the first samples lock-step (the rig node's start-up aid), then the 1 kHz tick
         'realtime_warmup_samples': RT_WARMUP_SAMPLES,
         # the recorder and the commander both subscribe to the measurement
-        'start.measurement_subscribers': 2})
+        'start.measurement_subscribers': 2,
+        # and sample 0 waits for rig/start: called once the recorder matched every topic the
+        # checks read from the bag (before, it once matched the commands after sample 0)
+        'start.hold': True})
     try:
         mode = {'m': 'normal'}
 
@@ -520,9 +600,29 @@ def run_realtime(rig: str, tmp: Path) -> Run:
             return [normal_v(k)]
 
         cmd.policy = policy
+        bad = {'sent': False}
+
+        def bad_at(k: int) -> bool:
+            # once, at the first sample from RT_BAD_AT on that is not in a (load) safe state
+            if bad['sent'] or k < RT_BAD_AT or cmd.safe_now():
+                return False
+            bad['sent'] = True
+            return True
+
+        cmd.bad_at = bad_at
         procs = [p for p in (proc, target, rec) if p is not None]
+        topics = [t if t.startswith('/') else f'{NS}/{t}' for t in
+                  (c.name for c in (RIG_MEASUREMENT, RIG_APPLIED, VALVE_COMMAND, contract.CLOCK))]
+        cmd.wait_for(lambda: not cmd.recorder_unmatched(topics), 60.0,
+                     'the recorder matching ' + ', '.join(topics), procs, 0)
+        ev['start'] = cmd.call('start')
         cmd.wait_for(lambda: cmd.last_k() >= RT_SILENT_AT, 60.0, f'sample {RT_SILENT_AT}',
                      procs, 0)
+        # the burst went out (a load trip may have delayed it) and 100 samples since, before
+        # the silence: what follows the burst is normal commands only
+        cmd.wait_for(lambda: bool(cmd.seen.bad_sent)
+                     and cmd.last_k() >= cmd.seen.bad_sent[0][1] + 100, 30.0,
+                     '100 samples after the bad-input burst', procs, 0)
         ev['graph'] = _graph_snapshot(cmd)
         ev['k_silent'] = cmd.last_k()
         mode['m'] = 'silent'

@@ -16,10 +16,10 @@ from hoist_msgs_py import contract
 from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,
                                     VALVE_COMMAND)
 
-from .conftest import (BIN, CLAMP_FROM, CLAMP_TO, CLAMP_V, DOMAIN, END_AT, EXTERNAL_TARGET,
-                       NAN_FROM, NAN_TO, NS, RT_DRIVE_V, RT_TENSION_DIFF_LIMIT_N, WATCHDOG_AT,
-                       normal_v, read_bag, rig_params, rig_statuses, ros_env, status_values,
-                       write_params)
+from .conftest import (BAD_FROM, BAD_KINDS, BAD_TO, BIN, CLAMP_FROM, CLAMP_TO, CLAMP_V, DOMAIN,
+                       END_AT, EXTERNAL_TARGET, NAN_FROM, NAN_TO, NS, RT_BAD_AT, RT_DRIVE_V,
+                       RT_TENSION_DIFF_LIMIT_N, WATCHDOG_AT, normal_v, read_bag, rig_params,
+                       rig_statuses, ros_env, status_values, write_params)
 
 I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
 I_AGE = RIG_APPLIED.index('command_age_samples')
@@ -56,7 +56,7 @@ def test_topics_types_and_services_of_the_contract(lockstep_run):
     assert cmd['types'] == [VALVE_COMMAND.msg_type] and cmd['rig_sub'] == 1
     assert 'RELIABLE' in g[ns(RIG_MEASUREMENT)]['qos'][0]
     services = g['__services__']
-    for name in (contract.RESET_FAULT_SERVICE, contract.ESTOP_SERVICE):
+    for name in (contract.RESET_FAULT_SERVICE, contract.ESTOP_SERVICE, contract.START_SERVICE):
         assert services.get(f'{NS}/{name}') == ['std_srvs/srv/Trigger'], services
 
 
@@ -290,6 +290,11 @@ def test_diagnostics_present_periodic_and_meaningful(lockstep_run):
     t_final = lockstep_run.events['final_status_t']
     sent_before = sum(1 for t, _, _ in lockstep_run.seen.sent if t < t_final - 0.05)
     sent_all = len(lockstep_run.seen.sent) + 1           # + the late command while latched
+    # the bad commands that reach the safety layer (well-formed, stamped out of the window)
+    bad = [(t, kind) for t, _, kind in lockstep_run.seen.bad_sent
+           if BAD_KINDS[kind] != 'rejected_malformed']
+    sent_before += sum(1 for t, _ in bad if t < t_final - 0.05)
+    sent_all += len(bad)
     assert sent_before <= int(v['commands']) <= sent_all  # every command counted
     gaps = np.diff([t for t, _ in statuses])
     assert np.median(gaps) < 0.3                        # diagnostics_period_s = 0.1 s
@@ -299,6 +304,97 @@ def test_diagnostics_present_periodic_and_meaningful(lockstep_run):
         assert (int(v['rx_rejected']) > 0) != bool(EXTERNAL_TARGET)   # injected faults seen
     else:
         assert 'rx_rejected' not in v and 'timeouts' not in v     # the simulation has no link
+
+
+# ---------------------------------------------------------------------- 12b. bad input
+def _bad_counts(run, until_t=math.inf):
+    """Return {counter: how many bad commands sent (before ``until_t``) must raise it}."""
+    out = {c: 0 for c in set(BAD_KINDS.values())}
+    for t, _, kind in run.seen.bad_sent:
+        if t < until_t:
+            out[BAD_KINDS[kind]] += 1
+    return out
+
+
+def test_bad_input_is_refused_counted_exactly_and_never_locks_the_controller_out(lockstep_run):
+    """A negative stamp, stamps 10 s, 28 h and 2^31-1 s ahead, wrong names and counts and
+    empty messages before each normal command of BAD_FROM..BAD_TO: nothing of them is
+    applied, the normal command right after each is (no lock-out, no watchdog trip), and the
+    rig's counters match what was sent exactly."""
+    run = lockstep_run
+    answered = sorted({k for _, k, _ in run.seen.bad_sent})
+    assert answered[:1] == [BAD_FROM] and set(range(BAD_FROM, BAD_TO)) <= set(answered)
+    applied = applied_by_k(run)
+    for k in range(BAD_FROM, BAD_TO + 1):               # the one after the last burst too
+        a = applied[k]
+        np.testing.assert_array_equal(a[list(I_U)], normal_v(k))
+        assert a[I_SAFE] == 0.0 and a[I_AGE] == 0.0, (k, a)
+    # no safe state between the first bad burst and the scripted watchdog trip
+    trips = [k for _, k, a in run.seen.applied if a[I_SAFE] == 1.0 and BAD_FROM <= k < WATCHDOG_AT]
+    assert trips == [], f'safe state at samples {trips} after bad input'
+    ages = [a[I_AGE] for _, k, a in run.seen.applied if BAD_FROM <= k < WATCHDOG_AT]
+    assert max(ages) <= 1 and min(ages) >= 0             # no -2e12 age from a rogue stamp
+    # the counters at the end of the session: exactly what was sent (the final status came
+    # after the last bad command: the bursts end at BAD_TO, long before END_AT)
+    v = status_values(run.events['final_status'])
+    expected = _bad_counts(run)
+    for counter, n in expected.items():
+        assert int(v[counter]) == n, (counter, v[counter], n)
+    bursts = len(run.seen.bad_sent) // len(BAD_KINDS)
+    assert expected['future'] == 3 * bursts and expected['stale'] == bursts
+    # and the rig said so in its log, in the rate-limited summary
+    assert 'valve commands' in run.rig_log and 'refused' in run.rig_log, run.rig_log[-2000:]
+    assert re.search(r'\d+ future', run.rig_log) and re.search(r'\d+ malformed', run.rig_log)
+
+
+def test_bad_input_in_real_time_with_the_recorder(realtime_run):
+    """One burst of bad input at RT_BAD_AT: refused and counted, the next command applied,
+    the recorder recorded the messages and closed a readable bag."""
+    run = realtime_run
+    assert run.events['start'].success, run.events['start'].message
+    k_bad = run.seen.bad_sent[0][1]
+    assert k_bad >= RT_BAD_AT and {k for _, k, _ in run.seen.bad_sent} == {k_bad}
+    # counters: the last status of the session came after the burst
+    t_last, st = rig_statuses(run.seen)[-1]
+    assert t_last > run.seen.bad_sent[-1][0]
+    v = status_values(st)
+    expected = _bad_counts(run)
+    assert int(v['future']) == expected['future'] == 3
+    assert int(v['rejected_malformed']) == expected['rejected_malformed'] == 4
+    assert int(v['stale']) >= expected['stale'] == 1     # late commands may add to it
+    # nothing refused was applied (the bad commands carry 0.25 V, no normal one does)
+    assert (0.25, -0.25) not in {tuple(a[list(I_U)]) for _, _, a in run.seen.applied}
+    # no rogue stamp was taken as the newest command: every fault after the burst names a
+    # sample of the session as the last command (a lock-out would name the rogue one and
+    # then refuse every correct command as stale), and no age is beyond the session
+    k_max = max(k for _, k, _ in run.seen.y)
+    for t, status in rig_statuses(run.seen):
+        m = re.search(r'last command stamped (-?\d+)', status.message)
+        if t > run.seen.bad_sent[0][0] and m:
+            assert 0 <= int(m.group(1)) <= k_max, status.message
+    assert all(-1 <= a[I_AGE] <= k_max for _, _, a in run.seen.applied)
+    # the commands right after the burst were applied: no safe state within 50 samples of
+    # it, unless the load tripped the watchdog there (a spurious trip of the session, whose
+    # fault text the check above has cleared of a rogue stamp)
+    after = [(k, a) for _, k, a in run.seen.applied if k_bad <= k <= k_bad + 50]
+    assert len(after) >= 50
+    # (a spurious trip is booked at its newest safe sample, up to a few hundred samples on)
+    if not [k for k, _ in run.events['spurious'] if k_bad <= k <= k_bad + 300]:
+        assert all(a[I_SAFE] == 0.0 for _, a in after), \
+            [k for k, a in after if a[I_SAFE] == 1.0]
+        assert all(0 <= a[I_AGE] <= 20 for _, a in after)
+    # the recorder kept running and closed a readable bag holding the bad messages
+    assert run.events['recorder_rc'] == 0
+    bag = read_bag(run.bag)
+    cmds = [m for _, m in bag[ns(VALVE_COMMAND)]]
+    broken = [m for m in cmds if tuple(m.name) != VALVE_COMMAND.channel_names
+              or len(m.position) != len(VALVE_COMMAND.channels)]
+    assert len(broken) == 4, [(list(m.name), list(m.position)) for m in broken]
+
+    def k_of(m):
+        return contract.ns_to_sample(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
+    rogue = sorted(k_of(m) for m in cmds if not 0 <= k_of(m) <= k_max)
+    assert len(rogue) == 4 and rogue[0] < 0, rogue
 
 
 # ------------------------------------------------------------------- 13. the bag and exit
