@@ -16,7 +16,14 @@ Who calls what:
   backend the first time, waits for the graph before sample 0, checks the watchdog and the
   first-command timeout, steps in real time when the tick of the next sample is due, publishes
   the periodic status, ends the process after the linger time;
-- :meth:`RigLoop.reset_fault` and :meth:`RigLoop.estop` from the services.
+- :meth:`RigLoop.reset_fault`, :meth:`RigLoop.estop` and :meth:`RigLoop.release_start` (a
+  rig with ``start_hold`` waits for it before sample 0) from the services;
+- :meth:`RigLoop.reject_malformed` for a command the contract refused.
+
+What the rig refuses (malformed, non-finite, stale, future) or clamps is counted on the status
+and summed up in one WARN line at most every :data:`REJECTION_LOG_PERIOD_S` while it keeps
+coming (counts by reason since the last line, the newest offender). After a successful reset
+the state is :data:`RESET_WAITING` until a command is applied again, then ``running``.
 
 Timing (``docs/timing.md``):
 
