@@ -24,10 +24,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -37,6 +36,7 @@ from hoist_control.controllers import CONTROLLERS
 from hoist_control.gains import Gains, GainError, check_stability_conditions
 from hoist_control.priors import Priors, PriorsError, load_priors
 from hoist_control.stats import mean_interval, wilson_interval
+from hoist_control.tuning import is_stable
 
 __all__ = ['SEARCH_SPACE', 'TEST_OFFSET', 'INFEASIBLE', 'MARGIN_FACTORS', 'settings_of',
            'margin_check', 'tune', 'gains_yaml', 'fair_comparison_markdown',
@@ -86,45 +86,8 @@ def settings_of(controller: str, params: Mapping[str, float]) -> Dict[str, Any]:
     kd = float(params['k_d']) if 'k_d' in params else None
     cdo = CdoParams(gain_matrix=((kd, K_D_OFF), (K_D_OFF, kd)) if kd is not None
                     else g.cdo_gain_matrix)
-    if 'tdo' in {f.name for f in fields(Gains)}:
-        # Gains holding the observers' parameter objects (the issue-8 layout)
-        kw.update(tdo=tdo, cdo=cdo)
-    else:
-        kw.update(lambda_s=tdo.lambda_s, cdo_gain_matrix=cdo.gain_matrix)
+    kw.update(tdo=tdo, cdo=cdo)
     return {'gains': replace(g, **kw), 'tdo': tdo, 'cdo': cdo}
-
-
-def _design_stable(controller: str, design: Any, gains: Gains, valve_bandwidth_hz: float,
-                   valve_damping: float, velocity_filter_hz: float, dt_s: float,
-                   rope_wound_m: float, n_steps: int = 1500,
-                   initial_difference_n: float = 10.0) -> bool:
-    """Return whether ``controller`` with ``gains`` is stable on the design model.
-
-    The test of ``gains.bc_is_stable``, for any gain set and for PI or BC.
-
-    The design model (8) with the valve's second-order spool and the velocity filter, rope
-    wound in by ``rope_wound_m``, a 10 N initial difference; stable if every sample is finite
-    and the difference over the last third stays below 5 % of the initial one.
-    """
-    from hoist_control.controllers import make_controller
-    from hoist_observers.design_model import DesignPlant
-
-    plant = DesignPlant(design, dt_s, valve_bandwidth_hz, valve_damping, velocity_filter_hz)
-    plant.reset()
-    plant.state[12:14] = rope_wound_m
-    plant.state[0] += initial_difference_n
-    y = plant.measure()
-    ctrl = make_controller(controller, design, gains, dt_s)
-    zero = np.zeros(2)
-    tail = 0.0
-    for k in range(n_steps):
-        y = plant.step(ctrl.update(y, zero, zero))
-        diff = y[0] - y[1]
-        if not math.isfinite(diff) or abs(diff) > 1e4:
-            return False
-        if k >= 2 * n_steps // 3:
-            tail = max(tail, abs(diff))
-    return tail < 0.05 * initial_difference_n
 
 
 def margin_check(controller: str, gains: Gains, scenario: Any) -> Optional[str]:
@@ -149,8 +112,8 @@ def margin_check(controller: str, gains: Gains, scenario: Any) -> Optional[str]:
             g = replace(gains, k1=tuple(c * x for x in gains.k1),
                         k2=tuple(c * x for x in gains.k2), k3=tuple(c * x for x in gains.k3))
         for wound in (0.0, scenario.profile.hoist_height_m):
-            if not _design_stable(test, design, g, v.bandwidth_hz, v.damping_ratio,
-                                  se.velocity_filter_hz, scenario.dt_s, wound):
+            if not is_stable(test, design, g, v.bandwidth_hz, v.damping_ratio,
+                             se.velocity_filter_hz, scenario.dt_s, wound):
                 return (f'margin: {test} with the gains times {c:.3f} is not stable on the '
                         f'design model with {wound:.1f} m of rope wound in')
     return None

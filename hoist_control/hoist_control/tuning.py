@@ -19,14 +19,14 @@ from hoist_control.controllers import make_controller
 from hoist_control.gains import Gains
 from hoist_observers.design_model import DesignModel, DesignPlant
 
-__all__ = ['bc_is_stable', 'stable_gain_scale']
+__all__ = ['is_stable', 'bc_is_stable', 'stable_gain_scale']
 
 
-def bc_is_stable(design: DesignModel, scale: float, valve_bandwidth_hz: float,
-                 valve_damping: float, velocity_filter_hz: float, dt_s: float = 1e-3,
-                 rope_wound_m: float = 0.0, loop_gain: float = 1.0, n_steps: int = 1500,
-                 initial_difference_n: float = 10.0) -> bool:
-    """Return whether BC with the paper's gains times ``scale`` is stable on the design model.
+def is_stable(controller: str, design: DesignModel, gains: Gains, valve_bandwidth_hz: float,
+              valve_damping: float, velocity_filter_hz: float, dt_s: float = 1e-3,
+              rope_wound_m: float = 0.0, loop_gain: float = 1.0, n_steps: int = 1500,
+              initial_difference_n: float = 10.0) -> bool:
+    """Return whether ``controller`` with ``gains`` is stable on the design model.
 
     The design model (8) of both cylinders (:class:`~hoist_observers.design_model.DesignPlant`)
     with a second-order spool and the rig-side velocity filter, sampled and held at ``dt_s``,
@@ -34,14 +34,15 @@ def bc_is_stable(design: DesignModel, scale: float, valve_bandwidth_hz: float,
     rope wound in (shorter rope, stiffer loop). The controller's voltages are multiplied by
     ``loop_gain`` before the valves (a gain perturbation at the plant input: stable with
     ``loop_gain = 2`` means a gain margin of at least 6 dB). Stable means: every sample finite
-    and the difference over the last third of ``n_steps`` below 5 % of the initial one.
+    and the difference over the last third of ``n_steps`` below 5 % of the initial one. The
+    observers are not run (zero estimates): the test is of the gains of the loop itself.
     """
     plant = DesignPlant(design, dt_s, valve_bandwidth_hz, valve_damping, velocity_filter_hz)
     plant.reset()
     plant.state[12:14] = rope_wound_m
     plant.state[0] += initial_difference_n
     y = plant.measure()
-    ctrl = make_controller('bc', design, Gains().scaled(scale), dt_s)
+    ctrl = make_controller(controller, design, gains, dt_s)
     zero = np.zeros(2)
     tail = 0.0
     for k in range(n_steps):
@@ -52,6 +53,16 @@ def bc_is_stable(design: DesignModel, scale: float, valve_bandwidth_hz: float,
         if k >= 2 * n_steps // 3:
             tail = max(tail, abs(diff))
     return tail < 0.05 * initial_difference_n
+
+
+def bc_is_stable(design: DesignModel, scale: float, valve_bandwidth_hz: float,
+                 valve_damping: float, velocity_filter_hz: float, dt_s: float = 1e-3,
+                 rope_wound_m: float = 0.0, loop_gain: float = 1.0, n_steps: int = 1500,
+                 initial_difference_n: float = 10.0) -> bool:
+    """Return whether BC with the paper's gains times ``scale`` is stable (:func:`is_stable`)."""
+    return is_stable('bc', design, Gains().scaled(scale), valve_bandwidth_hz, valve_damping,
+                     velocity_filter_hz, dt_s, rope_wound_m, loop_gain, n_steps,
+                     initial_difference_n)
 
 
 def stable_gain_scale(design: DesignModel, valve_bandwidth_hz: float, valve_damping: float,
