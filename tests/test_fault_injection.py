@@ -197,22 +197,19 @@ def check_bag(bag_dir: Path) -> None:
     assert int(np.rint(y.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == k_safe
 
 
-def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path, monkeypatch):
-    """The graph's processes started here (as run_graph starts them), the controller killed."""
-    from hoist_control.graph import (NODES, find_executable, graph_environment,
-                                     node_parameters, start_node, stop_nodes,
-                                     write_params_file)
+def kill_one(tmp_path: Path, domain: int, params: dict, victim: str, rig_wait_s: float
+             ) -> Tuple[Listener, dict, float, Optional[int], dict]:
+    """Start the graph's processes as run_graph does, kill ``victim`` once this test has seen
+    sample :data:`KILL_AT`; return (listener, processes, kill time, rig exit code, the exit
+    codes of the others but the victim)."""
+    from hoist_control.graph import (NODES, find_executable, graph_environment, start_node,
+                                     stop_nodes, write_params_file)
 
-    scenario, path = long_scenario()
-    env = graph_environment(DOMAIN_ID, base={k: v for k, v in os.environ.items()
-                                             if k != 'ROS_DOMAIN_ID'})
-    bag_dir = tmp_path / 'bag'
-    params = node_parameters('pi', scenario, path, bag_dir, None, 'lockstep')
-    params['rig']['command_timeout_s'] = WATCHDOG_S
+    env = graph_environment(domain, base={k: v for k, v in os.environ.items()
+                                          if k != 'ROS_DOMAIN_ID'})
     ns = contract.DEFAULT_NAMESPACE
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    listener = Listener(DOMAIN_ID)
-    procs = {}
+    listener = Listener(domain)
+    procs: dict = {}
     try:
         for name, package, exe in NODES:
             pfile = write_params_file(tmp_path / f'{name}.yaml', f'{ns}/{name}', params[name])
@@ -221,14 +218,30 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
         wait_sample(listener, KILL_AT, lambda: procs['rig'].popen.poll() is None,
                     why=lambda: (f"rig exit {procs['rig'].popen.poll()}: "
                                  f"{procs['rig'].tail(30)}"))
-        procs['controller'].popen.send_signal(signal.SIGKILL)
+        procs[victim].popen.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
-        rig_rc = procs['rig'].popen.wait(10.0)            # the rig exits on its own fault
-        codes = stop_nodes([p for n, p in procs.items() if n != 'rig'])
+        rig_rc = procs['rig'].popen.wait(rig_wait_s)
+        codes = stop_nodes([p for n, p in procs.items() if n not in ('rig', victim)])
     finally:
         time.sleep(0.2)
         listener.close()
         stop_nodes(procs.values())
+    return listener, procs, t_kill, rig_rc, codes
+
+
+def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path, monkeypatch):
+    """The graph's processes started here (as run_graph starts them), the controller killed."""
+    from hoist_control.graph import node_parameters
+
+    scenario, path = long_scenario()
+    bag_dir = tmp_path / 'bag'
+    params = node_parameters('pi', scenario, path, bag_dir, None, 'lockstep')
+    params['rig']['command_timeout_s'] = WATCHDOG_S
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    # the rig exits on its own fault
+    listener, procs, t_kill, rig_rc, codes = kill_one(tmp_path, DOMAIN_ID, params,
+                                                      'controller', 10.0)
+    codes['controller'] = procs['controller'].popen.returncode
     logs = {n: p.tail(5) for n, p in procs.items()}
     check_safe_state(listener, t_kill, procs['rig'].tail(200))
     assert rig_rc == 3, logs['rig']                       # EXIT_FAULT after the linger
@@ -299,37 +312,17 @@ def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypat
     the run: exit 0, no fault, its watchdog (250 ms, lock-step) never tripped; the controller
     carries on without the dead observer (zero estimates, a warning).
     """
-    from hoist_control.graph import (NODES, find_executable, graph_environment,
-                                     node_parameters, start_node, stop_nodes,
-                                     write_params_file)
+    from hoist_control.graph import node_parameters
 
     scenario, path = long_scenario()
     domain = PEER_DOMAIN_ID + ['tdo', 'cdo', 'recorder'].index(victim)
-    env = graph_environment(domain, base={k: v for k, v in os.environ.items()
-                                          if k != 'ROS_DOMAIN_ID'})
     params = node_parameters('mdobc', scenario, path, tmp_path / 'bag', None, 'lockstep',
                              max_steps=KILL_AT + 2500)
     params['rig']['command_timeout_s'] = WATCHDOG_S
     params['controller']['estimate_timeout_s'] = 0.05     # < the watchdog: go on without it
-    ns = contract.DEFAULT_NAMESPACE
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    listener = Listener(domain)
-    procs = {}
-    try:
-        for name, package, exe in NODES:
-            pfile = write_params_file(tmp_path / f'{name}.yaml', f'{ns}/{name}', params[name])
-            procs[name] = start_node(name, find_executable(package, exe), ns, pfile,
-                                     tmp_path / f'{name}.log', env)
-        wait_sample(listener, KILL_AT, lambda: procs['rig'].popen.poll() is None,
-                    why=lambda: (f"rig exit {procs['rig'].popen.poll()}: "
-                                 f"{procs['rig'].tail(30)}"))
-        procs[victim].popen.send_signal(signal.SIGKILL)
-        rig_rc = procs['rig'].popen.wait(120.0)           # the rig exits at the profile's end
-        codes = stop_nodes([p for n, p in procs.items() if n not in ('rig', victim)])
-    finally:
-        time.sleep(0.2)
-        listener.close()
-        stop_nodes(procs.values())
+    # the rig exits at the profile's end
+    _, procs, _, rig_rc, codes = kill_one(tmp_path, domain, params, victim, 120.0)
     rig_log = procs['rig'].tail(200)
     print(f'kill -9 of {victim} at sample ~{KILL_AT}: rig exit {rig_rc}; '
           f'{rig_log.strip().splitlines()[-1][:200]}')

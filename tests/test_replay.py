@@ -131,6 +131,47 @@ def test_bad_topics_and_non_bags_are_refused(tmp_path, capsys):
     assert 'is not a bag' in capsys.readouterr().err
 
 
+def _wait_recorder_matched(domain, topic, timeout_s=30.0):
+    """Wait until the recorder's /diagnostics status reports a publisher of ``topic``.
+
+    The node under test publishes ``topic``; a fixed sleep for discovery once let the recorder
+    match it 57 samples into the replay, so the bag missed the first commands.
+    """
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from hoist_msgs_py.ros_qos import qos_profile
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain,
+               signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = rclpy.create_node('match_probe', namespace='/hoist', context=ctx)
+    seen = []
+
+    def on_diag(msg):
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            n = values.get(f'publishers /hoist/{topic}')
+            if n is not None:
+                seen.append(int(n))
+
+    node.create_subscription(DiagnosticArray, c.DIAGNOSTICS.name, on_diag,
+                             qos_profile(c.DIAGNOSTICS.qos))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not (seen and seen[-1] >= 1):
+            ex.spin_once(timeout_sec=0.05)
+        assert seen and seen[-1] >= 1, f'the recorder never matched a publisher of {topic}'
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
 def _rerun(tmp_path, domain, bag, node_argv, name, replayed, recorded):
     """Replay ``replayed`` of ``bag`` into one node and record ``recorded``; return the bag.
 
@@ -147,7 +188,7 @@ def _rerun(tmp_path, domain, bag, node_argv, name, replayed, recorded):
         assert warm.wait(60) == 0, procs.output(warm)
         rec = procs.recorder(new, f'label:=rerun_{name}',
                              f'topics:=[{", ".join(recorded)}, /clock]')
-        time.sleep(1.0)   # discovery of the recorder
+        _wait_recorder_matched(domain, recorded[-1])     # the node's output is recorded
         # half speed: headroom for the node and the recorder on a loaded 2-core machine
         rp = procs.start([BIN / 'hoist-replay', bag, '--topics', *replayed,
                           '--wait-for-subscribers', '2', '--rate', '0.5'], 'replay')
