@@ -188,11 +188,13 @@ def check_bag(bag_dir: Path) -> None:
     np.testing.assert_array_equal(applied.values[rows[0], list(I_U)], [0.0, 0.0])
     assert np.all(applied.values[k_of < k_safe, I_SAFE] == 0.0)
     cmd = bag.series[VALVE_COMMAND.name]
-    # The rig applied commands up to k_safe - 1. The dying controller may have sent its command
-    # of k_safe to the recorder and been killed before the datagram to the rig left (one
-    # publish, one send per reader): that one is in the bag but never reached the rig.
+    # The rig applied commands up to k_safe - 1. One publish is one send per reader, and the
+    # kill can fall between the two: the dying controller's command of k_safe may be in the
+    # bag without having reached the rig, or its command of k_safe - 1 may have reached the rig
+    # and not the recorder (seen with two busy loops beside the suite: bag up to 1200, safe at
+    # 1202).
     k_cmd = int(np.rint(cmd.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9)))
-    assert k_cmd in (k_safe - 1, k_safe), (k_cmd, k_safe)
+    assert k_safe - 2 <= k_cmd <= k_safe, (k_cmd, k_safe)
     y = bag.series[RIG_MEASUREMENT.name]
     assert int(np.rint(y.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == k_safe
 

@@ -83,7 +83,10 @@ def test_lockstep_one_sample_per_command_and_clock_matches(lockstep_run):
     assert 2 <= repeats <= 2 + len(spurious)
     # /clock is best effort (contract.CLOCK_QOS): every value is a published sample's time
     clock_k = {contract.ns_to_sample(t) for t in lockstep_run.seen.clock_ns}
-    assert clock_k <= set(distinct)
+    # The two are separate readers: at the end of the session the /clock of the last sample
+    # can be taken before its y[k], which the closing commander then never takes (seen once
+    # with two busy loops beside the suite: clock 611, y up to 610).
+    assert clock_k - set(distinct) <= {distinct[-1] + 1}
     assert len(clock_k) >= 0.5 * len(distinct)
     applied = applied_by_k(lockstep_run)
     tripped = {k for k, _ in spurious}
