@@ -585,23 +585,38 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     return record, wall_s, facts
 
 
-def _wait_connected(watch: _Watcher, procs: Sequence[NodeProcess], ns: str) -> None:
-    """Wait until the started nodes show every expected link; raise on a death or time-out."""
-    links = expected_links(ns)
-    t_end = time.monotonic() + CONNECT_TIMEOUT_S
+def _wait_for(watch: _Watcher, procs: Sequence[NodeProcess], missing_now: Any,
+              t_end: float) -> List[str]:
+    """Spin until ``missing_now()`` returns nothing or ``t_end``; return what is still missing.
+
+    Raises
+    ------
+    GraphError
+        If a started node dies meanwhile.
+    """
     missing: List[str] = ['(not checked yet)']
     while time.monotonic() < t_end:
         for p in procs:
             if p.popen.poll() is not None:
                 raise _fail(f'node {p.name!r} exited with code {p.popen.returncode} while the '
                             'graph was starting', procs, p)
-        missing = watch.missing_links(links)
+        missing = missing_now()
         if not missing:
-            return
+            return []
         watch.spin(0.1)
-    culprit = next((p for p in procs if any(m.startswith(p.name + ' ') for m in missing)), None)
-    raise _fail(f'the graph did not connect within {CONNECT_TIMEOUT_S:g} s: '
-                + '; '.join(missing), procs, culprit)
+    return missing
+
+
+def _wait_connected(watch: _Watcher, procs: Sequence[NodeProcess], ns: str) -> None:
+    """Wait until the started nodes show every expected link; raise on a death or time-out."""
+    links = expected_links(ns)
+    missing = _wait_for(watch, procs, lambda: watch.missing_links(links),
+                        time.monotonic() + CONNECT_TIMEOUT_S)
+    if missing:
+        culprit = next((p for p in procs if any(m.startswith(p.name + ' ') for m in missing)),
+                       None)
+        raise _fail(f'the graph did not connect within {CONNECT_TIMEOUT_S:g} s: '
+                    + '; '.join(missing), procs, culprit)
 
 
 def _wait_recorder_then_start(watch: _Watcher, procs: Sequence[NodeProcess], ns: str) -> None:
@@ -615,17 +630,8 @@ def _wait_recorder_then_start(watch: _Watcher, procs: Sequence[NodeProcess], ns:
     """
     topics = recorded_topics(ns)
     t_end = time.monotonic() + CONNECT_TIMEOUT_S
-    unmatched = topics
-    while time.monotonic() < t_end:
-        for p in procs:
-            if p.popen.poll() is not None:
-                raise _fail(f'node {p.name!r} exited with code {p.popen.returncode} while the '
-                            'graph was starting', procs, p)
-        unmatched = watch.unmatched_by_recorder(topics)
-        if not unmatched:
-            break
-        watch.spin(0.1)
-    else:
+    unmatched = _wait_for(watch, procs, lambda: watch.unmatched_by_recorder(topics), t_end)
+    if unmatched:
         seen = 'no recorder status seen' if not watch.recorder_status else 'the recorder reports'
         raise _fail(f'the recorder did not match a publisher within {CONNECT_TIMEOUT_S:g} s on: '
                     f'{", ".join(unmatched)} ({seen})', procs,
