@@ -27,6 +27,7 @@ setup(
             'recorder = hoist_msgs_py.recorder_node:main',
             'hoist-replay = hoist_msgs_py.replay_node:main',
             'live_view = hoist_msgs_py.live_view_node:main',
+            'hoist_container = hoist_msgs_py.container:main',
         ],
     },
 )

@@ -4,10 +4,14 @@
 
     hoist-experiment --mode offline|graph --controllers all|none,pi,... --out DIR
                      [--scenario FILE] [--seed N] [--timing lockstep|realtime]
-                     [--live-view PORT]
+                     [--layout composed|processes] [--live-view PORT]
 
 ``--mode offline`` runs the closed loop in-process (:func:`hoist_control.offline.run_offline`);
-``--mode graph`` starts the ROS node graph (:func:`hoist_control.graph.run_graph`); with
+``--mode graph`` starts the ROS node graph (:func:`hoist_control.graph.run_graph`): with
+``--layout composed`` (the default) tdo, cdo, controller and rig in one ``hoist_container``
+process on one executor and the recorder in its own process; with ``--layout processes`` one
+process per node (docs/architecture.md). ``metrics.json`` names each run's layout and timing
+and, in real time, the rig's own timing figures (``realtime``). With
 ``--live-view PORT`` also the ``live_view`` node, serving every topic to Foxglove on
 ``ws://127.0.0.1:PORT`` (docs/live-view.md). Both write
 ``DIR/metrics.json``, ``DIR/table3.md`` and ``DIR/figures/`` (:mod:`hoist_control.results`)
@@ -96,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="seed of the rig's randomness (default: the scenario's)")
     parser.add_argument('--timing', choices=('lockstep', 'realtime'), default='lockstep',
                         help='graph mode only: lock-step (default) or real time')
+    parser.add_argument('--layout', choices=('composed', 'processes'), default='composed',
+                        help='graph mode only: the nodes in one process (composed, default) '
+                        'or one process per node')
     parser.add_argument('--live-view', type=_port, default=None, metavar='PORT',
                         help='graph mode only: serve every topic live to Foxglove on '
                         'ws://127.0.0.1:PORT (the live_view node; docs/live-view.md)')
@@ -152,7 +159,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         try:
             records, wall = run_graph(scenario, list(args.controllers), args.out,
                                       seed=args.seed, timing=args.timing, progress=True,
-                                      **live)
+                                      layout=args.layout, **live)
         except GraphError as exc:
             print(f'hoist-experiment: the graph failed: {exc}', file=sys.stderr)
             return 1

@@ -66,6 +66,14 @@ NODES: Tuple[Tuple[str, str, str], ...] = (
     ('controller', 'hoist_control', 'controller'),
     ('rig', 'hoist_plant', 'rig_sim'),
 )
+#: How the graph's nodes share processes: all but the recorder in one ``hoist_container``
+#: (composed, the default) or each node its own process (processes). See docs/architecture.md.
+LAYOUTS = ('composed', 'processes')
+#: Where the recorder runs in the composed layout: ``'process'`` (its own) or ``'container'``
+#: (on the graph's executor). docs/timing.md has the measurements behind the default.
+RECORDER_PLACES = ('process', 'container')
+#: Name of the composed process (its log is ``OUT/logs/<controller>/container.log``).
+CONTAINER = 'container'
 #: Default domain ids are picked in [DOMAIN_BASE, DOMAIN_BASE + DOMAIN_SPAN).
 DOMAIN_BASE = 100
 DOMAIN_SPAN = 100
@@ -186,6 +194,12 @@ class NodeProcess:
         return '\n'.join(lines[-n:]) or '(no output)'
 
 
+def ros_args(namespace: str, params_file: Path, extra: Sequence[str] = ()) -> List[str]:
+    """Return a node's ``--ros-args -r __ns:=... --params-file ...`` (alone or composed)."""
+    return ['--ros-args', '-r', f'__ns:={namespace}', '--params-file', str(params_file),
+            *extra]
+
+
 def start_node(name: str, executable_path: str, namespace: str, params_file: Path,
                log_path: Path, env: Mapping[str, str],
                extra_ros_args: Sequence[str] = (), niceness: int = 0) -> NodeProcess:
@@ -193,8 +207,30 @@ def start_node(name: str, executable_path: str, namespace: str, params_file: Pat
 
     ``niceness`` > 0 lowers the process's scheduling priority (``os.nice``).
     """
-    argv = [executable_path, '--ros-args', '-r', f'__ns:={namespace}',
-            '--params-file', str(params_file), *extra_ros_args]
+    return start_process(name, [executable_path, *ros_args(namespace, params_file,
+                                                             extra_ros_args)],
+                         log_path, env, niceness)
+
+
+def start_container(name: str, container_path: str,
+                    nodes: Sequence[Tuple[str, str, Path]], log_path: Path,
+                    env: Mapping[str, str], options: Sequence[str] = (),
+                    niceness: int = 0) -> NodeProcess:
+    """Start ``hoist_container`` with ``nodes`` (``(node, namespace, params file)``) composed.
+
+    Each node gets the same ``--ros-args`` as :func:`start_node` gives it alone;
+    ``options`` are the container's own (``--gc``, ``--cpu-report`` ...).
+    """
+    argv = [container_path, *options]
+    for node, namespace, params_file in nodes:
+        argv += ['--node', node, *ros_args(namespace, params_file)]
+    return start_process(name, argv, log_path, env, niceness)
+
+
+def start_process(name: str, argv: Sequence[str], log_path: Path, env: Mapping[str, str],
+                  niceness: int = 0) -> NodeProcess:
+    """Start ``argv`` with its output into ``log_path``; ``niceness`` > 0 lowers its priority."""
+    argv = list(argv)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     log_file = open(log_path, 'w', encoding='utf-8')
     popen = subprocess.Popen(argv, stdout=log_file, stderr=subprocess.STDOUT, env=dict(env),
@@ -433,15 +469,65 @@ def _fail(reason: str, procs: Sequence[NodeProcess], culprit: Optional[NodeProce
     return GraphError(text)
 
 
+def process_units(layout: str, recorder: str = 'process') -> List[Tuple[str, List[str]]]:
+    """Return the processes of a layout: ``(process name, node names)``, the rig's last.
+
+    ``processes``: one per node of :data:`NODES`. ``composed``: one ``container`` with tdo,
+    cdo, controller and rig, and the recorder in its own process (``recorder='process'``) or
+    first in the container (``'container'``).
+
+    Raises
+    ------
+    GraphError
+        If ``layout`` or ``recorder`` is not one of :data:`LAYOUTS` / :data:`RECORDER_PLACES`.
+    """
+    if layout not in LAYOUTS:
+        raise GraphError(f'layout must be one of {", ".join(LAYOUTS)}, got {layout!r}')
+    if recorder not in RECORDER_PLACES:
+        raise GraphError(f'recorder must be one of {", ".join(RECORDER_PLACES)}, '
+                         f'got {recorder!r}')
+    names = [n for n, _, _ in NODES]
+    if layout == 'processes':
+        return [(n, [n]) for n in names]
+    if recorder == 'process':
+        return [('recorder', ['recorder']), (CONTAINER, [n for n in names if n != 'recorder'])]
+    return [(CONTAINER, names)]
+
+
+def realtime_summary(status: Mapping[str, str]) -> Dict[str, Any]:
+    """Return the ``realtime`` object of ``metrics.json`` from the rig's last status.
+
+    The rig's own measurements (ticks, command age shares, sample-to-command latency,
+    overruns, faults), as numbers; a value the status lacks is None.
+    """
+    def num(key: str, kind: type) -> Any:
+        text = status.get(key)
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            return None
+        return int(value) if kind is int and math.isfinite(value) else value
+    keys = (('ticks', int), ('share_age_ge_1', float), ('share_age_ge_2', float),
+            ('latency_p50_ms', float), ('latency_p99_ms', float), ('latency_max_ms', float),
+            ('overruns', int), ('faults', int))
+    return {key: num(key, kind) for key, kind in keys}
+
+
 def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] = None,
             timing: str = 'lockstep', progress: bool = True,
             namespace: str = contract.DEFAULT_NAMESPACE, executor: str = 'events',
             max_steps: int = 0, prefer: str = 'venv',
             env: Optional[Mapping[str, str]] = None,
             rig_overrides: Optional[Mapping[str, Any]] = None,
-            niceness: Optional[Mapping[str, int]] = None, gains: Any = None
-            ) -> Tuple[Any, float, Dict[str, Any]]:
+            niceness: Optional[Mapping[str, int]] = None, gains: Any = None,
+            layout: str = 'composed', recorder: str = 'process', gc_mode: str = 'freeze',
+            cpu_by_node: bool = False) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
+
+    ``layout`` (:data:`LAYOUTS`) and ``recorder`` (:data:`RECORDER_PLACES`) say which nodes
+    share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc``;
+    ``cpu_by_node`` has the container account its callbacks' CPU time by node
+    (``facts['cpu_us_per_step_by_node']``). ``niceness`` is keyed by process name.
 
     Raises
     ------
@@ -471,8 +557,16 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     params['rig'].update(rig_overrides or {})
     ns = '/' + namespace.strip('/')
     n_total = max_steps or None
+    units = process_units(layout, recorder)
+    pfiles = {name: write_params_file(gdir / f'{name}.yaml', f'{ns}/{name}', params[name])
+              for name in params}
+    exes = {name: (package, exe) for name, package, exe in NODES}
+    cpu_file = gdir / 'cpu_by_node.json'
+    options = ['--executor', executor, '--gc', gc_mode] + (
+        ['--cpu-report', str(cpu_file)] if cpu_by_node else [])
     procs: List[NodeProcess] = []
-    facts: Dict[str, Any] = {'domain_id': domain_id, 'namespace': ns, 'timing': timing}
+    facts: Dict[str, Any] = {'domain_id': domain_id, 'namespace': ns, 'timing': timing,
+                             'layout': layout, 'processes': {u: m for u, m in units}}
     t0 = time.monotonic()
     old_env = {k: os.environ.get(k) for k in DDS_ENV}
     for k in DDS_ENV:                   # this process's watcher joins the graph the same way
@@ -481,14 +575,23 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     bar = None
     try:
         with _Watcher(domain_id, ns) as watch:
-            for name, package, exe in NODES:
-                pfile = write_params_file(gdir / f'{name}.yaml', f'{ns}/{name}', params[name])
-                if name == 'rig':
+            for unit, members in units:
+                if members == ['rig']:      # a rig of its own starts on a connected graph
                     _wait_connected(watch, procs, ns)
-                procs.append(start_node(name, find_executable(package, exe, prefer), ns, pfile,
-                                        out_dir / 'logs' / controller / f'{name}.log', env,
-                                        niceness=(niceness or {}).get(name, 0)))
+                log = out_dir / 'logs' / controller / f'{unit}.log'
+                nice = (niceness or {}).get(unit, 0)
+                if members == [unit]:
+                    package, exe = exes[unit]
+                    procs.append(start_node(unit, find_executable(package, exe, prefer), ns,
+                                            pfiles[unit], log, env, niceness=nice))
+                else:
+                    procs.append(start_container(
+                        unit, find_executable('hoist_msgs_py', 'hoist_container', prefer),
+                        [(exes[m][1], ns, pfiles[m]) for m in members], log, env, options,
+                        niceness=nice))
             rig = procs[-1]
+            if units[-1][1] != ['rig']:     # composed: the rig holds its start (start.hold)
+                _wait_connected(watch, procs, ns)
             if params['rig'].get('start.hold', False):
                 _wait_recorder_then_start(watch, procs, ns)
             if progress:
@@ -556,10 +659,20 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             else:
                 os.environ[k] = v
     wall_total = time.monotonic() - t0
-    rec_proc = next(p for p in procs if p.name == 'recorder')
-    if codes.get('recorder') not in (0, -signal.SIGINT):
-        raise _fail(f'graph run {controller!r}: recorder exited with code '
-                    f'{codes.get("recorder")}; the bag may be incomplete', procs, rec_proc)
+    rec_unit = next(u for u, m in units if 'recorder' in m)
+    rec_proc = next((p for p in procs if p.name == rec_unit), None)
+    # A recorder composed with the rig ends with the rig's code (0, or 3 after a fault).
+    fine = (0, -signal.SIGINT) + ((facts.get('rig_exit_code'),) if rec_unit == units[-1][0]
+                                  else ())
+    if rec_proc is None or codes.get(rec_unit) not in fine:
+        raise _fail(f'graph run {controller!r}: the recorder ({rec_unit}) exited with code '
+                    f'{codes.get(rec_unit)}; the bag may be incomplete', procs, rec_proc)
+    if cpu_by_node and cpu_file.is_file():
+        k_all = max(int(float(status.get('sample_index', '0') or 0)), 1)
+        by_node = json.loads(cpu_file.read_text(encoding='utf-8'))
+        facts['cpu_us_per_step_by_node'] = {n: v['cpu_s'] / k_all * 1e6
+                                            for n, v in by_node['nodes'].items()}
+        facts['cpu_us_per_step_container'] = by_node['process_cpu_s'] / k_all * 1e6
     try:
         record = read_run(bag_dir, controller, namespace=ns)
     except Exception as exc:  # the reader's own errors say what is wrong with the bag
@@ -578,7 +691,11 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
         for w in facts['warnings']:
             sys.stderr.write(f'graph run {controller!r}: {w}\n')
     record.controller = controller
-    record.meta.update({'mode': 'graph', 'timing': timing, 'graph': facts,
+    extra: Dict[str, Any] = {'layout': layout, 'timing': timing}
+    if timing == 'realtime':
+        extra['realtime'] = realtime_summary(status)
+    record.meta.update({'mode': 'graph', 'timing': timing, 'layout': layout, 'graph': facts,
+                        'metrics_extra': extra,
                         'seed': seed if seed is not None else getattr(scenario, 'seed', None)})
     if 'aborted' in facts:
         record.meta['aborted'] = facts['aborted']

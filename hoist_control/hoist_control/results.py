@@ -153,7 +153,9 @@ def write_results(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Ma
     """
     out = Path(out_dir)
     metrics = {name: compute_metrics(rec, wall_s.get(name)) for name, rec in records.items()}
-    write_tables(out, mode, scenario_dict, metrics, aborted_runs(records))
+    extra = {name: rec.meta['metrics_extra'] for name, rec in records.items()
+             if rec.meta.get('metrics_extra')}
+    write_tables(out, mode, scenario_dict, metrics, aborted_runs(records), extra)
     if figures:
         try:
             from hoist_control.figures import write_figures
@@ -167,11 +169,13 @@ def write_results(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Ma
 
 def write_tables(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Mapping[str, Any],
                  metrics: Mapping[str, RunMetrics],
-                 aborted: Optional[Mapping[str, str]] = None) -> None:
+                 aborted: Optional[Mapping[str, str]] = None,
+                 extra: Optional[Mapping[str, Mapping[str, Any]]] = None) -> None:
     """Write ``metrics.json`` and ``table3.md`` of ``metrics`` into ``out_dir`` (created).
 
     The part of :func:`write_results` a streamed analysis shares: it has the metrics, not the
-    records.
+    records. ``extra`` adds entries per controller (a graph run's ``layout``, ``timing`` and
+    ``realtime``: the record's ``meta['metrics_extra']``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -179,6 +183,9 @@ def write_tables(out_dir: Union[str, os.PathLike], mode: str, scenario_dict: Map
     doc = {'mode': mode, 'scenario': _json_value(dict(scenario_dict)),
            'controllers': {name: _json_value(metrics[name].as_dict()) for name in
                            _ordered(metrics)}}
+    for name, values in (extra or {}).items():
+        if name in doc['controllers']:
+            doc['controllers'][name].update(_json_value(dict(values)))
     for name, reason in aborted.items():
         doc['controllers'][name]['aborted'] = reason
     (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n', encoding='utf-8')

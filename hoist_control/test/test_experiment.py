@@ -57,8 +57,9 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
     from hoist_control.offline import run_offline
     calls = {}
 
-    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True):
-        calls.update(names=names, out_dir=out_dir, seed=seed, timing=timing)
+    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True,
+                  layout='composed'):
+        calls.update(names=names, out_dir=out_dir, seed=seed, timing=timing, layout=layout)
         return {n: run_offline(scen, n, seed=seed) for n in names}, {n: 1.0 for n in names}
 
     monkeypatch.setitem(sys.modules, 'hoist_control.graph',
@@ -69,7 +70,8 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
         rc = experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
                               str(short), '--out', str(tmp_path), '--seed', '2'])
     assert rc == 0
-    assert calls == dict(names=['pi'], out_dir=str(tmp_path), seed=2, timing='lockstep')
+    assert calls == dict(names=['pi'], out_dir=str(tmp_path), seed=2, timing='lockstep',
+                         layout='composed')
     doc = json.loads((tmp_path / 'metrics.json').read_text())
     assert doc['mode'] == 'graph' and doc['controllers']['pi']['wall_s'] == 1.0
 
@@ -90,7 +92,7 @@ def test_aborted_graph_run_is_reported_and_its_results_kept(tmp_path, capsys, mo
     scenario = pytest.importorskip('hoist_plant.scenario')
     from hoist_control.offline import run_offline
 
-    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True):
+    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True, **kw):
         records = {n: run_offline(scen, n, seed=seed) for n in names}
         records['pi'].meta['aborted'] = "node 'controller' exited with code -9 mid-run"
         return records, {n: 1.0 for n in names}

@@ -41,7 +41,7 @@ LIVE_VIEW_DEPTH = 1000
 SYNC_PERIOD_S = 0.05
 
 
-def _make_node(**kwargs: Any) -> Any:
+def make_node(**kwargs: Any) -> Any:
     """Build the :class:`LiveView` node (rclpy imported here: the module imports without it)."""
     from rclpy.node import Node
 
@@ -140,7 +140,7 @@ def _make_node(**kwargs: Any) -> Any:
 
 def main(args: Optional[Sequence[str]] = None) -> int:
     """Run ``live_view`` until SIGINT or SIGTERM (the node runtime's talker idiom)."""
-    return run_node('live_view', _make_node, args, refuse=REFUSED)
+    return run_node('live_view', make_node, args, refuse=REFUSED)
 
 
 if __name__ == '__main__':

@@ -22,7 +22,7 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Any, Dict, List, Optional
 
 import rclpy
 from rclpy.node import Node
@@ -54,8 +54,9 @@ def default_output(label: str = '') -> Path:
 class Recorder(Node):
     """Record the contract topics of one graph namespace into a bag."""
 
-    def __init__(self) -> None:
-        super().__init__('recorder', namespace=DEFAULT_NAMESPACE)
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault('namespace', DEFAULT_NAMESPACE)
+        super().__init__('recorder', **kwargs)
         p_out = declare(self, 'output', '', 'Bag directory to create; empty: '
                         'bags/<label_>YYYYmmdd-HHMMSS. An existing non-empty directory is '
                         'refused.', read_only=True)

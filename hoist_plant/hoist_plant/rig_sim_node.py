@@ -68,9 +68,17 @@ def build_sim_backend(node: Any) -> SimBackend:
     return SimBackend(scenario, seed=None if seed < 0 else seed)
 
 
+def make_node(**kwargs: Any) -> RigNode:
+    """Return the simulated rig node (``kwargs`` go to :class:`rclpy.node.Node`).
+
+    The factory ``hoist_container`` calls for ``--node rig_sim``.
+    """
+    return RigNode(build_sim_backend, **kwargs)
+
+
 def main(args: Optional[List[str]] = None) -> None:
     """Run the simulated rig (the node runtime's talker idiom); exit with the rig's exit code."""
-    sys.exit(run_node('rig_sim', lambda: RigNode(build_sim_backend), args))
+    sys.exit(run_node('rig_sim', make_node, args))
 
 
 if __name__ == '__main__':

@@ -1,0 +1,283 @@
+"""``hoist_container``: several nodes in one process on one executor (composition).
+
+In the spirit of rclcpp's component container (``component_container``), without the load
+service: the node list and each node's ``--ros-args`` are given on the command line, every node
+gets exactly the arguments it would get as its own process (params files, remaps, namespace),
+and all of them are added to ONE executor that the process owns and spins with
+``spin_once(timeout)``. The nodes do not know they share a process; they are wired by the same
+topics (Fast DDS delivers inside a process without its transports).
+
+.. code-block:: text
+
+    hoist_container [--executor events|single_threaded] [--gc default|freeze|off]
+                    [--cpu-report FILE]
+                    --node tdo --ros-args -r __ns:=/hoist --params-file tdo.yaml
+                    --node controller --ros-args -r __ns:=/hoist --params-file ctrl.yaml
+                    --node rig_sim --ros-args -r __ns:=/hoist --params-file rig.yaml
+
+The process ends when a node sets ``exit_code`` (the rig, when its profile ends or on a fault:
+its code is the process's) or on SIGINT / SIGTERM (exit 0); then every node is destroyed in the
+reverse order of construction (the rig first, so its backend goes to 0 V; the recorder closes
+its bag). A node refusing its parameters: ``hoist_container: <node>: <message>`` on stderr,
+exit 2, before anything spins.
+
+How a node name is resolved: :data:`NODE_FACTORIES` maps the names of the nodes to
+``'package.module:callable'`` strings that are imported with :mod:`importlib` only when used
+(as pluginlib does), so that this base package does not import the packages that depend on it;
+any other ``'package.module:callable'`` is accepted as well. The callable is called as
+``factory(context=..., cli_args=[...], use_global_arguments=False)`` and returns the node.
+
+Garbage collection (``--gc``): ``freeze`` (the default) runs ``gc.collect()`` and
+``gc.freeze()`` once every node is built, so that the objects of the start-up are never
+scanned again by a collection in the loop; ``off`` also disables the cyclic collector while the
+nodes spin (reference counting still frees everything that is not in a cycle); ``default``
+leaves the collector alone. See docs/timing.md for what each costs the 1 kHz tick.
+
+``--cpu-report FILE`` wraps every subscription, timer and service callback with
+``time.thread_time_ns`` accounting and writes ``{node: {'cpu_s': ..., 'calls': ...}}`` and the
+process's CPU time as JSON at exit (the benchmark's breakdown by node).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import importlib
+import json
+import sys
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+__all__ = ['NODE_FACTORIES', 'ContainerError', 'resolve_factory', 'split_node_args',
+           'build_nodes', 'CpuAccount', 'run_container', 'main']
+
+#: Node name -> ``'module:callable'`` building it (the node's own package; imported lazily).
+NODE_FACTORIES: Dict[str, str] = {
+    'rig_sim': 'hoist_plant.rig_sim_node:make_node',
+    'rig_driver': 'hoist_plant.rig_driver_node:RigDriverNode',
+    'tdo': 'hoist_observers.tdo_node:TdoNode',
+    'cdo': 'hoist_observers.cdo_node:CdoNode',
+    'controller': 'hoist_control.controller_node:ControllerNode',
+    'recorder': 'hoist_msgs_py.recorder_node:Recorder',
+    'live_view': 'hoist_msgs_py.live_view_node:make_node',
+}
+#: Values of ``--gc``.
+GC_MODES = ('default', 'freeze', 'off')
+#: Exit status of a container whose node list or a node's parameters were refused.
+EXIT_BAD_ARGUMENTS = 2
+
+
+class ContainerError(ValueError):
+    """The node list cannot be run: unknown node, bad factory string, no node at all."""
+
+
+def resolve_factory(spec: str) -> Callable[..., Any]:
+    """Return the node factory of a node name of :data:`NODE_FACTORIES` or ``'module:attr'``.
+
+    Raises
+    ------
+    ContainerError
+        If the name is unknown, or the module or the attribute cannot be imported (the message
+        names both).
+    """
+    target = NODE_FACTORIES.get(spec, spec)
+    module, sep, attr = target.partition(':')
+    if not sep or not module or not attr:
+        raise ContainerError(f'unknown node {spec!r}: choose from {", ".join(NODE_FACTORIES)} '
+                             "or give 'package.module:callable'")
+    try:
+        obj: Any = importlib.import_module(module)
+    except ImportError as exc:
+        raise ContainerError(f'node {spec!r}: cannot import {module!r} ({exc})') from None
+    for part in attr.split('.'):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise ContainerError(f'node {spec!r}: {module!r} has no {attr!r}') from None
+    if not callable(obj):
+        raise ContainerError(f'node {spec!r}: {target!r} is not callable')
+    return obj
+
+
+def split_node_args(argv: Sequence[str]) -> Tuple[List[str], List[Tuple[str, List[str]]]]:
+    """Split the command line into the container's own options and ``(node, args)`` pairs.
+
+    Every ``--node NAME`` starts a node; what follows it up to the next ``--node`` are its
+    arguments (``--ros-args ...``), passed to the node as ``cli_args``.
+
+    Raises
+    ------
+    ContainerError
+        If ``--node`` has no name or no node is given.
+    """
+    argv = list(argv)
+    own: List[str] = []
+    nodes: List[Tuple[str, List[str]]] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == '--node':
+            if i + 1 >= len(argv) or argv[i + 1].startswith('-'):
+                raise ContainerError('--node needs a node name')
+            nodes.append((argv[i + 1], []))
+            i += 2
+            continue
+        (nodes[-1][1] if nodes else own).append(argv[i])
+        i += 1
+    if not nodes:
+        raise ContainerError(f'no node given: --node NAME [--ros-args ...], NAME one of '
+                             f'{", ".join(NODE_FACTORIES)}')
+    return own, nodes
+
+
+def build_nodes(nodes: Sequence[Tuple[str, Sequence[str]]], context: Any,
+                refuse: Tuple[type, ...] = ()) -> List[Any]:
+    """Build every node of ``nodes`` (``(name, cli_args)``) on ``context``; return them.
+
+    A node that raises one of ``refuse`` (or :class:`ContainerError`) leaves the nodes built so
+    far destroyed and the exception re-raised as :class:`ContainerError` naming the node.
+    """
+    built: List[Any] = []
+    try:
+        for name, args in nodes:
+            factory = resolve_factory(name)
+            try:
+                built.append(factory(context=context, cli_args=list(args),
+                                     use_global_arguments=False))
+            except refuse as exc:
+                raise ContainerError(f'{name}: {exc}') from None
+    except BaseException:
+        for node in reversed(built):
+            node.destroy_node()
+        raise
+    return built
+
+
+class CpuAccount:
+    """Thread CPU time of every callback, by node (``time.thread_time_ns`` around each call)."""
+
+    def __init__(self) -> None:
+        self.cpu_ns: Dict[str, int] = {}
+        self.calls: Dict[str, int] = {}
+
+    def wrap(self, node: Any) -> None:
+        """Wrap the callbacks of ``node``'s subscriptions, timers and services (before spin)."""
+        name = node.get_name()
+        self.cpu_ns.setdefault(name, 0)
+        self.calls.setdefault(name, 0)
+        for entity in (*node.subscriptions, *node.timers, *node.services):
+            entity.callback = self._wrapped(name, entity.callback)
+
+    def _wrapped(self, name: str, callback: Callable[..., Any]) -> Callable[..., Any]:
+        clock = time.thread_time_ns
+        cpu, calls = self.cpu_ns, self.calls
+
+        def accounted(*args: Any) -> Any:
+            t0 = clock()
+            try:
+                return callback(*args)
+            finally:
+                cpu[name] += clock() - t0
+                calls[name] += 1
+        return accounted
+
+    def report(self) -> Dict[str, Any]:
+        """Return ``{'nodes': {name: {cpu_s, calls}}, 'process_cpu_s': ...}``."""
+        return {'nodes': {n: {'cpu_s': self.cpu_ns[n] * 1e-9, 'calls': self.calls[n]}
+                          for n in self.cpu_ns},
+                'process_cpu_s': time.process_time()}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='hoist_container', description='Run several hoist nodes in one process on one '
+        'executor; each node takes its own --ros-args after --node NAME.')
+    parser.add_argument('--executor', choices=('events', 'single_threaded'), default='events',
+                        help='executor of the process (default events)')
+    parser.add_argument('--gc', choices=GC_MODES, default='freeze',
+                        help='garbage collection while spinning (default freeze)')
+    parser.add_argument('--spin-timeout-s', type=float, default=0.1,
+                        help='timeout of each spin_once, s (default 0.1)')
+    parser.add_argument('--cpu-report', default=None, metavar='FILE',
+                        help='write the CPU time of each node\'s callbacks to FILE (JSON)')
+    return parser
+
+
+def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str = 'events',
+                  gc_mode: str = 'freeze', timeout_s: float = 0.1,
+                  cpu_report: Optional[str] = None, args: Optional[Sequence[str]] = None) -> int:
+    """Build ``nodes`` in this process, spin them on one executor; return the exit status.
+
+    The talker idiom of :func:`hoist_msgs_py.node_runtime.run_node`, for several nodes:
+    UDP instead of shared memory, ``rclpy.init``, build, spin until a node sets ``exit_code``
+    or the context shuts down, ``finally`` destroy every node (last built first) and
+    ``rclpy.try_shutdown``.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from hoist_msgs_py import dds_transport
+    from hoist_msgs_py.bag_writer import BagWriteError
+    from hoist_msgs_py.node_runtime import (EXIT_OK, ParameterRuleError, make_executor,
+                                            quiet_sigint, spin)
+    from hoist_msgs_py.process import refuse_and_exit
+
+    quiet_sigint()
+    dds_transport.configure()
+    rclpy.init(args=list(args or []))       # the node args are the nodes' own, not global
+    built: List[Any] = []
+    account = CpuAccount() if cpu_report else None
+    code: Optional[int] = None
+    try:
+        try:
+            built = build_nodes(nodes, rclpy.get_default_context(),
+                                refuse=(ParameterRuleError, BagWriteError))
+        except ContainerError as exc:
+            refuse_and_exit('hoist_container', str(exc), EXIT_BAD_ARGUMENTS)
+        executor = make_executor(executor_name, rclpy.get_default_context())
+        for node in built:
+            if account is not None:
+                account.wrap(node)
+            executor.add_node(node)
+        if gc_mode != 'default':
+            gc.collect()
+            gc.freeze()                 # start-up objects: never scanned again
+        if gc_mode == 'off':
+            gc.disable()
+        try:
+            code = spin(executor, built, timeout_s)
+        finally:
+            gc.enable()
+            for node in built:
+                executor.remove_node(node)
+            executor.shutdown()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for node in reversed(built):
+            node.destroy_node()
+        rclpy.try_shutdown()
+        if account is not None and cpu_report:
+            with open(cpu_report, 'w', encoding='utf-8') as fh:
+                json.dump(account.report(), fh, indent=1)
+    return EXIT_OK if code is None else int(code)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of ``hoist_container``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = _parser()
+    try:
+        own, nodes = split_node_args(argv)
+    except ContainerError as exc:
+        parser.error(str(exc))
+    opts = parser.parse_args(own)
+    for name, _ in nodes:
+        try:
+            resolve_factory(name)
+        except ContainerError as exc:
+            parser.error(str(exc))
+    return run_container(nodes, opts.executor, opts.gc, opts.spin_timeout_s, opts.cpu_report)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
