@@ -1,13 +1,17 @@
 """Lock-step graph speed: control steps per second with all five nodes and recording on.
 
-Runs the graph (rig_sim, tdo, cdo, controller, recorder as separate processes) in lock-step on
-the ``short`` scenario (3600 samples) and prints, per controller and executor, the rig's steps
+Runs the graph (rig_sim, tdo, cdo, controller, recorder) in lock-step on the ``short``
+scenario (3600 samples; ``--scenario paper`` for the whole paper profile), in each layout of
+``--layouts`` (``composed``: tdo, cdo, controller and rig in one ``hoist_container``, the
+recorder where ``--recorder`` says; ``processes``: one process per node), and prints, per
+layout, controller and executor, the rig's steps
 per second (from its first command to the end, start-up excluded) and where a step's time goes
 as the rig sees it (publish y[k] + /clock, wait for the command, apply, backend step), plus the
-sample-to-command latency. Target: >= 1000 steps/s (real time at 1 kHz).
+sample-to-command latency, the CPU per step of each process and, composed, of each node's
+callbacks. Targets: composed >= 3000 steps/s, processes >= 1000 steps/s (real time at 1 kHz).
 
     .venv/bin/python bench/graph_lockstep.py [--controllers pi,mdobc] [--executors events]
-        [--transports udp,middleware]
+        [--transports udp,middleware] [--layouts composed,processes] [--recorder process]
 
 ``--transports``: ``udp`` is the project's DDS transport (hoist_msgs_py.dds_transport),
 ``middleware`` rmw_fastrtps's own (shared memory and UDP, with the stall after a dead peer of
@@ -39,6 +43,12 @@ def main() -> None:
     ap.add_argument('--max-steps', type=int, default=0)
     ap.add_argument('--nice', default='', help='e.g. recorder=10,tdo=5: lower those priorities')
     ap.add_argument('--transports', default='udp', help="'udp', 'middleware' or both")
+    ap.add_argument('--layouts', default='composed,processes',
+                    help="'composed', 'processes' or both")
+    ap.add_argument('--recorder', default='container', choices=('container', 'process'),
+                    help='composed: the recorder in its own process or in the container')
+    ap.add_argument('--gc', default='freeze', choices=('default', 'freeze', 'off'),
+                    help="the container's garbage collection")
     ap.add_argument('--clock-period', type=int, default=1,
                     help='rig publishes /clock every n samples (1: the contract)')
     args = ap.parse_args()
@@ -50,24 +60,28 @@ def main() -> None:
     env['PYTHONUNBUFFERED'] = '1'
     print(f'scenario {scenario.name}, load average before: {os.getloadavg()[0]:.2f}, '
           f'{os.cpu_count()} cpus')
-    print(f'{"transport":<10} {"controller":<10} {"executor":<16} {"steps":>6} {"steps/s":>8} '
+    print(f'{"layout":<10} {"transport":<10} {"controller":<10} {"executor":<16} {"steps":>6} '
+          f'{"steps/s":>8} '
           f'{"publish":>8} '
           f'{"wait":>8} {"apply":>8} {"backend":>8} {"lat p50":>8} {"lat p99":>8}  (us, ms)')
-    runs = [(tr, ex, ctrl) for tr in args.transports.split(',')
-            for ex in args.executors.split(',') for ctrl in args.controllers.split(',')]
-    for transport, ex, ctrl in runs:
+    runs = [(lay, tr, ex, ctrl) for lay in args.layouts.split(',')
+            for tr in args.transports.split(',') for ex in args.executors.split(',')
+            for ctrl in args.controllers.split(',')]
+    for layout, transport, ex, ctrl in runs:
         env['HOIST_DDS_TRANSPORT'] = transport
         with tempfile.TemporaryDirectory() as out:
             t0 = time.monotonic()
             _, wall, facts = run_one(ctrl, scenario, out, progress=False, executor=ex,
                                      max_steps=args.max_steps, env=env, niceness=nice,
                                      rig_overrides={'clock_period_samples':
-                                                    args.clock_period})
+                                                    args.clock_period},
+                                     layout=layout, recorder=args.recorder, gc_mode=args.gc,
+                                     cpu_by_node=layout == 'composed')
             st = facts['rig_status']
             f = {k: float(st.get(k, 'nan')) for k in (
                 'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
                 'step_backend_us', 'latency_p50_ms', 'latency_p99_ms')}
-            print(f'{transport:<10} {ctrl:<10} {ex:<16} {facts["steps"]:>6} '
+            print(f'{layout:<10} {transport:<10} {ctrl:<10} {ex:<16} {facts["steps"]:>6} '
                   f'{f["steps_per_s"]:>8.0f} '
                   f'{f["step_publish_us"]:>8.1f} {f["step_wait_command_us"]:>8.1f} '
                   f'{f["step_apply_us"]:>8.1f} {f["step_backend_us"]:>8.1f} '
@@ -75,6 +89,11 @@ def main() -> None:
                   f'(total {time.monotonic() - t0:.1f} s incl. start-up)')
             print('    CPU per step, us (while running): ' + ', '.join(
                 f'{n} {c:.0f}' for n, c in facts.get('cpu_us_per_step', {}).items()))
+            if 'cpu_us_per_step_by_node' in facts:
+                print('    callbacks CPU per step, us (whole run, the longest call of each '
+                      'node left out): ' + ', '.join(
+                          f'{n} {c:.0f}' for n, c in facts['cpu_us_per_step_by_node'].items()))
+            print(f'    load average now: {os.getloadavg()[0]:.2f}')
     print(f'load average after: {os.getloadavg()[0]:.2f}')
 
 

@@ -1,7 +1,9 @@
 """Real-time graph: sample-to-command latency and the age of the applied commands.
 
-Runs the graph (rig_sim, tdo, cdo, controller, recorder as separate processes) with the rig on
-its 1 kHz wall-clock tick over a whole profile and prints, from the recorded bag's
+Runs the graph (rig_sim, tdo, cdo, controller, recorder) in the layout ``--layout`` (composed:
+tdo, cdo, controller and rig in one ``hoist_container``, the recorder where ``--recorder`` says;
+processes: one process per node) with the rig on its 1 kHz wall-clock tick over a whole profile
+and prints, from the recorded bag's
 ``rig/applied_voltage`` (``command_age_samples``, ``command_latency_s``) and the rig's final
 diagnostics: p50 / p99 / max latency from publishing y[k] to receiving the command stamped k,
 the share of ticks whose applied command is not the one of the current sample (age >= 1: the
@@ -9,6 +11,7 @@ command missed its 1 ms tick) and older than one sample (age >= 2), and tick ove
 Targets: p99 <= 1 ms and a late share under 0.1 %.
 
     .venv/bin/python bench/realtime.py [--scenario paper|short|FILE] [--controller mdobc]
+        [--layout composed|processes] [--recorder process|container] [--gc freeze|off|default]
 """
 
 import argparse
@@ -37,7 +40,15 @@ def main() -> None:
     ap.add_argument('--executor', default='events')
     ap.add_argument('--command-timeout-s', type=float, default=None,
                     help='rig watchdog (default: the rig default, 20 ms)')
+    ap.add_argument('--layout', default='composed', choices=('composed', 'processes'))
+    ap.add_argument('--recorder', default='container', choices=('container', 'process'),
+                    help='composed: the recorder in its own process or in the container')
+    ap.add_argument('--gc', default='freeze', choices=('default', 'freeze', 'off'),
+                    help="the container's garbage collection")
+    ap.add_argument('--nice', default='', help='e.g. container=-10: niceness by process '
+                    '(< 0 needs CAP_SYS_NICE)')
     args = ap.parse_args()
+    nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     overrides = ({} if args.command_timeout_s is None
                  else {'command_timeout_s': args.command_timeout_s})
     scenario = load(args.scenario)
@@ -45,11 +56,14 @@ def main() -> None:
     env.setdefault('ROS_DOMAIN_ID', '49')
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     print(f'scenario {scenario.name}, controller {args.controller}, executor {args.executor}, '
+          f'layout {args.layout}, recorder {args.recorder}, gc {args.gc}, nice {nice}, '
           f'load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus')
     with tempfile.TemporaryDirectory() as out:
         record, wall, facts = run_one(args.controller, scenario, out, timing='realtime',
                                       progress=False, executor=args.executor, env=env,
-                                      rig_overrides=overrides)
+                                      rig_overrides=overrides, layout=args.layout,
+                                      recorder=args.recorder, gc_mode=args.gc,
+                                      cpu_by_node=args.layout == 'composed', niceness=nice)
     st = facts['rig_status']
     if 'aborted' in facts:
         print(f'ABORTED: {facts["aborted"]}')
@@ -73,7 +87,14 @@ def main() -> None:
         print(f'applied command late (age >= 1 sample): {np.mean(a >= 1) * 100:.3f} % of '
               f'ticks; older than one sample (age >= 2): {np.mean(a >= 2) * 100:.3f} %; '
               f'max age {int(a.max())}')
-    print(f'tick overruns (> 1 ms late): {st.get("overruns")}')
+    print(f'tick overruns (> 1 ms late): {st.get("overruns")}, faults {st.get("faults")}')
+    print('CPU per sample, us (while running): ' + ', '.join(
+        f'{n} {c:.0f}' for n, c in facts.get('cpu_us_per_step', {}).items()))
+    if 'cpu_us_per_step_by_node' in facts:
+        print('callbacks CPU per sample, us (the longest call of each node left out): '
+              + ', '.join(f'{n} {c:.0f}' for n, c in facts['cpu_us_per_step_by_node'].items()))
+        print('longest callback, ms: ' + ', '.join(
+            f'{n} {c:.2f}' for n, c in facts['cpu_max_call_ms_by_node'].items()))
     print(f'load average after: {os.getloadavg()[0]:.2f}')
 
 

@@ -69,9 +69,11 @@ NODES: Tuple[Tuple[str, str, str], ...] = (
 #: How the graph's nodes share processes: all but the recorder in one ``hoist_container``
 #: (composed, the default) or each node its own process (processes). See docs/architecture.md.
 LAYOUTS = ('composed', 'processes')
-#: Where the recorder runs in the composed layout: ``'process'`` (its own) or ``'container'``
-#: (on the graph's executor). docs/timing.md has the measurements behind the default.
-RECORDER_PLACES = ('process', 'container')
+#: Where the recorder runs in the composed layout: ``'container'`` (on the graph's executor,
+#: the default) or ``'process'`` (its own). docs/timing.md has the measurements behind the
+#: default: in its own process the recorder costs the container about as much (the UDP sends
+#: of six publishers to another process) as its own callbacks cost in the container.
+RECORDER_PLACES = ('container', 'process')
 #: Name of the composed process (its log is ``OUT/logs/<controller>/container.log``).
 CONTAINER = 'container'
 #: Default domain ids are picked in [DOMAIN_BASE, DOMAIN_BASE + DOMAIN_SPAN).
@@ -207,9 +209,8 @@ def start_node(name: str, executable_path: str, namespace: str, params_file: Pat
 
     ``niceness`` > 0 lowers the process's scheduling priority (``os.nice``).
     """
-    return start_process(name, [executable_path, *ros_args(namespace, params_file,
-                                                             extra_ros_args)],
-                         log_path, env, niceness)
+    argv = [executable_path, *ros_args(namespace, params_file, extra_ros_args)]
+    return start_process(name, argv, log_path, env, niceness)
 
 
 def start_container(name: str, container_path: str,
@@ -229,13 +230,17 @@ def start_container(name: str, container_path: str,
 
 def start_process(name: str, argv: Sequence[str], log_path: Path, env: Mapping[str, str],
                   niceness: int = 0) -> NodeProcess:
-    """Start ``argv`` with its output into ``log_path``; ``niceness`` > 0 lowers its priority."""
+    """Start ``argv`` with its output into ``log_path``.
+
+    ``niceness`` > 0 lowers the process's priority; < 0 raises it (``os.nice``; that needs
+    CAP_SYS_NICE, the real-time loop's lever on a shared machine: docs/timing.md).
+    """
     argv = list(argv)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     log_file = open(log_path, 'w', encoding='utf-8')
     popen = subprocess.Popen(argv, stdout=log_file, stderr=subprocess.STDOUT, env=dict(env),
                              stdin=subprocess.DEVNULL,
-                             preexec_fn=(lambda: os.nice(niceness)) if niceness > 0 else None)
+                             preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
     return NodeProcess(name, argv, log_path, popen, log_file)
 
 
@@ -408,6 +413,9 @@ def _scenario_yaml(scenario: Any, path: Path) -> Path:
 
 #: Seconds the rig waits after its own matches before sample 0 (discovery of the other pairs).
 START_SETTLE_S = 2.0
+#: The same when every node is in one process: one DDS participant, no discovery between the
+#: pairs (the recorder's reported matches still gate rig/start).
+START_SETTLE_ONE_PROCESS_S = 0.2
 
 
 def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir: Path,
@@ -469,12 +477,12 @@ def _fail(reason: str, procs: Sequence[NodeProcess], culprit: Optional[NodeProce
     return GraphError(text)
 
 
-def process_units(layout: str, recorder: str = 'process') -> List[Tuple[str, List[str]]]:
+def process_units(layout: str, recorder: str = 'container') -> List[Tuple[str, List[str]]]:
     """Return the processes of a layout: ``(process name, node names)``, the rig's last.
 
     ``processes``: one per node of :data:`NODES`. ``composed``: one ``container`` with tdo,
     cdo, controller and rig, and the recorder in its own process (``recorder='process'``) or
-    first in the container (``'container'``).
+    first in the container (``'container'``, the default).
 
     Raises
     ------
@@ -520,7 +528,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             env: Optional[Mapping[str, str]] = None,
             rig_overrides: Optional[Mapping[str, Any]] = None,
             niceness: Optional[Mapping[str, int]] = None, gains: Any = None,
-            layout: str = 'composed', recorder: str = 'process', gc_mode: str = 'freeze',
+            layout: str = 'composed', recorder: str = 'container', gc_mode: str = 'freeze',
             cpu_by_node: bool = False) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
@@ -554,10 +562,12 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     # publisher on every topic it records (the settle time stays as a floor). Not in
     # node_parameters: whoever starts the nodes from those alone has no one to call it.
     params['rig']['start.hold'] = True
+    units = process_units(layout, recorder)
+    if len(units) == 1:
+        params['rig']['start.settle_s'] = START_SETTLE_ONE_PROCESS_S
     params['rig'].update(rig_overrides or {})
     ns = '/' + namespace.strip('/')
     n_total = max_steps or None
-    units = process_units(layout, recorder)
     pfiles = {name: write_params_file(gdir / f'{name}.yaml', f'{ns}/{name}', params[name])
               for name in params}
     exes = {name: (package, exe) for name, package, exe in NODES}
@@ -670,9 +680,12 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     if cpu_by_node and cpu_file.is_file():
         k_all = max(int(float(status.get('sample_index', '0') or 0)), 1)
         by_node = json.loads(cpu_file.read_text(encoding='utf-8'))
-        facts['cpu_us_per_step_by_node'] = {n: v['cpu_s'] / k_all * 1e6
+        # Without each node's longest call: the rig's first tick compiles its model.
+        facts['cpu_us_per_step_by_node'] = {n: (v['cpu_s'] - v['max_call_s']) / k_all * 1e6
                                             for n, v in by_node['nodes'].items()}
         facts['cpu_us_per_step_container'] = by_node['process_cpu_s'] / k_all * 1e6
+        facts['cpu_max_call_ms_by_node'] = {n: v['max_call_s'] * 1e3
+                                            for n, v in by_node['nodes'].items()}
     try:
         record = read_run(bag_dir, controller, namespace=ns)
     except Exception as exc:  # the reader's own errors say what is wrong with the bag

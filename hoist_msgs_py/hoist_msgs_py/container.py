@@ -158,32 +158,38 @@ class CpuAccount:
     def __init__(self) -> None:
         self.cpu_ns: Dict[str, int] = {}
         self.calls: Dict[str, int] = {}
+        #: The longest single call per node, ns: the rig's first tick opens its backend and
+        #: compiles the model (seconds), which is start-up, not the cost of a sample.
+        self.max_ns: Dict[str, int] = {}
 
     def wrap(self, node: Any) -> None:
         """Wrap the callbacks of ``node``'s subscriptions, timers and services (before spin)."""
         name = node.get_name()
-        self.cpu_ns.setdefault(name, 0)
-        self.calls.setdefault(name, 0)
+        for table in (self.cpu_ns, self.calls, self.max_ns):
+            table.setdefault(name, 0)
         for entity in (*node.subscriptions, *node.timers, *node.services):
             entity.callback = self._wrapped(name, entity.callback)
 
     def _wrapped(self, name: str, callback: Callable[..., Any]) -> Callable[..., Any]:
         clock = time.thread_time_ns
-        cpu, calls = self.cpu_ns, self.calls
+        cpu, calls, longest = self.cpu_ns, self.calls, self.max_ns
 
         def accounted(*args: Any) -> Any:
             t0 = clock()
             try:
                 return callback(*args)
             finally:
-                cpu[name] += clock() - t0
+                dt = clock() - t0
+                cpu[name] += dt
                 calls[name] += 1
+                if dt > longest[name]:
+                    longest[name] = dt
         return accounted
 
     def report(self) -> Dict[str, Any]:
-        """Return ``{'nodes': {name: {cpu_s, calls}}, 'process_cpu_s': ...}``."""
-        return {'nodes': {n: {'cpu_s': self.cpu_ns[n] * 1e-9, 'calls': self.calls[n]}
-                          for n in self.cpu_ns},
+        """Return ``{'nodes': {name: {cpu_s, calls, max_call_s}}, 'process_cpu_s': ...}``."""
+        return {'nodes': {n: {'cpu_s': self.cpu_ns[n] * 1e-9, 'calls': self.calls[n],
+                              'max_call_s': self.max_ns[n] * 1e-9} for n in self.cpu_ns},
                 'process_cpu_s': time.process_time()}
 
 
@@ -198,7 +204,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--spin-timeout-s', type=float, default=0.1,
                         help='timeout of each spin_once, s (default 0.1)')
     parser.add_argument('--cpu-report', default=None, metavar='FILE',
-                        help='write the CPU time of each node\'s callbacks to FILE (JSON)')
+                        help="write the CPU time of each node's callbacks to FILE (JSON)")
     return parser
 
 

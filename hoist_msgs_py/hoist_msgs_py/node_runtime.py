@@ -514,18 +514,25 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optiona
     that set one, None after a shutdown. The nodes must have been added to the executor. A
     shut-down context (SIGINT, SIGTERM) makes ``spin_once`` raise ``RuntimeError`` ("Unable to
     convert call argument") or ``ExternalShutdownException``: both end the loop quietly.
+
+    Only the nodes that have an ``exit_code`` attribute when the loop starts are asked, and the
+    context's own ``ok`` is called: a composed process spins once per callback, thousands of
+    times a second, and this loop's checks are part of every step.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
     context = executor.context
+    ok = context.ok
+    spin_once = executor.spin_once
+    enders = [node for node in nodes if hasattr(node, 'exit_code')]
     try:
-        while rclpy.ok(context=context):
-            for node in nodes:
-                code = getattr(node, 'exit_code', None)
+        while ok():
+            for node in enders:
+                code = node.exit_code
                 if code is not None:
                     return int(code)
-            executor.spin_once(timeout_sec=timeout_s)
+            spin_once(timeout_sec=timeout_s)
     except (RuntimeError, ExternalShutdownException):
         if rclpy.ok(context=context):
             raise
