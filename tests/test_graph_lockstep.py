@@ -1,4 +1,10 @@
-"""The lock-step graph (five real node processes) computes what the offline runner computes."""
+"""The lock-step graph computes what the offline runner computes, in both layouts.
+
+The six controllers run composed (tdo, cdo, controller, rig and recorder in one
+``hoist_container`` process on one executor: the default layout, and fast enough for CI); one
+controller runs again as five node processes, and its bag must hold the same messages (topic,
+log time, bytes) as the composed one, /diagnostics aside.
+"""
 
 import numpy as np
 import pytest
@@ -9,8 +15,8 @@ from hoist_msgs_py.contract import RIG_APPLIED, RECORD_TOPICS
 
 @pytest.fixture(scope='module')
 def graph_run(tmp_path_factory, tiny_overrides, new_domain_id):
-    """One lock-step graph run (rig, tdo, cdo, controller, recorder) on 750 samples of each of
-    the six controllers."""
+    """One composed lock-step graph run (rig, tdo, cdo, controller, recorder in one process) on
+    750 samples of each of the six controllers."""
     import os
 
     from hoist_control.graph import run_graph
@@ -21,7 +27,8 @@ def graph_run(tmp_path_factory, tiny_overrides, new_domain_id):
     scenario = load_scenario(overrides=tiny_overrides)
     env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    records, wall = run_graph(scenario, list(CONTROLLERS), out, progress=False, env=env)
+    records, wall = run_graph(scenario, list(CONTROLLERS), out, progress=False, env=env,
+                              layout='composed')
     return scenario, out, records, wall
 
 
@@ -32,18 +39,16 @@ def test_graph_equals_offline_on_every_sample_and_column(graph_run, controller):
 
     scenario, _, records, wall = graph_run
     graph = records[controller]
+    assert graph.meta['layout'] == 'composed'
+    assert graph.meta['graph']['processes'] == {'container': ['recorder', 'tdo', 'cdo',
+                                                              'controller', 'rig']}
     offline = run_offline(scenario, controller)
     mg, mo = compute_metrics(graph), compute_metrics(offline)
     assert mg.steps == mo.steps == 750
     for key in ('peak_n', 'rmse_n', 'sim_s'):
         a, b = getattr(mg, key), getattr(mo, key)
         assert abs(a - b) <= 1e-9 * max(abs(b), 1e-300), (key, a, b)
-    # Stronger: every recorded sample equals the offline one.
-    for topic in RECORD_TOPICS:
-        g, o = graph.series[topic.name], offline.series[topic.name]
-        assert np.array_equal(g.stamps_ns, o.stamps_ns), topic.name
-        cols = slice(0, 2) if topic is RIG_APPLIED else slice(None)
-        assert np.array_equal(g.values[:, cols], o.values[:, cols]), topic.name
+    assert_equal_offline(graph, offline)
     assert wall[controller] > 0
     assert 'aborted' not in graph.meta
 
@@ -66,23 +71,36 @@ def test_bag_opens_with_anyreader_and_holds_every_contract_topic(graph_run):
         assert counts[resolved_name(topic)] == 750, topic.name
 
 
+def assert_equal_offline(graph, offline):
+    """Every sample, every column of every recorded topic equals the offline run (NaN == NaN:
+    the applied record's latency is NaN in lock-step, as offline)."""
+    for topic in RECORD_TOPICS:
+        g, o = graph.series[topic.name], offline.series[topic.name]
+        assert np.array_equal(g.stamps_ns, o.stamps_ns), topic.name
+        assert g.values.shape == o.values.shape, topic.name
+        assert np.array_equal(g.values, o.values, equal_nan=True), topic.name
+
+
 def resolved_name(topic):
     return '/hoist/' + topic.name
 
 
-def _raw_by_topic(bag):
+def _messages(bag):
+    """Return ``{topic: [(log time, bytes), ...]}`` in the bag's order."""
     from rosbags.highlevel import AnyReader
 
     out = {}
     with AnyReader([bag]) as reader:
-        for conn, _, raw in reader.messages():
-            out.setdefault(conn.topic, []).append(bytes(raw))
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, bytes(raw)))
     return out
 
 
-def test_same_scenario_and_seed_give_byte_identical_bags(graph_run, tmp_path_factory,
-                                                         new_domain_id):
-    """A second lock-step run: every channel record and /clock byte for byte as the first.
+def test_processes_layout_gives_the_composed_bag_and_equals_offline(graph_run, tmp_path_factory,
+                                                                    new_domain_id):
+    """A second lock-step run as five node processes: its bag holds the composed run's
+    messages (topic, log time, bytes) on every channel record and /clock, and it equals the
+    offline run.
 
     /diagnostics carries wall-clock facts (latency statistics, steps/s) and is the one
     recorded topic that differs (docs/timing.md, docs/bags.md).
@@ -90,20 +108,30 @@ def test_same_scenario_and_seed_give_byte_identical_bags(graph_run, tmp_path_fac
     import os
 
     from hoist_control.graph import run_graph
+    from hoist_control.offline import run_offline
 
     scenario, out1, _, _ = graph_run
-    out2 = tmp_path_factory.mktemp('graph_again')
+    out2 = tmp_path_factory.mktemp('graph_processes')
     env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    records, _ = run_graph(scenario, ['mdobc'], out2, progress=False, env=env)
-    assert 'aborted' not in records['mdobc'].meta
-    a, b = _raw_by_topic(out1 / 'bags' / 'mdobc'), _raw_by_topic(out2 / 'bags' / 'mdobc')
+    records, _ = run_graph(scenario, ['mdobc'], out2, progress=False, env=env,
+                           layout='processes')
+    record = records['mdobc']
+    assert 'aborted' not in record.meta
+    assert record.meta['layout'] == 'processes'
+    assert sorted(record.meta['graph']['exit_codes']) == ['cdo', 'controller', 'recorder',
+                                                          'rig', 'tdo']
+    assert_equal_offline(record, run_offline(scenario, 'mdobc'))
+    a, b = _messages(out1 / 'bags' / 'mdobc'), _messages(out2 / 'bags' / 'mdobc')
     compared = [resolved_name(t) for t in RECORD_TOPICS] + [contract.CLOCK.name]
     for name in compared:
         assert len(a[name]) == len(b[name]) > 0, name
         same = [x == y for x, y in zip(a[name], b[name])]
         assert all(same), f'{name}: message {same.index(False)} differs'
     assert resolved_name(RIG_APPLIED) in compared
+    # Across topics too: the writer's order (stamp, contract topic order) is the same.
+    order = [(t, name) for name in compared for t, _ in a[name]]
+    assert sorted(order) == sorted((t, name) for name in compared for t, _ in b[name])
 
 
 def test_graph_bag_carries_the_scenario_for_hoist_analyze(graph_run):
@@ -130,6 +158,6 @@ def test_the_rig_starts_only_once_the_recorder_matched_every_recorded_topic(grap
     _, out, _, _ = graph_run
     from hoist_control.registry import CONTROLLERS
     for name in CONTROLLERS:
-        log = (out / 'logs' / name / 'rig.log').read_text()
+        log = (out / 'logs' / name / 'container.log').read_text()
         assert 'rig/start: released' in log, log[-2000:]
         assert log.index('rig/start: released') < log.index('running lockstep'), log[-2000:]
