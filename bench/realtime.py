@@ -17,10 +17,12 @@ Targets: p99 <= 1 ms and a late share under 0.1 %.
 import argparse
 import os
 import tempfile
+from pathlib import Path
 
 import numpy as np
 
-from hoist_control.graph import REALTIME_WARMUP_SAMPLES, run_one
+from hoist_control.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, run_one,
+                                 start_fake_target, stop_nodes)
 from hoist_msgs_py.contract import RIG_APPLIED
 from hoist_plant.scenario import load_scenario, packaged_scenario_path
 
@@ -47,6 +49,10 @@ def main() -> None:
                     help="the container's garbage collection")
     ap.add_argument('--nice', default='', help='e.g. container=-10: niceness by process '
                     '(< 0 needs CAP_SYS_NICE)')
+    ap.add_argument('--rig', default='rig_sim', choices=('rig_sim', 'rig_driver'),
+                    help='rig_driver: against fake_rig_target (its own process, realtime mode, '
+                    'its own watchdog --target-timeout-s)')
+    ap.add_argument('--target-timeout-s', type=float, default=0.1)
     args = ap.parse_args()
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     overrides = ({} if args.command_timeout_s is None
@@ -57,13 +63,29 @@ def main() -> None:
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     print(f'scenario {scenario.name}, controller {args.controller}, executor {args.executor}, '
           f'layout {args.layout}, recorder {args.recorder}, gc {args.gc}, nice {nice}, '
+          f'rig {args.rig}, '
           f'load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus')
     with tempfile.TemporaryDirectory() as out:
-        record, wall, facts = run_one(args.controller, scenario, out, timing='realtime',
-                                      progress=False, executor=args.executor, env=env,
-                                      rig_overrides=overrides, layout=args.layout,
-                                      recorder=args.recorder, gc_mode=args.gc,
-                                      cpu_by_node=args.layout == 'composed', niceness=nice)
+        target = None
+        if args.rig == 'rig_driver':
+            env = graph_environment(base=env)
+            target, port = start_fake_target(Path(out), env, scenario, 'realtime',
+                                             args.target_timeout_s)
+            overrides.update(target_port=port, open_timeout_s=20.0)
+        try:
+            record, wall, facts = run_one(args.controller, scenario, out, timing='realtime',
+                                          progress=False, executor=args.executor, env=env,
+                                          rig_overrides=overrides, layout=args.layout,
+                                          recorder=args.recorder, gc_mode=args.gc,
+                                          cpu_by_node=args.layout == 'composed',
+                                          niceness=nice, rig=args.rig)
+        finally:
+            if target is not None:
+                stop_nodes([target])
+                text = target.log_path.read_text(errors='replace')
+                safe = [ln for ln in text.splitlines() if 'watchdog:' in ln]
+                print(f'fake_rig_target: {len(safe)} watchdog transitions; '
+                      + (text.strip().splitlines()[-1] if text.strip() else '(no output)'))
     st = facts['rig_status']
     if 'aborted' in facts:
         print(f'ABORTED: {facts["aborted"]}')

@@ -74,6 +74,8 @@ LAYOUTS = ('composed', 'processes')
 #: default: in its own process the recorder costs the container about as much (the UDP sends
 #: of six publishers to another process) as its own callbacks cost in the container.
 RECORDER_PLACES = ('container', 'process')
+#: The rig executables a graph can run (node 'rig' both).
+RIGS = ('rig_sim', 'rig_driver')
 #: Name of the composed process (its log is ``OUT/logs/<controller>/container.log``).
 CONTAINER = 'container'
 #: Default domain ids are picked in [DOMAIN_BASE, DOMAIN_BASE + DOMAIN_SPAN).
@@ -477,6 +479,40 @@ def _fail(reason: str, procs: Sequence[NodeProcess], culprit: Optional[NodeProce
     return GraphError(text)
 
 
+def start_fake_target(out_dir: Path, env: Mapping[str, str], scenario: Any,
+                      mode: str = 'realtime', target_timeout_s: float = 0.1,
+                      seed: Optional[int] = None, prefer: str = 'venv',
+                      timeout_s: float = CONNECT_TIMEOUT_S) -> Tuple[NodeProcess, int]:
+    """Start ``fake_rig_target`` (its own process and watchdog) on a free loopback port.
+
+    It runs ``scenario`` (written to ``OUT/target/scenario.yaml``); its output goes to
+    ``OUT/logs/fake_rig_target.log``. Returns the process and its port, for ``rig_driver``'s
+    ``target_port``.
+
+    Raises
+    ------
+    GraphError
+        If it exits or does not report its port within ``timeout_s``.
+    """
+    out_dir = Path(out_dir)
+    scen = _scenario_yaml(scenario, out_dir / 'target' / 'scenario.yaml')
+    port_file = out_dir / 'target' / 'port'
+    argv = [find_executable('hoist_plant', 'fake_rig_target', prefer), '--port', '0',
+            '--bind', '127.0.0.1', '--mode', mode, '--scenario', str(scen),
+            '--target-timeout-s', repr(float(target_timeout_s)), '--port-file', str(port_file)]
+    if seed is not None:
+        argv += ['--seed', str(int(seed))]
+    proc = start_process('fake_rig_target', argv, out_dir / 'logs' / 'fake_rig_target.log', env)
+    t_end = time.monotonic() + timeout_s
+    while not port_file.exists():
+        if proc.popen.poll() is not None or time.monotonic() > t_end:
+            stop_nodes([proc])
+            raise _fail(f'fake_rig_target did not report its port within {timeout_s:g} s',
+                        [proc], proc)
+        time.sleep(0.05)
+    return proc, int(port_file.read_text(encoding='ascii'))
+
+
 def process_units(layout: str, recorder: str = 'container') -> List[Tuple[str, List[str]]]:
     """Return the processes of a layout: ``(process name, node names)``, the rig's last.
 
@@ -529,13 +565,17 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             rig_overrides: Optional[Mapping[str, Any]] = None,
             niceness: Optional[Mapping[str, int]] = None, gains: Any = None,
             layout: str = 'composed', recorder: str = 'container', gc_mode: str = 'freeze',
-            cpu_by_node: bool = False) -> Tuple[Any, float, Dict[str, Any]]:
+            cpu_by_node: bool = False, rig: str = 'rig_sim'
+            ) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
     ``layout`` (:data:`LAYOUTS`) and ``recorder`` (:data:`RECORDER_PLACES`) say which nodes
     share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc``;
     ``cpu_by_node`` has the container account its callbacks' CPU time by node
-    (``facts['cpu_us_per_step_by_node']``). ``niceness`` is keyed by process name.
+    (``facts['cpu_us_per_step_by_node']``). ``niceness`` is keyed by process name. ``rig`` is
+    the rig's executable: ``rig_sim``, or ``rig_driver`` against a real-time target the caller
+    started (``rig_overrides`` gives its ``target_port`` ...; :func:`start_fake_target`); the
+    driver gets no scenario parameters, the target has the scenario.
 
     Raises
     ------
@@ -562,6 +602,11 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     # publisher on every topic it records (the settle time stays as a floor). Not in
     # node_parameters: whoever starts the nodes from those alone has no one to call it.
     params['rig']['start.hold'] = True
+    if rig not in RIGS:
+        raise GraphError(f'rig must be one of {", ".join(RIGS)}, got {rig!r}')
+    if rig != 'rig_sim':
+        for key in ('scenario', 'seed', 'overrides'):
+            params['rig'].pop(key)
     units = process_units(layout, recorder)
     if len(units) == 1:
         params['rig']['start.settle_s'] = START_SETTLE_ONE_PROCESS_S
@@ -571,6 +616,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     pfiles = {name: write_params_file(gdir / f'{name}.yaml', f'{ns}/{name}', params[name])
               for name in params}
     exes = {name: (package, exe) for name, package, exe in NODES}
+    exes['rig'] = ('hoist_plant', rig)
     cpu_file = gdir / 'cpu_by_node.json'
     options = ['--executor', executor, '--gc', gc_mode] + (
         ['--cpu-report', str(cpu_file)] if cpu_by_node else [])

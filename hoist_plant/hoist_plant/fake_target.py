@@ -151,6 +151,7 @@ class FakeTarget:
         self._u = np.zeros(2)
         self._u_sample = -1
         self._u_wall = 0.0
+        self._safe = False             # realtime: the target's watchdog holds 0 V
         self._last_sent: Optional[bytes] = None
         self._n_measurements = 0
         self._fault_i = 0
@@ -222,6 +223,7 @@ class FakeTarget:
         self._u = np.zeros(2)
         self._u_sample = -1
         self._u_wall = time.monotonic()
+        self._safe = False
         self._last_sent = None
         self._send(up.pack_info(pkt.session, self._seq.next(), self._backend.dt_s,
                                 self._n_steps))
@@ -265,13 +267,27 @@ class FakeTarget:
         self._send_measurement(flags)
 
     def _tick(self) -> None:
-        """Realtime mode: one step of the target's own clock with the newest command."""
+        """Realtime mode: one step of the target's own clock with the newest command.
+
+        The watchdog's transitions are logged with the wall time (``time.monotonic``, the
+        machine's clock: a test compares it with the moment it killed the host) and the age of
+        the last command: ``watchdog: valves at 0 V ...`` and ``watchdog: commands again ...``.
+        """
         flags = 0
-        if (self.target_timeout_s > 0
-                and time.monotonic() - self._u_wall > self.target_timeout_s):
+        now = time.monotonic()
+        if self.target_timeout_s > 0 and now - self._u_wall > self.target_timeout_s:
             self._u = np.zeros(2)
             flags = up.Flag.TARGET_SAFE
             self.counts['target_safe_ticks'] += 1
+            if not self._safe:
+                self._safe = True
+                LOG.warning('watchdog: valves at 0 V at sample %d, t=%.6f s: no command for '
+                            '%.1f ms (timeout %.1f ms; last command stamped %d)', self._k, now,
+                            (now - self._u_wall) * 1e3, self.target_timeout_s * 1e3,
+                            self._u_sample)
+        elif self._safe:
+            self._safe = False
+            LOG.warning('watchdog: commands again at sample %d, t=%.6f s', self._k, now)
         if not self._done():
             self._step(flags)
 
