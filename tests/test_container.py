@@ -1,0 +1,98 @@
+"""``hoist_container``: the node list, the factories by name, each node's own ``--ros-args``."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hoist_msgs_py.container import (NODE_FACTORIES, ContainerError, resolve_factory,
+                                     split_node_args)
+
+CONTAINER = str(Path(sys.executable).parent / 'hoist_container')
+#: This module's domain (40-46 are the composition tests').
+DOMAIN_ID = 41
+
+
+def test_split_gives_each_node_the_arguments_after_its_name():
+    own, nodes = split_node_args(['--gc', 'off', '--node', 'tdo', '--ros-args', '-r',
+                                  '__ns:=/a', '--node', 'cdo', '--ros-args', '-p', 'x:=1'])
+    assert own == ['--gc', 'off']
+    assert nodes == [('tdo', ['--ros-args', '-r', '__ns:=/a']),
+                     ('cdo', ['--ros-args', '-p', 'x:=1'])]
+
+
+@pytest.mark.parametrize('argv,words', [
+    ([], 'no node given'),
+    (['--node'], 'needs a node name'),
+    (['--node', '--ros-args'], 'needs a node name'),
+])
+def test_split_refuses_a_list_without_nodes(argv, words):
+    with pytest.raises(ContainerError, match=words):
+        split_node_args(argv)
+
+
+def test_every_factory_of_the_table_resolves_to_a_callable():
+    for name in NODE_FACTORIES:
+        assert callable(resolve_factory(name)), name
+    assert resolve_factory('hoist_msgs_py.recorder_node:Recorder') is \
+        resolve_factory('recorder')
+
+
+@pytest.mark.parametrize('spec,words', [
+    ('no_such_node', "unknown node 'no_such_node'"),
+    ('no_such_module:make', "cannot import 'no_such_module'"),
+    ('hoist_msgs_py.contract:no_such_factory', "has no 'no_such_factory'"),
+    ('hoist_msgs_py.contract:DEFAULT_NAMESPACE', 'is not callable'),
+])
+def test_resolve_names_what_is_wrong(spec, words):
+    with pytest.raises(ContainerError, match=words):
+        resolve_factory(spec)
+
+
+def _env():
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
+    return env
+
+
+def test_a_bad_node_name_or_parameter_is_refused_with_exit_2(tmp_path):
+    p = subprocess.run([CONTAINER, '--node', 'rig_simm'], env=_env(), capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and "unknown node 'rig_simm'" in p.stderr, p.stderr
+    p = subprocess.run([CONTAINER, '--node', 'cdo', '--node', 'tdo', '--ros-args', '-p',
+                        'dt_s:=-1.0'], env=_env(), capture_output=True, text=True, timeout=120)
+    out = p.stdout + p.stderr
+    assert p.returncode == 2, out
+    assert 'hoist_container: tdo: ' in out and 'dt_s' in out, out
+
+
+def test_two_recorders_in_two_namespaces_take_their_own_ros_args(tmp_path):
+    """Each node gets only its own arguments (namespace, parameters); SIGINT closes both bags
+    and the process exits 0."""
+    bags = {ns: tmp_path / ns for ns in ('a', 'b')}
+    argv = [CONTAINER]
+    for ns, bag in bags.items():
+        argv += ['--node', 'recorder', '--ros-args', '-r', f'__ns:=/{ns}', '-p',
+                 f'output:={bag}', '-p', f'label:=run_{ns}']
+    log = tmp_path / 'container.log'
+    with open(log, 'w') as fh:
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=_env())
+    try:
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and log.read_text().count('recording ') < 2:
+            assert p.poll() is None, log.read_text()
+            time.sleep(0.1)
+        text = log.read_text()
+        assert f'topics of /a to {bags["a"]}' in text and f'topics of /b to {bags["b"]}' in text
+        p.send_signal(signal.SIGINT)
+        assert p.wait(30) == 0, log.read_text()
+    finally:
+        if p.poll() is None:
+            p.kill()
+    for ns, bag in bags.items():
+        meta = (bag / 'metadata.yaml').read_text()
+        assert f'run_{ns}' in meta and f'/{ns}/rig/measurement' in meta, meta
