@@ -60,7 +60,11 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
     def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True,
                   layout='composed'):
         calls.update(names=names, out_dir=out_dir, seed=seed, timing=timing, layout=layout)
-        return {n: run_offline(scen, n, seed=seed) for n in names}, {n: 1.0 for n in names}
+        records = {n: run_offline(scen, n, seed=seed) for n in names}
+        for rec in records.values():         # what graph.run_one puts there
+            rec.meta['metrics_extra'] = {'layout': layout, 'timing': timing,
+                                         'realtime': {'ticks': 3, 'share_age_ge_1': 0.0}}
+        return records, {n: 1.0 for n in names}
 
     monkeypatch.setitem(sys.modules, 'hoist_control.graph',
                         types.SimpleNamespace(run_graph=run_graph, GraphError=RuntimeError))
@@ -74,6 +78,9 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
                          layout='composed')
     doc = json.loads((tmp_path / 'metrics.json').read_text())
     assert doc['mode'] == 'graph' and doc['controllers']['pi']['wall_s'] == 1.0
+    pi = doc['controllers']['pi']
+    assert pi['layout'] == 'composed' and pi['timing'] == 'lockstep'
+    assert pi['realtime'] == {'ticks': 3, 'share_age_ge_1': 0.0}
 
 
 def _fake_graph(monkeypatch, run_graph):
