@@ -116,7 +116,8 @@ def main() -> None:
         print('callbacks CPU per sample, us (the longest call of each node left out): '
               + ', '.join(f'{n} {c:.0f}' for n, c in facts['cpu_us_per_step_by_node'].items()))
         print('longest callback, ms: ' + ', '.join(
-            f'{n} {c:.2f}' for n, c in facts['cpu_max_call_ms_by_node'].items()))
+            f'{n} {c:.2f} ({facts["cpu_max_call_by_node"][n]})'
+            for n, c in facts['cpu_max_call_ms_by_node'].items()))
     print(f'load average after: {os.getloadavg()[0]:.2f}')
 
 

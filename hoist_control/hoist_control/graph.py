@@ -732,6 +732,8 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
         facts['cpu_us_per_step_container'] = by_node['process_cpu_s'] / k_all * 1e6
         facts['cpu_max_call_ms_by_node'] = {n: v['max_call_s'] * 1e3
                                             for n, v in by_node['nodes'].items()}
+        facts['cpu_max_call_by_node'] = {n: v.get('max_call', '')
+                                         for n, v in by_node['nodes'].items()}
     try:
         record = read_run(bag_dir, controller, namespace=ns)
     except Exception as exc:  # the reader's own errors say what is wrong with the bag

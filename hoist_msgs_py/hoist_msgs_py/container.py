@@ -161,6 +161,8 @@ class CpuAccount:
         #: The longest single call per node, ns: the rig's first tick opens its backend and
         #: compiles the model (seconds), which is start-up, not the cost of a sample.
         self.max_ns: Dict[str, int] = {}
+        #: Which callback made that longest call, and when (``time.monotonic``).
+        self.max_what: Dict[str, str] = {}
 
     def wrap(self, node: Any) -> None:
         """Wrap the callbacks of ``node``'s subscriptions, timers and services (before spin)."""
@@ -172,7 +174,9 @@ class CpuAccount:
 
     def _wrapped(self, name: str, callback: Callable[..., Any]) -> Callable[..., Any]:
         clock = time.thread_time_ns
-        cpu, calls, longest = self.cpu_ns, self.calls, self.max_ns
+        cpu, calls, longest, what = self.cpu_ns, self.calls, self.max_ns, self.max_what
+        inner = getattr(callback, '__wrapped__', callback)
+        label = getattr(inner, '__qualname__', repr(inner))
 
         def accounted(*args: Any) -> Any:
             t0 = clock()
@@ -184,12 +188,14 @@ class CpuAccount:
                 calls[name] += 1
                 if dt > longest[name]:
                     longest[name] = dt
+                    what[name] = f'{label} at t={time.monotonic():.3f} s'
         return accounted
 
     def report(self) -> Dict[str, Any]:
         """Return ``{'nodes': {name: {cpu_s, calls, max_call_s}}, 'process_cpu_s': ...}``."""
         return {'nodes': {n: {'cpu_s': self.cpu_ns[n] * 1e-9, 'calls': self.calls[n],
-                              'max_call_s': self.max_ns[n] * 1e-9} for n in self.cpu_ns},
+                              'max_call_s': self.max_ns[n] * 1e-9,
+                              'max_call': self.max_what.get(n, '')} for n in self.cpu_ns},
                 'process_cpu_s': time.process_time()}
 
 

@@ -504,6 +504,7 @@ def quiet_at_shutdown(node: Any, callback: Callable[..., Any]) -> Callable[..., 
                 raise
             return None
     wrapped.__doc__ = callback.__doc__
+    wrapped.__wrapped__ = callback          # type: ignore[attr-defined]  # who is inside
     return wrapped
 
 
@@ -515,16 +516,27 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optiona
     shut-down context (SIGINT, SIGTERM) makes ``spin_once`` raise ``RuntimeError`` ("Unable to
     convert call argument") or ``ExternalShutdownException``: both end the loop quietly.
 
-    Only the nodes that have an ``exit_code`` attribute when the loop starts are asked, and the
-    context's own ``ok`` is called: a composed process spins once per callback, thousands of
-    times a second, and this loop's checks are part of every step.
+    The ``EventsExecutor`` is spun in batches: ``spin_until_future_complete`` of a future
+    nobody completes, ``timeout_s`` at a time, handles every event of that time in C++ before
+    it returns, where ``spin_once`` came back to Python after each callback (in a composed
+    process, 30 times a sample: about a quarter of its CPU, docs/timing.md). Other executors
+    get ``spin_once(timeout_s)``. Only the nodes that have an ``exit_code`` attribute when the
+    loop starts are asked.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.task import Future
 
     context = executor.context
     ok = context.ok
-    spin_once = executor.spin_once
+    if isinstance(executor, SingleThreadedExecutor):
+        def spin_for(seconds: float) -> None:
+            executor.spin_once(timeout_sec=seconds)
+    else:
+        never = Future()
+
+        def spin_for(seconds: float) -> None:
+            executor.spin_until_future_complete(never, timeout_sec=seconds)
     enders = [node for node in nodes if hasattr(node, 'exit_code')]
     try:
         while ok():
@@ -532,7 +544,7 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optiona
                 code = node.exit_code
                 if code is not None:
                     return int(code)
-            spin_once(timeout_sec=timeout_s)
+            spin_for(timeout_s)
     except (RuntimeError, ExternalShutdownException):
         if rclpy.ok(context=context):
             raise
