@@ -270,7 +270,8 @@ def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, mo
         try:
             result['value'] = run_one('pi', scenario, out, timing='lockstep', progress=False,
                                       env=graph_environment(DOMAIN_ID + 1),
-                                      rig_overrides={'command_timeout_s': WATCHDOG_S})
+                                      rig_overrides={'command_timeout_s': WATCHDOG_S},
+                                      layout='processes')   # one node to kill
         except GraphError as exc:
             result['error'] = exc
 
