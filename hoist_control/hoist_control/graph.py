@@ -1,12 +1,17 @@
-"""Run the node graph as separate OS processes, one controller at a time (``--mode graph``).
+"""Run the node graph, one controller at a time (``--mode graph``), in one of two layouts.
 
-For each controller :func:`run_graph` starts, as ``ros2 launch`` would, the processes
-``recorder``, ``tdo``, ``cdo``, ``controller`` and then ``rig_sim``, each with
+For each controller :func:`run_graph` starts the nodes ``recorder``, ``tdo``, ``cdo``,
+``controller`` and ``rig`` (``rig_sim``, or ``rig_driver`` against a target), each with
 ``--ros-args -r __ns:=<namespace> --params-file <generated yaml>`` (``use_sim_time`` for all but
-the rig), waits until the graph is connected, lets the rig run the profile (the rig exits when
-it ends, parameter ``exit_at_end``), stops the other nodes with SIGINT (SIGTERM, then SIGKILL
+the rig): **composed** (the default) all of them in one ``hoist_container`` process on one
+executor (the recorder optionally in its own process), or as **processes**, one per node as
+``ros2 launch`` would start them (:func:`process_units`). It waits until the graph is
+connected, releases the rig (``rig/start``) once the recorder matched every recorded topic,
+lets the rig run the profile (the rig exits when it ends, parameter ``exit_at_end``; composed,
+the whole process with it), stops the other processes with SIGINT (SIGTERM, then SIGKILL
 after a timeout) and reads the bag ``OUT/bags/<controller>/`` into a
-:class:`~hoist_msgs_py.run_record.RunRecord`.
+:class:`~hoist_msgs_py.run_record.RunRecord`. Both layouts give the same bag messages in
+lock-step (docs/architecture.md, "Two layouts").
 
 How the nodes get their parameters: the scenario is written to ``OUT/graph/scenario.yaml``
 and handed to the rig (``scenario``), and to the recorder as the bag's ``hoist.scenario``
@@ -14,7 +19,8 @@ custom data (JSON), so that ``hoist-analyze`` of the bag knows the whole scenari
 model the observers and the controller need is ``scenario.design``, passed to them as
 ``design.<key>`` parameters, with ``dt_s`` (the names ``hoist_observers.design_params``
 declares). Every generated params file is kept in
-``OUT/graph/<controller>/`` and every node's output in ``OUT/logs/<controller>/<node>.log``.
+``OUT/graph/<controller>/`` and every process's output in ``OUT/logs/<controller>/<process>.log``
+(``container.log`` composed).
 
 Discovery: the processes get ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
 unless the caller's environment sets them, and UDP instead of Fast DDS's shared-memory
@@ -849,6 +855,8 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
         ``rig_overrides`` (rig parameters to set, e.g. ``{'command_timeout_s': 0.05}``),
         ``gains`` (a :class:`hoist_control.gains.Gains` with the observers' parameters, written
         to the ``tdo``, ``cdo`` and ``controller`` params files; default ``Gains()``),
+        ``layout`` ('composed' or 'processes'), ``recorder`` ('container' or 'process'),
+        ``gc_mode``, ``cpu_by_node``, ``rig`` (see :func:`run_one`),
         ``live_view_port`` (start the ``live_view`` node on this port beside the graph for the
         whole experiment: :func:`start_live_view`).
 
