@@ -421,6 +421,11 @@ def _scenario_yaml(scenario: Any, path: Path) -> Path:
 
 #: Seconds the rig waits after its own matches before sample 0 (discovery of the other pairs).
 START_SETTLE_S = 2.0
+#: The recorder's chunk span in a graph run, s of samples (the recorder's default is 0.1 s).
+#: Composed, the recorder closes its chunks on the tick's thread: closing a 0.1 s chunk cost a
+#: median 556 us (max 794 us), a 0.02 s one 80 us (max 280 us), for 0.7 % more file
+#: (docs/timing.md); a command that waits 0.6 ms behind a chunk close misses its 1 ms tick.
+RECORDER_CHUNK_SPAN_S = 0.02
 #: The same when every node is in one process: one DDS participant, no discovery between the
 #: pairs (the recorder's reported matches still gate rig/start).
 START_SETTLE_ONE_PROCESS_S = 0.2
@@ -461,6 +466,7 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
     if lockstep:
         ctrl['estimate_timeout_s'] = LOCKSTEP_ESTIMATE_TIMEOUT_S
     recorder = {'use_sim_time': True, 'output': str(bag_dir), 'label': controller,
+                'chunk_span_s': RECORDER_CHUNK_SPAN_S,
                 'metadata': [f'controller={controller}', 'mode=graph', f'timing={timing}',
                              f'seed={"scenario" if seed is None else seed}',
                              f'{SCENARIO_NAME_METADATA_KEY}={getattr(scenario, "name", "")}',
