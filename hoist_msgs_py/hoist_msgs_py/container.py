@@ -3,9 +3,10 @@
 In the spirit of rclcpp's component container (``component_container``), without the load
 service: the node list and each node's ``--ros-args`` are given on the command line, every node
 gets exactly the arguments it would get as its own process (params files, remaps, namespace),
-and all of them are added to ONE executor that the process owns and spins with
-``spin_once(timeout)``. The nodes do not know they share a process; they are wired by the same
-topics (Fast DDS delivers inside a process without its transports).
+and all of them are added to ONE executor that the process owns and spins a timeout at a time
+(:func:`hoist_msgs_py.node_runtime.spin`, never ``spin()`` without one). The nodes do not
+know they share a process; they are wired by the same topics (Fast DDS delivers inside a
+process without its transports).
 
 .. code-block:: text
 
@@ -208,7 +209,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--gc', choices=GC_MODES, default='freeze',
                         help='garbage collection while spinning (default freeze)')
     parser.add_argument('--spin-timeout-s', type=float, default=0.1,
-                        help='timeout of each spin_once, s (default 0.1)')
+                        help="longest spin between two checks of the nodes' exit_code, s "
+                        '(default 0.1)')
     parser.add_argument('--cpu-report', default=None, metavar='FILE',
                         help="write the CPU time of each node's callbacks to FILE (JSON)")
     return parser

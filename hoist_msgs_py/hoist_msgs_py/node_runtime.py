@@ -13,9 +13,9 @@ control_toolbox ``Pid`` / ``PidROS`` split). What the wrappers share lives here,
   (:class:`SampleOrder`), the warnings about refused samples and gaps;
 - :func:`status` and :func:`diagnostic_array` build the ``/diagnostics`` messages;
 - :func:`run_node` is ``main`` of every node, the ros2/demos talker idiom:
-  ``rclpy.init``; build the node; spin the executor the node asks for with
-  ``spin_once(timeout)`` (``EventsExecutor.spin()`` without a timeout busy-loops with this
-  wheel); ``except (KeyboardInterrupt, ExternalShutdownException)``; ``finally``:
+  ``rclpy.init``; build the node; spin the executor the node asks for, a timeout at a time
+  (:func:`spin`; ``EventsExecutor.spin()`` without a timeout busy-loops with this wheel);
+  ``except (KeyboardInterrupt, ExternalShutdownException)``; ``finally``:
   ``destroy_node()`` and ``rclpy.try_shutdown()``. A node refusing its parameters prints
   ``<label>: <message>`` on stderr and exits 2 at once
   (:func:`hoist_msgs_py.process.refuse_and_exit`).
@@ -236,7 +236,7 @@ def declare_executor(node: Any) -> str:
     """
     return declare(node, 'executor', 'events',
                    'Executor the process spins the node on: events (rclpy.experimental.'
-                   'EventsExecutor, spun with spin_once in a loop) or single_threaded.',
+                   'EventsExecutor, spun a timeout at a time in a loop) or single_threaded.',
                    rule=one_of(EXECUTORS), read_only=True)
 
 
@@ -511,10 +511,11 @@ def quiet_at_shutdown(node: Any, callback: Callable[..., Any]) -> Callable[..., 
 def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optional[int]:
     """Spin ``executor`` until the context shuts down or a node sets ``exit_code``.
 
-    ``spin_once(timeout_s)`` in a loop; returns the ``exit_code`` of the first node of ``nodes``
-    that set one, None after a shutdown. The nodes must have been added to the executor. A
-    shut-down context (SIGINT, SIGTERM) makes ``spin_once`` raise ``RuntimeError`` ("Unable to
-    convert call argument") or ``ExternalShutdownException``: both end the loop quietly.
+    Spins ``timeout_s`` at a time in a loop; returns the ``exit_code`` of the first node of
+    ``nodes`` that set one, None after a shutdown. The nodes must have been added to the
+    executor. A shut-down context (SIGINT, SIGTERM) makes the executor raise ``RuntimeError``
+    ("Unable to convert call argument") or ``ExternalShutdownException``: both end the loop
+    quietly.
 
     The ``EventsExecutor`` is spun in batches: ``spin_until_future_complete`` of a future
     nobody completes, ``timeout_s`` at a time, handles every event of that time in C++ before
@@ -559,7 +560,7 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
     :func:`hoist_msgs_py.dds_transport.configure` (UDP, not shared memory); ``rclpy.init``;
     build the node with ``factory()`` (an exception of ``refuse`` is printed as
     ``<label>: <message>`` on stderr and the process exits :data:`EXIT_BAD_PARAMETER` at once);
-    spin it with ``spin_once(timeout_s)`` on the executor its ``executor_name`` names
+    spin it (:func:`spin`, ``timeout_s`` at a time) on the executor its ``executor_name`` names
     (``events`` if it has none) until the context shuts down or the node sets ``exit_code``;
     ``KeyboardInterrupt`` and ``ExternalShutdownException`` end it cleanly; ``finally``:
     ``destroy_node`` and ``rclpy.try_shutdown``.
