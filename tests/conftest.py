@@ -23,6 +23,10 @@ REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 #: 80-83 here; 84-85 and 90-92 tests/test_fault_injection.py, 86-89 tests/rig_conformance.
 DOMAIN_RANGE = (80, 84)
+#: ``HOIST_TEST_DOMAINS=40-44`` moves it (an engineer running tests beside others' runs).
+if os.environ.get('HOIST_TEST_DOMAINS'):
+    _lo, _hi = os.environ['HOIST_TEST_DOMAINS'].split('-')
+    DOMAIN_RANGE = (int(_lo), int(_hi))
 _counter = itertools.count()
 
 #: A ~0.75 s profile of the paper's rig (750 samples): enough for every stage, quick in CI.

@@ -36,16 +36,15 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
 
 from hoist_control.registry import BACKSTEPPING, CONTROLLERS, OBSERVERS_USED
 from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT,
                                     TDO_ESTIMATE, VALVE_COMMAND)
 from hoist_control.step_sync import StepSync
 from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, declare, declare_dt,
-                                        declare_executor, finite_rule, one_of, run_node, status,
+                                        declare_executor, finite_rule, one_of, run_node,
+                                        sample_publisher, sample_subscription, status,
                                         warn_unknown_overrides)
-from hoist_msgs_py.records import to_msg
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.design_params import declare_design
 
@@ -209,20 +208,13 @@ class ControllerNode(Node):
         self.sync = StepSync(core, OBSERVERS_USED[self.controller_name], self.dt_s,
                              self.design.max_voltage_v, self.restart_ramp_s, self._publish,
                              clock=time.monotonic, log=log, throttle_s=WARN_THROTTLE_S)
-        self._out = to_msg(VALVE_COMMAND, 0, np.zeros(len(VALVE_COMMAND.channels)))
-        self._pub = self.create_publisher(JointState, VALVE_COMMAND.name,
-                                          qos_profile(VALVE_COMMAND.qos))
+        self._pub = sample_publisher(self, VALVE_COMMAND)     # serialized records both ways
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
         self._subs = [
-            self.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_measurement,
-                                     qos_profile(RIG_MEASUREMENT.qos)),
-            self.create_subscription(JointState, TDO_ESTIMATE.name,
-                                     lambda m: self._on_estimate('tdo', m),
-                                     qos_profile(TDO_ESTIMATE.qos)),
-            self.create_subscription(JointState, CDO_ESTIMATE.name,
-                                     lambda m: self._on_estimate('cdo', m),
-                                     qos_profile(CDO_ESTIMATE.qos)),
+            sample_subscription(self, RIG_MEASUREMENT, self._on_measurement),
+            sample_subscription(self, TDO_ESTIMATE, lambda m: self._on_estimate('tdo', m)),
+            sample_subscription(self, CDO_ESTIMATE, lambda m: self._on_estimate('cdo', m)),
         ]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._wait_timer = self.create_timer(self.estimate_timeout_s, self._on_wait_timeout,
@@ -267,13 +259,13 @@ class ControllerNode(Node):
         return self.sync.core
 
     # ------------------------------------------------------------------ intake
-    def _on_measurement(self, msg: JointState) -> None:
+    def _on_measurement(self, msg: bytes) -> None:
         sample = self._intake.take(msg)
         if sample is not None:
             k, y, verdict = sample
-            self.sync.measurement(k, msg.header.stamp, y, verdict)
+            self.sync.measurement(k, self._intake.stamp_ns, y, verdict)
 
-    def _on_estimate(self, name: str, msg: JointState) -> None:
+    def _on_estimate(self, name: str, msg: bytes) -> None:
         sample = self._estimate_intake[name].take(msg)
         if sample is not None:
             self.sync.estimate(name, sample[0], sample[1])
@@ -282,11 +274,8 @@ class ControllerNode(Node):
         if self.sync.wait_timeout():
             self._publish_diagnostics()
 
-    def _publish(self, k: int, stamp: Any, u: np.ndarray) -> None:
-        out = self._out
-        out.header.stamp = stamp
-        out.position = u.tolist()
-        self._pub.publish(out)
+    def _publish(self, k: int, stamp_ns: int, u: np.ndarray) -> None:
+        self._pub.publish(stamp_ns, u)
 
     def _rebuild(self, ramp: bool) -> None:
         core = build_controller(self.controller_name, self.design, self.gain_values,

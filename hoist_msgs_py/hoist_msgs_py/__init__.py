@@ -39,6 +39,7 @@ _EXPORTS = {
     'RecordError': 'hoist_msgs_py.records',
     'to_msg': 'hoist_msgs_py.records',
     'from_msg': 'hoist_msgs_py.records',
+    'RecordCodec': 'hoist_msgs_py.records',
     'TopicSeries': 'hoist_msgs_py.run_record',
     'RunRecord': 'hoist_msgs_py.run_record',
     'record_from_arrays': 'hoist_msgs_py.run_record',

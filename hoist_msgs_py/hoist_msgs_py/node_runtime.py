@@ -11,6 +11,10 @@ control_toolbox ``Pid`` / ``PidROS`` split). What the wrappers share lives here,
 - :class:`SampleIntake` is the sample-stream intake of a node that takes samples: contract
   check of the record (:func:`read_record`), malformed counting, stamp order
   (:class:`SampleOrder`), the warnings about refused samples and gaps;
+- :func:`sample_publisher` and :func:`sample_subscription` create the publishers and
+  subscriptions of the sample streams in serialized form (the hot path: a
+  :class:`hoist_msgs_py.records.RecordCodec` writes and reads the CDR bytes, rclpy never
+  converts a ``JointState`` with its 19 names); :class:`SamplePublisher` publishes a record;
 - :func:`status` and :func:`diagnostic_array` build the ``/diagnostics`` messages;
 - :func:`run_node` is ``main`` of every node, the ros2/demos talker idiom:
   ``rclpy.init``; build the node; spin the executor the node asks for, a timeout at a time
@@ -39,13 +43,14 @@ from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from hoist_msgs_py.contract import SAMPLE_PERIOD_S, Topic
-from hoist_msgs_py.records import RecordError, from_msg
+from hoist_msgs_py.records import RecordCodec, RecordError, from_msg
 
 __all__ = [
     'EXIT_OK', 'EXIT_BAD_PARAMETER', 'EXECUTORS', 'ParameterRuleError', 'RULES',
     'check_finite', 'finite_rule', 'array_rule', 'int_rule', 'one_of', 'declare',
     'declare_dt', 'declare_executor', 'warn_unknown_overrides', 'SampleOrder',
-    'log_irregular_sample', 'read_record', 'SampleIntake', 'status', 'diagnostic_array',
+    'log_irregular_sample', 'read_record', 'SampleIntake', 'SamplePublisher',
+    'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array',
     'make_executor', 'quiet_sigint', 'quiet_at_shutdown', 'spin', 'run_node',
 ]
 
@@ -325,10 +330,13 @@ def log_irregular_sample(log: Any, order: SampleOrder, verdict: str, k: int,
     return True
 
 
-def read_record(topic: Topic, msg: Any) -> Tuple[int, np.ndarray]:
+def read_record(topic: Topic, msg: Any,
+                codec: Optional[RecordCodec] = None) -> Tuple[int, np.ndarray]:
     """Read a channel record like ``from_msg(topic, msg, require_finite=True)``, faster.
 
-    The names and the count are checked by :func:`hoist_msgs_py.records.from_msg`; the
+    ``msg`` is a message or its CDR ``bytes`` (a ``raw=True`` subscription's), read by
+    ``codec`` (made for ``topic`` if None). The names and the count are checked by
+    :func:`hoist_msgs_py.records.from_msg` (or the codec, with the same rules and errors); the
     finiteness by one numpy call instead of a Python loop over the values. A non-finite value
     is read again with ``require_finite=True`` so that the error names the channel.
 
@@ -337,6 +345,8 @@ def read_record(topic: Topic, msg: Any) -> Tuple[int, np.ndarray]:
     hoist_msgs_py.records.RecordError
         As ``from_msg`` with ``require_finite=True``.
     """
+    if isinstance(msg, bytes):
+        return (codec or RecordCodec(topic)).decode(msg, require_finite=True)
     stamp_ns, values = from_msg(topic, msg)
     if not np.isfinite(values).all():
         from_msg(topic, msg, require_finite=True)       # raises, naming the channel
@@ -346,11 +356,13 @@ def read_record(topic: Topic, msg: Any) -> Tuple[int, np.ndarray]:
 class SampleIntake:
     """The intake of one sample stream: contract check, malformed counting, stamp order.
 
-    :meth:`take` reads a message of ``topic``; it returns ``(k, values, verdict)`` for a
+    :meth:`take` reads a message of ``topic``, or its CDR ``bytes`` (what a
+    :func:`sample_subscription` hands over); it returns ``(k, values, verdict)`` for a
     sample to use, or None for one refused (malformed: counted and warned about, throttled;
     duplicate or older: counted by :attr:`order` and warned about). ``verdict`` is
     :meth:`SampleOrder.accept`'s (``'ok'``, ``'first'``, ``'gap'`` or ``'restart'``); the
-    node handles ``'first'`` and ``'restart'``.
+    node handles ``'first'`` and ``'restart'``. :attr:`stamp_ns` is the header stamp of the
+    last sample taken (what a node stamps its output with).
 
     Parameters
     ----------
@@ -368,8 +380,8 @@ class SampleIntake:
         Seconds between two warnings of the same kind.
     """
 
-    __slots__ = ('topic', 'order', 'malformed', 'last_error', 'label', '_log', '_ordered',
-                 '_scale', '_throttle_s')
+    __slots__ = ('topic', 'order', 'malformed', 'last_error', 'label', 'stamp_ns', '_log',
+                 '_ordered', '_scale', '_throttle_s', '_codec')
 
     def __init__(self, topic: Topic, dt_s: float, log: Any = None, label: str = 'sample',
                  ordered: bool = True, throttle_s: float = 1.0) -> None:
@@ -382,11 +394,16 @@ class SampleIntake:
         self._ordered = ordered
         self._scale = 1.0 / (dt_s * 1e9)
         self._throttle_s = throttle_s
+        self._codec = RecordCodec(topic)
+        self.stamp_ns = 0
 
     def take(self, msg: Any) -> Optional[Tuple[int, np.ndarray, str]]:
-        """Read ``msg``; return ``(k, values, verdict)`` or None if it is refused."""
+        """Read ``msg`` (a message or its bytes); return ``(k, values, verdict)`` or None."""
         try:
-            stamp_ns, values = read_record(self.topic, msg)
+            if isinstance(msg, bytes):
+                stamp_ns, values = self._codec.decode(msg, require_finite=True)
+            else:
+                stamp_ns, values = read_record(self.topic, msg)
         except RecordError as exc:
             self.malformed += 1
             self.last_error = str(exc)
@@ -394,6 +411,7 @@ class SampleIntake:
                 self._log.warning(f'rejected {self.label} ({self.malformed} so far): {exc}',
                                   throttle_duration_sec=self._throttle_s)
             return None
+        self.stamp_ns = stamp_ns
         k = int(round(stamp_ns * self._scale))
         if not self._ordered:
             return k, values, 'ok'
@@ -411,6 +429,56 @@ class SampleIntake:
         values['malformed_rejected'] = self.malformed
         values['last_error'] = self.last_error
         return values
+
+
+class SamplePublisher:
+    """The publisher of one sample stream, in serialized form (see :func:`sample_publisher`).
+
+    :meth:`publish` sends the record stamped ``stamp_ns`` with ``values`` as the CDR bytes of
+    its :class:`hoist_msgs_py.records.RecordCodec`; :attr:`publisher` is the rclpy publisher
+    (``get_subscription_count`` and the like).
+    """
+
+    __slots__ = ('topic', 'publisher', 'codec', '_publish', '_encode')
+
+    def __init__(self, publisher: Any, topic: Topic) -> None:
+        self.topic = topic
+        self.publisher = publisher
+        self.codec = RecordCodec(topic)
+        self._publish = publisher.publish
+        self._encode = self.codec.encode
+
+    def publish(self, stamp_ns: int, values: Any) -> None:
+        """Publish one record (``values`` in contract order, float64)."""
+        self._publish(self._encode(stamp_ns, values))
+
+    def get_subscription_count(self) -> int:
+        """Return the matched subscriptions (rclpy's ``Publisher.get_subscription_count``)."""
+        return self.publisher.get_subscription_count()
+
+
+def sample_publisher(node: Any, topic: Topic) -> SamplePublisher:
+    """Create ``node``'s publisher of the contract sample stream ``topic`` (its QoS)."""
+    from sensor_msgs.msg import JointState
+
+    from hoist_msgs_py.ros_qos import qos_profile
+
+    return SamplePublisher(node.create_publisher(JointState, topic.name,
+                                                 qos_profile(topic.qos)), topic)
+
+
+def sample_subscription(node: Any, topic: Topic, callback: Callable[[bytes], Any]) -> Any:
+    """Subscribe ``node`` to the sample stream ``topic`` (its QoS); ``callback`` gets bytes.
+
+    ``raw=True``: rclpy hands the CDR of the record as it came, read by
+    :class:`SampleIntake` (or :class:`hoist_msgs_py.records.RecordCodec`).
+    """
+    from sensor_msgs.msg import JointState
+
+    from hoist_msgs_py.ros_qos import qos_profile
+
+    return node.create_subscription(JointState, topic.name, callback, qos_profile(topic.qos),
+                                    raw=True)
 
 
 # ---------------------------------------------------------------------- diagnostics

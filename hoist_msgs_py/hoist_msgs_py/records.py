@@ -3,16 +3,31 @@
 :func:`to_msg` builds a message (it imports ``sensor_msgs``); :func:`from_msg` reads any object
 with ``header.stamp``, ``name`` and ``position``, so it works on rclpy messages and on messages
 deserialised from a bag by rosbags alike.
+
+:class:`RecordCodec` is the serialized form of the same records, the nodes' hot path: rclpy
+publishes ``bytes`` as they are and a ``raw=True`` subscription hands them over, so a sample
+never becomes a Python ``JointState`` with 19 name strings. It encodes with a CDR template of
+the topic (the names block is fixed by the contract: only the stamp and the values change) and
+decodes a record of the contract's layout by comparing its names block with the template's and
+cutting the values out with numpy; anything else goes through the full decoder
+(:func:`hoist_msgs_py.cdr.decode_joint_state`) and the checks of :func:`from_msg`, with the
+same errors.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, Sequence, Tuple
 
 import numpy as np
 
+from hoist_msgs_py.cdr import (ENCAPSULATION_LE, CdrError, cdr_stamp_ns, decode_joint_state,
+                               encode_joint_state)
 from hoist_msgs_py.contract import SAMPLE_PERIOD_S, Topic
+
+__all__ = ['RecordError', 'RecordCodec', 'to_msg', 'stamp_ns_of', 'sample_of', 'from_msg',
+           'check_record', 'stamp_text']
 
 
 class RecordError(ValueError):
@@ -82,15 +97,109 @@ def from_msg(topic: Topic, msg: Any, *, require_finite: bool = False) -> Tuple[i
         If the names or the number of values differ from the contract, or (with
         ``require_finite``) a value is not finite.
     """
-    names = tuple(msg.name)
+    values = np.asarray(msg.position, dtype=np.float64)
+    check_record(topic, tuple(msg.name), values, require_finite)
+    return stamp_ns_of(msg), values
+
+
+def check_record(topic: Topic, names: Tuple[str, ...], values: np.ndarray,
+                 require_finite: bool = False) -> None:
+    """Check the names and values of a record of ``topic`` (the rules of :func:`from_msg`).
+
+    Raises
+    ------
+    RecordError
+        If the names or the number of values differ from the contract, or (with
+        ``require_finite``) a value is not finite; the message names what is wrong.
+    """
     if names != topic.channel_names:
         raise RecordError(f'{topic.name}: channel names {list(names)} differ from the contract '
                           f'{list(topic.channel_names)}')
-    values = np.asarray(msg.position, dtype=np.float64)
     if values.shape != (len(topic.channels),):
         raise RecordError(f'{topic.name}: {values.size} values in position[] for '
                           f'{len(topic.channels)} channels')
     if require_finite and not all(math.isfinite(v) for v in values):
         bad = [n for n, v in zip(names, values) if not math.isfinite(v)]
         raise RecordError(f'{topic.name}: non-finite value in {", ".join(bad)}')
-    return stamp_ns_of(msg), values
+
+
+_STAMP = struct.Struct('<iI')
+_NS = 1_000_000_000
+
+
+def stamp_text(data: bytes) -> str:
+    """Return ``'stamp <sec> s <nanosec> ns'`` of a serialized record, for an error message."""
+    try:
+        sec, nsec = divmod(cdr_stamp_ns(data), _NS)
+    except CdrError:
+        return f'no stamp: {len(data)} bytes'
+    return f'stamp {sec} s {nsec} ns'
+
+
+class RecordCodec:
+    """The serialized (CDR) records of one contract topic: :meth:`encode` and :meth:`decode`.
+
+    The bytes are those of :func:`hoist_msgs_py.cdr.encode_joint_state` (little endian, zero
+    padding, empty ``frame_id``, ``velocity`` and ``effort``): the template is encoded once and
+    split at the stamp and at the values, so that a record is three joins.
+
+    Parameters
+    ----------
+    topic : Topic
+        A channel-record topic of :mod:`hoist_msgs_py.contract`.
+    """
+
+    __slots__ = ('topic', 'n', 'offset', 'end', '_block', '_tail')
+
+    def __init__(self, topic: Topic) -> None:
+        self.topic = topic
+        self.n = len(topic.channels)
+        template = encode_joint_state(0, topic.channel_names, [0.0] * self.n)
+        #: Where the float64 values start in a record, and where they end.
+        self.offset = decode_joint_state(template)[3]
+        self.end = self.offset + 8 * self.n
+        self._block = template[12:self.offset]        # frame_id, names, count, padding
+        self._tail = template[self.end:]              # velocity [], effort []
+
+    def encode(self, stamp_ns: int, values: Any) -> bytes:
+        """Return the CDR of the record stamped ``stamp_ns`` with ``values`` (contract order).
+
+        Raises
+        ------
+        RecordError
+            If the number of values is not the number of channels.
+        """
+        v = np.asarray(values, dtype=np.float64)
+        if v.shape != (self.n,):
+            raise RecordError(f'{self.topic.name}: {v.size} values for {self.n} channels '
+                              f'({", ".join(self.topic.channel_names)})')
+        return b''.join((ENCAPSULATION_LE, _STAMP.pack(*divmod(int(stamp_ns), _NS)),
+                         self._block, v.tobytes(), self._tail))
+
+    def decode(self, data: bytes, require_finite: bool = False) -> Tuple[int, np.ndarray]:
+        """Read a serialized record: ``(stamp_ns, values)``, as :func:`from_msg` reads a message.
+
+        A record of the contract's layout (little endian, the template's names block) is cut
+        out at the known offset; any other buffer is parsed by the full decoder and checked by
+        :func:`check_record`, so that what is refused and why is the same as for a message.
+
+        Raises
+        ------
+        RecordError
+            If ``data`` is not a JointState, its names or number of values differ from the
+            contract, or (with ``require_finite``) a value is not finite.
+        """
+        end = self.end
+        if data[12:self.offset] == self._block and data[:2] == b'\x00\x01' \
+                and len(data) >= end:
+            sec, nsec = _STAMP.unpack_from(data, 4)
+            values = np.frombuffer(data, dtype='<f8', count=self.n, offset=self.offset).copy()
+            if require_finite and not np.isfinite(values).all():
+                check_record(self.topic, self.topic.channel_names, values, True)
+            return sec * _NS + nsec, values
+        try:
+            stamp_ns, names, values, _ = decode_joint_state(bytes(data))
+        except CdrError as exc:
+            raise RecordError(f'{self.topic.name}: not a JointState record ({exc})') from None
+        check_record(self.topic, names, values, require_finite)
+        return stamp_ns, values

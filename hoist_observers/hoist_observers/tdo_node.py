@@ -17,14 +17,13 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 
 from hoist_msgs_py.contract import (DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE,
                                     Topic)
 from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, array_rule, declare,
-                                        declare_dt, declare_executor, run_node, status,
+                                        declare_dt, declare_executor, run_node,
+                                        sample_publisher, sample_subscription, status,
                                         warn_unknown_overrides)
-from hoist_msgs_py.records import to_msg
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.design_params import declare_design
 
@@ -75,14 +74,11 @@ class ObserverNode(Node):
         self._cost_ns_sum = 0
         self._cost_ns_max = 0
         self._cost_n = 0
-        # One outgoing message, filled in place every sample (no per-sample JointState).
-        self._out = to_msg(out_topic, 0, np.zeros(len(out_topic.channels)))
-        self._pub = self.create_publisher(JointState, out_topic.name, qos_profile(out_topic.qos))
+        # Serialized records both ways (node_runtime.sample_publisher / sample_subscription).
+        self._pub = sample_publisher(self, out_topic)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
-        self._sub = self.create_subscription(JointState, RIG_MEASUREMENT.name,
-                                             self._on_measurement,
-                                             qos_profile(RIG_MEASUREMENT.qos))
+        self._sub = sample_subscription(self, RIG_MEASUREMENT, self._on_measurement)
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'{node_name} up: {RIG_MEASUREMENT.name} -> {out_topic.name}, '
@@ -93,7 +89,7 @@ class ObserverNode(Node):
         raise NotImplementedError
 
     # ------------------------------------------------------------------ per sample
-    def _on_measurement(self, msg: JointState) -> None:
+    def _on_measurement(self, msg: bytes) -> None:
         t0 = time.perf_counter_ns()
         sample = self._intake.take(msg)
         if sample is None:
@@ -102,10 +98,7 @@ class ObserverNode(Node):
         if verdict != 'ok':
             self._book(verdict, k)
         estimate = self.core.update(y)
-        out = self._out
-        out.header.stamp = msg.header.stamp
-        out.position = estimate.tolist()
-        self._pub.publish(out)
+        self._pub.publish(self._intake.stamp_ns, estimate)
         cost = time.perf_counter_ns() - t0
         self._cost_ns_sum += cost
         self._cost_n += 1

@@ -30,15 +30,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock as RclpyClock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, declare_executor,
                                         diagnostic_array, finite_rule, int_rule, one_of,
-                                        quiet_at_shutdown, status)
-from hoist_msgs_py.records import RecordError, from_msg, sample_of, to_msg
+                                        quiet_at_shutdown, sample_publisher,
+                                        sample_subscription, status)
+from hoist_msgs_py.records import RecordCodec, RecordError, stamp_text
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_plant.backend import RigBackend
 from hoist_plant.rig_loop import (EXIT_BACKEND_ERROR, EXIT_FAULT, EXIT_OK,  # noqa: F401
@@ -163,15 +163,14 @@ class RigNode(Node):
         super().__init__('rig', **kwargs)
         self.params = declare_rig_parameters(self)
         self.backend: RigBackend = backend if isinstance(backend, RigBackend) else backend(self)
-        sample_qos = qos_profile(contract.SAMPLE_QOS)
-        self._pub_y = self.create_publisher(JointState, RIG_MEASUREMENT.name, sample_qos)
-        self._pub_applied = self.create_publisher(JointState, RIG_APPLIED.name, sample_qos)
+        self._pub_y = sample_publisher(self, RIG_MEASUREMENT)      # serialized records
+        self._pub_applied = sample_publisher(self, RIG_APPLIED)
         self._pub_clock = self.create_publisher(Clock, CLOCK.name, qos_profile(CLOCK.qos))
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
-        self._sub_cmd = self.create_subscription(
-            JointState, VALVE_COMMAND.name, quiet_at_shutdown(self, self._on_command),
-            sample_qos)
+        self._sub_cmd = sample_subscription(self, VALVE_COMMAND,
+                                            quiet_at_shutdown(self, self._on_command))
+        self._cmd_codec = RecordCodec(VALVE_COMMAND)
         try:
             self.loop = RigLoop(self.backend, self.params, clock, self._publish_sample,
                                 self._publish_applied, self._report, self._connections,
@@ -184,9 +183,6 @@ class RigNode(Node):
                             quiet_at_shutdown(self, self._on_estop))
         self.create_service(Trigger, contract.START_SERVICE,
                             quiet_at_shutdown(self, self._on_start))
-        # Message templates: names filled once by records.to_msg, values refreshed per sample.
-        self._msg_y = to_msg(RIG_MEASUREMENT, 0, [0.0] * len(RIG_MEASUREMENT.channels))
-        self._msg_applied = to_msg(RIG_APPLIED, 0, [0.0] * len(RIG_APPLIED.channels))
         self._msg_clock = Clock()
         self._timer = self.create_timer(self.loop.tick_period_s,
                                         quiet_at_shutdown(self, self.loop.tick),
@@ -229,16 +225,15 @@ class RigNode(Node):
         super().destroy_node()
 
     # ------------------------------------------------------------- callbacks
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: bytes) -> None:
         # Not node_runtime.SampleIntake: a non-finite command is the safety layer's to refuse
         # and count (rejected_nonfinite), and commands carry no order of their own to keep.
         try:
-            _, u = from_msg(VALVE_COMMAND, msg)
+            stamp_ns, u = self._cmd_codec.decode(msg)
         except RecordError as exc:
-            st = msg.header.stamp
-            self.loop.reject_malformed(f'{exc} (stamp {st.sec} s {st.nanosec} ns)')
+            self.loop.reject_malformed(f'{exc} ({stamp_text(msg)})')
             return
-        self.loop.command(u, sample_of(msg, self.loop.dt_s))
+        self.loop.command(u, contract.ns_to_sample(stamp_ns, self.loop.dt_s))
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
@@ -262,22 +257,15 @@ class RigNode(Node):
 
     def _publish_sample(self, k: int, y: np.ndarray, with_clock: bool) -> None:
         """Publish y[k], then /clock = k dt (the measurement first: the graph waits on it)."""
-        sec, nsec = divmod(contract.stamp_to_ns(k, self.loop.dt_s), 1_000_000_000)
-        m = self._msg_y
-        m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
-        m.position = y.tolist()
-        self._pub_y.publish(m)
+        stamp_ns = contract.stamp_to_ns(k, self.loop.dt_s)
+        self._pub_y.publish(stamp_ns, y)
         if with_clock:
             c = self._msg_clock
-            c.clock.sec, c.clock.nanosec = sec, nsec
+            c.clock.sec, c.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
             self._pub_clock.publish(c)
 
     def _publish_applied(self, k: int, values: Sequence[float]) -> None:
-        m = self._msg_applied
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(
-            contract.stamp_to_ns(k, self.loop.dt_s), 1_000_000_000)
-        m.position = list(values)
-        self._pub_applied.publish(m)
+        self._pub_applied.publish(contract.stamp_to_ns(k, self.loop.dt_s), values)
 
     def _report(self, level: str, message: str, values: Dict[str, Any], k: int) -> None:
         st = status(f'{self.get_fully_qualified_name()}: rig', level, message, values,
