@@ -12,6 +12,7 @@ Targets: p99 <= 1 ms and a late share under 0.1 %.
 
     .venv/bin/python bench/realtime.py [--scenario paper|short|FILE] [--controller mdobc]
         [--layout composed|processes] [--recorder process|container] [--gc freeze|off|default]
+        [--rt-priority N]
 """
 
 import argparse
@@ -47,6 +48,8 @@ def main() -> None:
                     help='composed: the recorder in its own process or in the container')
     ap.add_argument('--gc', default='freeze', choices=('default', 'freeze', 'off'),
                     help="the container's garbage collection")
+    ap.add_argument('--rt-priority', type=int, default=0,
+                    help='composed: SCHED_FIFO priority of the container (0: normal)')
     ap.add_argument('--nice', default='', help='e.g. container=-10: niceness by process '
                     '(< 0 needs CAP_SYS_NICE)')
     ap.add_argument('--rig', default='rig_sim', choices=('rig_sim', 'rig_driver'),
@@ -63,7 +66,7 @@ def main() -> None:
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     print(f'scenario {scenario.name}, controller {args.controller}, executor {args.executor}, '
           f'layout {args.layout}, recorder {args.recorder}, gc {args.gc}, nice {nice}, '
-          f'rig {args.rig}, '
+          f'rig {args.rig}, rt priority {args.rt_priority}, '
           f'load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus')
     with tempfile.TemporaryDirectory() as out:
         target = None
@@ -78,7 +81,8 @@ def main() -> None:
                                           rig_overrides=overrides, layout=args.layout,
                                           recorder=args.recorder, gc_mode=args.gc,
                                           cpu_by_node=args.layout == 'composed',
-                                          niceness=nice, rig=args.rig)
+                                          niceness=nice, rig=args.rig,
+                                          rt_priority=args.rt_priority)
         finally:
             if target is not None:
                 stop_nodes([target])

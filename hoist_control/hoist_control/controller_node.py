@@ -41,7 +41,8 @@ from hoist_control.registry import BACKSTEPPING, CONTROLLERS, OBSERVERS_USED
 from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT,
                                     TDO_ESTIMATE, VALVE_COMMAND)
 from hoist_control.step_sync import StepSync
-from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, declare, declare_dt,
+from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, StatusSlot, declare,
+                                        declare_dt,
                                         declare_executor, finite_rule, one_of, run_node,
                                         sample_publisher, sample_subscription, status,
                                         warn_unknown_overrides)
@@ -220,7 +221,9 @@ class ControllerNode(Node):
         self._wait_timer = self.create_timer(self.estimate_timeout_s, self._on_wait_timeout,
                                              clock=steady, autostart=False)
         self.sync.timer = self._wait_timer
-        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
+        # The status goes out right after a command (node_runtime.StatusSlot), not mid-sample.
+        self._status_slot = StatusSlot(self._publish_diagnostics)
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._status_slot.due,
                                              clock=steady)
         self._ready = False
         self._ready_timer = self.create_timer(READY_POLL_S, self._check_ready, clock=steady)
@@ -276,6 +279,7 @@ class ControllerNode(Node):
 
     def _publish(self, k: int, stamp_ns: int, u: np.ndarray) -> None:
         self._pub.publish(stamp_ns, u)
+        self._status_slot.after_output(k)
 
     def _rebuild(self, ramp: bool) -> None:
         core = build_controller(self.controller_name, self.design, self.gain_values,

@@ -577,12 +577,13 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             rig_overrides: Optional[Mapping[str, Any]] = None,
             niceness: Optional[Mapping[str, int]] = None, gains: Any = None,
             layout: str = 'composed', recorder: str = 'container', gc_mode: str = 'freeze',
-            cpu_by_node: bool = False, rig: str = 'rig_sim'
+            cpu_by_node: bool = False, rig: str = 'rig_sim', rt_priority: int = 0
             ) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
     ``layout`` (:data:`LAYOUTS`) and ``recorder`` (:data:`RECORDER_PLACES`) say which nodes
-    share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc``;
+    share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc`` and
+    ``rt_priority`` its ``--rt-priority`` (composed only; 0: normal scheduling);
     ``cpu_by_node`` has the container account its callbacks' CPU time by node
     (``facts['cpu_us_per_step_by_node']``). ``niceness`` is keyed by process name. ``rig`` is
     the rig's executable: ``rig_sim``, or ``rig_driver`` against a real-time target the caller
@@ -631,7 +632,8 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     exes['rig'] = ('hoist_plant', rig)
     cpu_file = gdir / 'cpu_by_node.json'
     options = ['--executor', executor, '--gc', gc_mode] + (
-        ['--cpu-report', str(cpu_file)] if cpu_by_node else [])
+        ['--cpu-report', str(cpu_file)] if cpu_by_node else []) + (
+        ['--rt-priority', str(rt_priority)] if rt_priority else [])
     procs: List[NodeProcess] = []
     facts: Dict[str, Any] = {'domain_id': domain_id, 'namespace': ns, 'timing': timing,
                              'layout': layout, 'processes': {u: m for u, m in units}}

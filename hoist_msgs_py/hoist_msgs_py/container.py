@@ -11,7 +11,7 @@ process without its transports).
 .. code-block:: text
 
     hoist_container [--executor events|single_threaded] [--gc default|freeze|off]
-                    [--cpu-report FILE]
+                    [--rt-priority N] [--cpu-report FILE]
                     --node tdo --ros-args -r __ns:=/hoist --params-file tdo.yaml
                     --node controller --ros-args -r __ns:=/hoist --params-file ctrl.yaml
                     --node rig_sim --ros-args -r __ns:=/hoist --params-file rig.yaml
@@ -33,6 +33,12 @@ Garbage collection (``--gc``): ``freeze`` (the default) runs ``gc.collect()`` an
 scanned again by a collection in the loop; ``off`` also disables the cyclic collector while the
 nodes spin (reference counting still frees everything that is not in a cycle); ``default``
 leaves the collector alone. See docs/timing.md for what each costs the 1 kHz tick.
+
+Real-time scheduling (``--rt-priority N``, opt-in, 1-99): once every node is built and
+before the executor is made, the process's executor thread (the one that holds the rig's tick)
+goes to ``SCHED_FIFO`` at priority N (:func:`hoist_msgs_py.node_runtime.realtime_scheduling`);
+where that is not permitted, a warning on stderr says so and the container goes on at normal
+priority. Combine with ``--gc freeze`` (the default). See docs/timing.md.
 
 ``--cpu-report FILE`` wraps every subscription, timer and service callback with
 ``time.thread_time_ns`` accounting and writes ``{node: {'cpu_s': ..., 'calls': ...}}`` and the
@@ -211,6 +217,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--spin-timeout-s', type=float, default=0.1,
                         help="longest spin between two checks of the nodes' exit_code, s "
                         '(default 0.1)')
+    parser.add_argument('--rt-priority', type=int, default=0, metavar='N',
+                        help='run the executor thread under SCHED_FIFO at priority N (1-99; '
+                        'default 0: normal scheduling); a warning if not permitted')
     parser.add_argument('--cpu-report', default=None, metavar='FILE',
                         help="write the CPU time of each node's callbacks to FILE (JSON)")
     return parser
@@ -218,13 +227,14 @@ def _parser() -> argparse.ArgumentParser:
 
 def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str = 'events',
                   gc_mode: str = 'freeze', timeout_s: float = 0.1,
-                  cpu_report: Optional[str] = None, args: Optional[Sequence[str]] = None) -> int:
+                  cpu_report: Optional[str] = None, args: Optional[Sequence[str]] = None,
+                  rt_priority: int = 0) -> int:
     """Build ``nodes`` in this process, spin them on one executor; return the exit status.
 
     The talker idiom of :func:`hoist_msgs_py.node_runtime.run_node`, for several nodes:
     UDP instead of shared memory, ``rclpy.init``, build, spin until a node sets ``exit_code``
     or the context shuts down, ``finally`` destroy every node (last built first) and
-    ``rclpy.try_shutdown``.
+    ``rclpy.try_shutdown``. ``rt_priority`` > 0: ``SCHED_FIFO`` for the executor thread.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -232,7 +242,7 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     from hoist_msgs_py import dds_transport
     from hoist_msgs_py.bag_writer import BagWriteError
     from hoist_msgs_py.node_runtime import (EXIT_OK, ParameterRuleError, make_executor,
-                                            quiet_sigint, spin)
+                                            quiet_sigint, realtime_scheduling, spin)
     from hoist_msgs_py.process import refuse_and_exit
 
     quiet_sigint()
@@ -247,6 +257,9 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
                                 refuse=(ParameterRuleError, BagWriteError))
         except ContainerError as exc:
             refuse_and_exit('hoist_container', str(exc), EXIT_BAD_ARGUMENTS)
+        if rt_priority > 0:
+            realtime_scheduling(rt_priority, lambda text: print(f'hoist_container: {text}',
+                                                                file=sys.stderr, flush=True))
         executor = make_executor(executor_name, rclpy.get_default_context())
         for node in built:
             if account is not None:
@@ -290,7 +303,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             resolve_factory(name)
         except ContainerError as exc:
             parser.error(str(exc))
-    return run_container(nodes, opts.executor, opts.gc, opts.spin_timeout_s, opts.cpu_report)
+    if not 0 <= opts.rt_priority <= 99:
+        parser.error(f'--rt-priority must be in [0, 99] (got {opts.rt_priority})')
+    return run_container(nodes, opts.executor, opts.gc, opts.spin_timeout_s, opts.cpu_report,
+                         rt_priority=opts.rt_priority)
 
 
 if __name__ == '__main__':

@@ -16,6 +16,8 @@ control_toolbox ``Pid`` / ``PidROS`` split). What the wrappers share lives here,
   :class:`hoist_msgs_py.records.RecordCodec` writes and reads the CDR bytes, rclpy never
   converts a ``JointState`` with its 19 names); :class:`SamplePublisher` publishes a record;
 - :func:`status` and :func:`diagnostic_array` build the ``/diagnostics`` messages;
+  :class:`StatusSlot` says when a node's periodic status goes out (right after the node's
+  output of a sample, one node per sample in a process);
 - :func:`run_node` is ``main`` of every node, the ros2/demos talker idiom:
   ``rclpy.init``; build the node; spin the executor the node asks for, a timeout at a time
   (:func:`spin`; ``EventsExecutor.spin()`` without a timeout busy-loops with this wheel);
@@ -38,7 +40,7 @@ from __future__ import annotations
 
 import math
 import signal
-from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -50,8 +52,9 @@ __all__ = [
     'check_finite', 'finite_rule', 'array_rule', 'int_rule', 'one_of', 'declare',
     'declare_dt', 'declare_executor', 'warn_unknown_overrides', 'SampleOrder',
     'log_irregular_sample', 'read_record', 'SampleIntake', 'SamplePublisher',
-    'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array',
-    'make_executor', 'quiet_sigint', 'quiet_at_shutdown', 'spin', 'run_node',
+    'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array', 'StatusSlot',
+    'make_executor', 'realtime_scheduling', 'quiet_sigint', 'quiet_at_shutdown', 'spin',
+    'run_node',
 ]
 
 #: Exit status of a node that ran to its end (or was stopped by SIGINT / SIGTERM).
@@ -523,6 +526,61 @@ def diagnostic_array(stamp_ns: int, statuses: Sequence[Any]) -> Any:
     return arr
 
 
+class StatusSlot:
+    """When a node's periodic ``/diagnostics`` status is built and published.
+
+    Building and publishing a status costs a node 0.1-0.9 ms (cold code, the message's key-value
+    strings, a graph query or two). Published from its own timer it lands wherever the timer
+    fires, often between a measurement and the command of that sample, and in a composed
+    process every node's 1 s timer fires in the same millisecond. So the timer only makes the
+    status due (:meth:`due`); the node calls :meth:`after_output` with the sample ``k`` it has
+    just published its output of, and the status goes out then, in the slack before the next
+    tick, and only if no other node of the process has sent its status in sample ``k`` (the
+    slot is process-wide: the statuses of a composed process fall in successive samples). A
+    node that publishes nothing (idle, before the run, after it) sends its status from the
+    timer at once, as before. Content, period and stamp are the node's, unchanged.
+
+    Parameters
+    ----------
+    publish : callable
+        Builds and publishes the status (the node's own method).
+    """
+
+    #: The last sample in which a status went out in this process (shared by every node).
+    _last_k: List[Optional[int]] = [None]
+
+    __slots__ = ('_publish', '_due', '_outputs')
+
+    def __init__(self, publish: Callable[[], Any]) -> None:
+        self._publish = publish
+        self._due = False
+        self._outputs = 0
+
+    def due(self) -> None:
+        """End a period (the node's timer): publish at the next output, or now if idle."""
+        if self._outputs == 0:
+            self._due = False
+            self._publish()
+        else:
+            self._due = True
+        self._outputs = 0
+
+    def after_output(self, k: int) -> None:
+        """Publish a due status now: the node has just published its output of sample ``k``."""
+        self._outputs += 1
+        if self._due and StatusSlot._last_k[0] != k:
+            StatusSlot._last_k[0] = k
+            self._due = False
+            self._publish()
+
+    def take(self, k: int) -> bool:
+        """Claim sample ``k`` for a status sent on another schedule; False if it is taken."""
+        if StatusSlot._last_k[0] == k:
+            return False
+        StatusSlot._last_k[0] = k
+        return True
+
+
 # ---------------------------------------------------------------------- the process
 def make_executor(name: str, context: Any) -> Any:
     """Return the executor ``name`` (one of :data:`EXECUTORS`) on ``context``.
@@ -534,6 +592,28 @@ def make_executor(name: str, context: Any) -> Any:
         return EventsExecutor(context=context)
     from rclpy.executors import SingleThreadedExecutor
     return SingleThreadedExecutor(context=context)
+
+
+def realtime_scheduling(priority: int, warn: Callable[[str], Any]) -> bool:
+    """Put the calling thread under ``SCHED_FIFO`` at ``priority`` (1-99); False if refused.
+
+    Opt-in, for the thread that holds the rig's tick (the executor's): a FIFO thread runs
+    before every normal thread of the machine whenever it is ready, so other processes' work
+    no longer delays a tick (the kernel's real-time throttling still leaves them 5 % of each
+    second). Threads created afterwards by this thread inherit the policy (the executor's own
+    timer thread: create the executor after this call); the DDS threads rclpy started before
+    keep theirs. Without the permission (``CAP_SYS_NICE`` or an ``rtprio`` limit) the call
+    is refused: ``warn(text)`` says so and the caller goes on at normal priority.
+    """
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (OSError, AttributeError, ValueError) as exc:
+        warn(f'real-time scheduling (SCHED_FIFO, priority {priority}) refused: {exc}; '
+             'running at normal priority (needs CAP_SYS_NICE or `ulimit -r`)')
+        return False
+    return True
 
 
 def quiet_sigint() -> None:

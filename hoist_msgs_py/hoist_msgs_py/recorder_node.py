@@ -109,6 +109,7 @@ class Recorder(Node):
                                 label=p_label or None, custom_data=custom, params=params)
         self.writer.open()
         self._fqn = self.get_fully_qualified_name()
+        self._fqn_bytes = self._fqn.encode()
         self._t0 = time.monotonic()
         self._subs = {topic.name: self.create_subscription(
             message_class(topic.msg_type), self.writer.resolved[topic],
@@ -143,6 +144,8 @@ class Recorder(Node):
         return on_message
 
     def _is_own_status(self, data: bytes) -> bool:
+        if self._fqn_bytes not in data:     # the other nodes' statuses: no deserialization
+            return False
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.serialization import deserialize_message
         try:

@@ -141,3 +141,21 @@ def test_declare_refuses_a_bad_value_naming_the_parameter_and_the_rule(
         assert str(err.value).startswith(text), str(err.value)
     finally:
         node.destroy_node()
+
+
+def test_realtime_scheduling_refused_warns_and_goes_on(monkeypatch):
+    from hoist_msgs_py.node_runtime import realtime_scheduling
+
+    def refuse(*args):
+        raise PermissionError(1, 'Operation not permitted')
+    monkeypatch.setattr(os, 'sched_setscheduler', refuse)
+    said = []
+    assert realtime_scheduling(10, said.append) is False
+    assert 'SCHED_FIFO, priority 10' in said[0] and 'normal priority' in said[0]
+
+
+def test_container_refuses_an_rt_priority_out_of_range(capsys):
+    from hoist_msgs_py.container import main
+    with pytest.raises(SystemExit) as info:
+        main(['--rt-priority', '100', '--node', 'tdo'])
+    assert info.value.code == 2 and '--rt-priority must be in [0, 99]' in capsys.readouterr().err

@@ -20,7 +20,8 @@ from rclpy.node import Node
 
 from hoist_msgs_py.contract import (DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE,
                                     Topic)
-from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, array_rule, declare,
+from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, StatusSlot,
+                                        array_rule, declare,
                                         declare_dt, declare_executor, run_node,
                                         sample_publisher, sample_subscription, status,
                                         warn_unknown_overrides)
@@ -79,7 +80,9 @@ class ObserverNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
         self._sub = sample_subscription(self, RIG_MEASUREMENT, self._on_measurement)
-        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
+        # The status goes out right after an estimate (node_runtime.StatusSlot), not mid-sample.
+        self._status_slot = StatusSlot(self._publish_diagnostics)
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._status_slot.due,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'{node_name} up: {RIG_MEASUREMENT.name} -> {out_topic.name}, '
                                f'dt_s={self.dt_s}, executor={self.executor_name}')
@@ -104,6 +107,7 @@ class ObserverNode(Node):
         self._cost_n += 1
         if cost > self._cost_ns_max:
             self._cost_ns_max = cost
+        self._status_slot.after_output(k)
 
     def _book(self, verdict: str, k: int) -> None:
         """Handle the first sample and the first of a new run (a gap is the intake's)."""

@@ -59,7 +59,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -119,6 +119,34 @@ class _NullLog:
     warning = error = info
 
 
+class _Series:
+    """A growing numpy series (amortised doubling): the status reads it without a list copy.
+
+    The rig's status reads every latency and command age of the run twice a second; from a
+    list that was a conversion of 30 000 floats (0.7 ms here at the end of the paper profile)
+    on top of the quantiles, in the 1 ms tick.
+    """
+
+    __slots__ = ('_buf', '_n')
+
+    def __init__(self, dtype: Any) -> None:
+        self._buf = np.empty(1024, dtype=dtype)
+        self._n = 0
+
+    def append(self, value: float) -> None:
+        if self._n == self._buf.size:
+            self._buf = np.concatenate([self._buf, np.empty_like(self._buf)])
+        self._buf[self._n] = value
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def since(self, start: int) -> np.ndarray:
+        """Return a view of the values from index ``start`` on."""
+        return self._buf[start:self._n]
+
+
 class RigLoop:
     """Timing, safety and statistics of the rig, driven by callbacks (see the module docstring).
 
@@ -175,11 +203,14 @@ class RigLoop:
         self._y: Optional[np.ndarray] = None
         self._cmd_stamp: Optional[int] = None        # newest valid command's sample
         self._t_pub: Dict[int, float] = {}           # k -> wall time y[k] was published
-        self._latency_s: List[float] = []            # sample-to-command latencies received
-        self._ages: List[int] = []                   # age of the applied command, per sample
+        self._latency_s = _Series(np.float64)        # sample-to-command latencies received
+        self._ages = _Series(np.int64)               # age of the applied command, per sample
         self._lat_of_k: Dict[int, float] = {}        # k -> latency of the command stamped k
         self._overruns = 0
         self._t_last_diag = -math.inf
+        #: Real time: the routine status is due; :meth:`command` sends it once the next
+        #: command is in (the slack before the next tick), not the tick.
+        self.status_due = False
         self._t_run0: Optional[float] = None
         self._t0_start = 0.0
         self._t_met: Optional[float] = None
@@ -220,7 +251,8 @@ class RigLoop:
     def command(self, u_v: Sequence[float], k: int) -> bool:
         """Take the valve command stamped ``k``; return whether the safety layer accepted it.
 
-        In lock-step the command stamped with the current sample steps the rig at once.
+        In lock-step the command stamped with the current sample steps the rig at once; in real
+        time a routine status that fell due in a tick goes out now (:meth:`publish_status`).
         """
         now = self._wall()
         if not self.safety.command(u_v, k, now_k=self.k):
@@ -239,6 +271,8 @@ class RigLoop:
             self._lat_of_k[k] = lat
         if self.phase == 'lockstep' and k == self.k and not self.safety.faulted:
             self._guard(self._step_lockstep)
+        if self.status_due:
+            self.publish_status(force=True)     # real time: the routine status, in the slack
         return True
 
     def reject_malformed(self, reason: str) -> None:
@@ -611,14 +645,14 @@ class RigLoop:
     def timing_stats(self) -> Dict[str, Any]:
         """Return the timing statistics so far (latency quantiles, command ages, overruns)."""
         i_age, i_lat = self._rt_from
-        lat = np.asarray(self._latency_s[i_lat:])
-        ages = np.asarray(self._ages[i_age:])
+        lat = self._latency_s.since(i_lat)
+        ages = self._ages.since(i_age)
         valid = ages[ages >= 0] if ages.size else ages
         out: Dict[str, Any] = {'latency_n': int(lat.size), 'overruns': self._overruns,
                                'ticks': int(ages.size)}
         if lat.size:
-            out.update(latency_p50_ms=float(np.percentile(lat, 50) * 1e3),
-                       latency_p99_ms=float(np.percentile(lat, 99) * 1e3),
+            p50, p99 = np.percentile(lat, (50, 99))         # one partition for both
+            out.update(latency_p50_ms=float(p50 * 1e3), latency_p99_ms=float(p99 * 1e3),
                        latency_max_ms=float(lat.max() * 1e3))
         if valid.size:
             out.update(share_age_ge_1=float(np.mean(valid >= 1)),
@@ -651,11 +685,20 @@ class RigLoop:
         return values
 
     def publish_status(self, force: bool = False, message: Optional[str] = None) -> None:
-        """Report the status (at most every ``diagnostics_period_s`` unless ``force``)."""
+        """Report the status (at most every ``diagnostics_period_s`` unless ``force``).
+
+        In real time the routine status is not built in the tick: it is marked due
+        (:attr:`status_due`) and :meth:`command` reports it right after the next command is
+        taken, in the slack before the next tick (a fault is reported at once).
+        """
         now = self._wall()
         if not force and now - self._t_last_diag < self.params.diagnostics_period_s:
             return
+        if not force and self.phase == 'realtime' and not self.safety.faulted:
+            self.status_due = True      # built and sent after the next command (the slack)
+            return
         self._t_last_diag = now
+        self.status_due = False
         if self.safety.faulted:
             level, text = 'error', f'fault: {self.safety.fault_reason}'
         else:
