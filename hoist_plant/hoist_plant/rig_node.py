@@ -33,6 +33,7 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from hoist_msgs_py import contract
+from hoist_msgs_py.cdr import encode_clock
 from hoist_msgs_py.contract import CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, declare_executor,
                                         diagnostic_array, finite_rule, int_rule, one_of,
@@ -183,7 +184,6 @@ class RigNode(Node):
                             quiet_at_shutdown(self, self._on_estop))
         self.create_service(Trigger, contract.START_SERVICE,
                             quiet_at_shutdown(self, self._on_start))
-        self._msg_clock = Clock()
         self._timer = self.create_timer(self.loop.tick_period_s,
                                         quiet_at_shutdown(self, self.loop.tick),
                                         clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
@@ -260,9 +260,7 @@ class RigNode(Node):
         stamp_ns = contract.stamp_to_ns(k, self.loop.dt_s)
         self._pub_y.publish(stamp_ns, y)
         if with_clock:
-            c = self._msg_clock
-            c.clock.sec, c.clock.nanosec = divmod(stamp_ns, 1_000_000_000)
-            self._pub_clock.publish(c)
+            self._pub_clock.publish(encode_clock(stamp_ns))       # serialized, as the samples
 
     def _publish_applied(self, k: int, values: Sequence[float]) -> None:
         self._pub_applied.publish(contract.stamp_to_ns(k, self.loop.dt_s), values)
