@@ -27,6 +27,7 @@ setup(
             'recorder = hoist_msgs_py.recorder_node:main',
             'hoist-replay = hoist_msgs_py.replay_node:main',
             'live_view = hoist_msgs_py.live_view_node:main',
+            'hoist-lifecycle = hoist_msgs_py.lifecycle_cli:main',
         ],
     },
 )

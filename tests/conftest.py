@@ -19,6 +19,8 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 import pytest
 
+from hoist_msgs_py.contract import RIG_STATUS
+
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 #: 80-83 here; 84-85 and 90-92 tests/test_fault_injection.py, 86-89 tests/rig_conformance.
@@ -185,7 +187,7 @@ class Probe:
     def rig_values(self) -> Dict[str, str]:
         for arr in reversed(self.diag):
             for st in arr.status:
-                if st.name.endswith(': rig'):
+                if st.name == RIG_STATUS.name:
                     return {kv.key: kv.value for kv in st.values} | {'message': st.message}
         return {}
 

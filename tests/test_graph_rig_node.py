@@ -136,7 +136,7 @@ class InProcessRig:
     def rig_values(self) -> Dict[str, str]:
         for arr in reversed(self.diag):
             for st in arr.status:
-                if st.name.endswith(': rig'):
+                if st.name == contract.RIG_STATUS.name:
                     return {kv.key: kv.value for kv in st.values}
         return {}
 

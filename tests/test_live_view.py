@@ -312,7 +312,7 @@ def _live_view_status(frames) -> dict:
         if topic == '/diagnostics':
             msg = store.deserialize_cdr(payload, c.DIAGNOSTICS.msg_type)
             for st in msg.status:
-                if st.name == '/hoist/live_view: server':
+                if st.name == c.LIVE_VIEW_STATUS.name:
                     return {kv.key: kv.value for kv in st.values}
     raise AssertionError('no status of the live_view on /diagnostics')
 

@@ -28,6 +28,7 @@ ROSDEP_KEYS = {
     'rclpy': 'rclpy', 'rcl_interfaces': 'rcl_interfaces', 'sensor_msgs': 'sensor_msgs',
     'std_msgs': 'std_msgs', 'std_srvs': 'std_srvs', 'rosgraph_msgs': 'rosgraph_msgs',
     'diagnostic_msgs': 'diagnostic_msgs', 'builtin_interfaces': 'builtin_interfaces',
+    'lifecycle_msgs': 'lifecycle_msgs',
     'ament_index_python': 'ament_index_python',
     **{p: p for p in PACKAGES},
 }

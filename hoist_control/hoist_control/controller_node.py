@@ -39,12 +39,13 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from hoist_control.registry import BACKSTEPPING, CONTROLLERS, OBSERVERS_USED
+from hoist_msgs_py import contract
 from hoist_msgs_py.contract import (CDO_ESTIMATE, DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT,
                                     TDO_ESTIMATE, VALVE_COMMAND)
 from hoist_control.step_sync import StepSync
 from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, declare, declare_dt,
-                                        declare_executor, finite_rule, one_of, run_node, status,
-                                        warn_unknown_overrides)
+                                        declare_executor, diagnostic_array, finite_rule,
+                                        one_of, run_node, status, warn_unknown_overrides)
 from hoist_msgs_py.records import to_msg
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.design_params import declare_design
@@ -52,7 +53,7 @@ from hoist_observers.design_params import declare_design
 #: Seconds between two throttled warnings of the same kind.
 WARN_THROTTLE_S = 1.0
 #: Period of the node's own /diagnostics status, wall-clock seconds.
-DIAGNOSTICS_PERIOD_S = 1.0
+DIAGNOSTICS_PERIOD_S = contract.DIAGNOSTIC_PERIOD_S
 #: Wall-clock period of the connection check behind the ``ready`` diagnostic, s.
 READY_POLL_S = 0.1
 
@@ -363,11 +364,9 @@ class ControllerNode(Node):
         level = 'warn' if problems else 'ok'
         message = '; '.join(problems) if problems else \
             f'{self.controller_name}: {self.sync.commands} commands'
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [status(self.get_fully_qualified_name(), level, message,
-                             self.diagnostic_values())]
-        self._diag_pub.publish(arr)
+        st = status(self.get_name(), contract.CONTROLLER_STATUS.task, level, message,
+                    self.diagnostic_values(), hardware_id=self.get_name())
+        self._diag_pub.publish(diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
 
 def main(args: Optional[Sequence[str]] = None) -> int:

@@ -284,13 +284,15 @@ class _Watcher:
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
-            if st.name.endswith('/recorder: bag'):
+            if st.name == contract.RECORDER_STATUS.name:
                 self.recorder_status = {kv.key: kv.value for kv in st.values}
-            if st.name.endswith(': rig'):
+            if st.name == contract.RIG_STATUS.name:
                 self.rig_status = {kv.key: kv.value for kv in st.values}
                 self.rig_message = st.message
-                self.rig_level = int.from_bytes(st.level, 'little') if isinstance(
-                    st.level, bytes) else int(st.level)
+                try:
+                    self.rig_level = int(contract.level_of(st.level))
+                except ValueError:                  # not a level: take it as an error
+                    self.rig_level = int(contract.Level.ERROR)
 
     def spin(self, seconds: float) -> None:
         """Process callbacks for about ``seconds``."""
@@ -393,6 +395,8 @@ def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir
     rig = {
         'timing': timing, 'scenario': str(scenario_file), 'seed': -1 if seed is None else seed,
         'overrides': '', 'exit_at_end': True, 'exit_on_fault': True, 'publish_clock': True,
+        # configure and activate at start, whatever the rig's own default (rig_driver: false)
+        'autostart': True,
         'command_timeout_s': LOCKSTEP_WATCHDOG_S if lockstep else 0.020,
         'start.measurement_subscribers': 4, 'start.command_publishers': 1,
         # Settle after the rig's own matches: the other pairs (recorder <-> controller above

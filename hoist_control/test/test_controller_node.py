@@ -17,8 +17,8 @@ from sensor_msgs.msg import JointState
 from hoist_control.controller_node import ControllerNode
 from hoist_control.controllers import CONTROLLERS, make_controller
 from hoist_control.gains import Gains
-from hoist_msgs_py.contract import (CDO_ESTIMATE, DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE,
-                                    VALVE_COMMAND, stamp_to_ns)
+from hoist_msgs_py.contract import (CDO_ESTIMATE, CONTROLLER_STATUS, DIAGNOSTICS, RIG_MEASUREMENT,
+                                    TDO_ESTIMATE, VALVE_COMMAND, stamp_to_ns)
 from hoist_msgs_py.records import from_msg, to_msg
 from hoist_observers.cdo import Cdo
 from hoist_observers.design_model import DesignModel
@@ -187,7 +187,7 @@ def test_silent_observer_falls_back_to_zero_estimates_then_resumes(harness):
     assert d['tdo.fallbacks'] == 1 and d['tdo.silent'] is False and d['cdo.fallbacks'] == 0
     assert d['tdo.fallback_samples'] == 10
     status = [s for a in h.diagnostics for s in a.status if 'tdo silent' in s.message][0]
-    assert status.name == '/hoist/controller'
+    assert status.name == CONTROLLER_STATUS.name
     assert {kv.key: kv.value for kv in status.values}['tdo.silent'] == 'True'
 
 
@@ -247,7 +247,7 @@ def test_pi_accepts_gains_that_only_backstepping_refuses(harness):
 def test_diagnostics_are_published_about_once_a_second(harness):
     h = harness
     h.spin_for(2.3)
-    mine = [s for a in h.diagnostics for s in a.status if s.name == '/hoist/controller']
+    mine = [s for a in h.diagnostics for s in a.status if s.name == CONTROLLER_STATUS.name]
     assert 2 <= len(mine) <= 3
     assert mine[0].level == DiagnosticStatus.OK
 

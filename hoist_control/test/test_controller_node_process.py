@@ -19,8 +19,8 @@ from sensor_msgs.msg import JointState
 
 from hoist_control.controllers import make_controller
 from hoist_control.gains import Gains
-from hoist_msgs_py.contract import (CDO_ESTIMATE, DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE,
-                                    VALVE_COMMAND, stamp_to_ns)
+from hoist_msgs_py.contract import (CDO_ESTIMATE, CONTROLLER_STATUS, DIAGNOSTICS, RIG_MEASUREMENT,
+                                    TDO_ESTIMATE, VALVE_COMMAND, stamp_to_ns)
 from hoist_msgs_py.records import from_msg, stamp_ns_of, to_msg
 from hoist_observers.cdo import Cdo, CdoParams
 from hoist_observers.design_model import DesignModel
@@ -113,7 +113,7 @@ def test_lockstep_graph_of_node_processes_equals_the_offline_protocol(tmp_path):
         t_end = time.monotonic() + 60
 
         def controller_ready():
-            return any(s.name == '/hoist/controller' and any(
+            return any(s.name == CONTROLLER_STATUS.name and any(
                 kv.key == 'ready' and kv.value == 'True' for kv in s.values)
                 for d in diagnostics for s in d.status)
 
@@ -140,7 +140,7 @@ def test_lockstep_graph_of_node_processes_equals_the_offline_protocol(tmp_path):
             us[k] = from_msg(VALVE_COMMAND, got.pop(stamp), require_finite=True)[1]
             y = rig.step(us[k])
         t_diag = time.monotonic() + 3
-        while (not any(s.name == '/hoist/controller' for d in diagnostics for s in d.status)
+        while (not any(s.name == CONTROLLER_STATUS.name for d in diagnostics for s in d.status)
                or min(len(v) for v in estimates.values()) < n):
             assert time.monotonic() < t_diag, 'no controller status or estimates missing'
             ex.spin_once(timeout_sec=0.05)

@@ -260,6 +260,86 @@ ESTOP_SERVICE = 'rig/estop'
 START_SERVICE = 'rig/start'
 
 
+# ------------------------------------------------------------------ /diagnostics
+#: Default period of every node's ``/diagnostics`` status, s of wall time (diagnostic_updater's
+#: ``diagnostic_updater.period`` default); a status is also sent at once when it changes level.
+DIAGNOSTIC_PERIOD_S = 1.0
+
+
+class Level(IntEnum):
+    """Status levels, the byte values of ``diagnostic_msgs/msg/DiagnosticStatus``."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+    STALE = 3
+
+
+def level_of(value: object) -> Level:
+    """Return the :class:`Level` of a ``DiagnosticStatus.level`` (rclpy gives a 1-byte bytes).
+
+    Raises
+    ------
+    ValueError
+        If it is not one of the four levels.
+    """
+    n = int.from_bytes(value, 'little') if isinstance(value, (bytes, bytearray)) \
+        else int(value)  # type: ignore[call-overload]
+    return Level(n)
+
+
+@dataclass(frozen=True)
+class Status:
+    """One status a node publishes on ``/diagnostics``, in the diagnostic_updater conventions.
+
+    Its name is ``'<node>: <task>'`` with the node's *name* (not its namespace), as
+    diagnostic_updater names a task's status; ``hardware_id`` is always set (the device, or the
+    node's name for a software node).
+
+    Parameters
+    ----------
+    node : str
+        The node's name as the contract starts it.
+    task : str
+        What the status reports on.
+    description : str
+        What its level and values say.
+    """
+
+    node: str
+    task: str
+    description: str
+
+    @property
+    def name(self) -> str:
+        """The ``DiagnosticStatus.name``: ``'<node>: <task>'``."""
+        return status_name(self.node, self.task)
+
+
+def status_name(node: str, task: str) -> str:
+    """Return the status name of ``task`` of the node named ``node`` (``'rig: safety'``)."""
+    return f'{node}: {task}'
+
+
+RIG_STATUS = Status(
+    'rig', 'safety', 'the rig loop: lifecycle state, safety layer (ERROR while a fault is '
+    'latched or after a failed configure), timing statistics, the link counters of the '
+    'backend; '
+    'hardware_id names the backend (the simulation, or the UDP target)')
+TDO_STATUS = Status('tdo', 'observer', 'sample intake (WARN: malformed, missed or out-of-order '
+                    'samples) and callback cost')
+CDO_STATUS = Status('cdo', 'observer', 'as the tdo')
+CONTROLLER_STATUS = Status('controller', 'control', 'controller, estimates in use (WARN: an '
+                           'observer silent, plain BC used), sample intake')
+RECORDER_STATUS = Status('recorder', 'bag', 'the bag written, messages and matched publishers '
+                         'per topic')
+LIVE_VIEW_STATUS = Status('live_view', 'server', 'the Foxglove WebSocket server: url, clients, '
+                          'messages forwarded per topic')
+#: Every status of the graph, in the order the nodes start.
+STATUSES: Tuple[Status, ...] = (RECORDER_STATUS, TDO_STATUS, CDO_STATUS, CONTROLLER_STATUS,
+                                RIG_STATUS, LIVE_VIEW_STATUS)
+
+
 def topics_by_name(namespace: str = DEFAULT_NAMESPACE) -> Dict[str, Topic]:
     """Return every contract topic keyed by its fully resolved name in ``namespace``.
 

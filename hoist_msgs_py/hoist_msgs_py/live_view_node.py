@@ -24,6 +24,7 @@ from __future__ import annotations
 import sys
 from typing import Any, Dict, List, Optional, Sequence
 
+from hoist_msgs_py import contract
 from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS
 from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, DEFAULT_PORT, LiveChannel,
                                      LiveViewError, LiveViewServer, backlog_rule, host_rule,
@@ -126,8 +127,8 @@ def _make_node(**kwargs: Any) -> Any:
         def _publish_status(self) -> None:
             values = self.server.status_values()
             values['subscribed'] = ' '.join(self.subscribed_topics())
-            st = status(f'{self.get_fully_qualified_name()}: server', 'ok',
-                        f'serving on {self.server.url}', values, hardware_id='live_view')
+            st = status(self.get_name(), contract.LIVE_VIEW_STATUS.task, 'ok',
+                        f'serving on {self.server.url}', values, hardware_id=self.get_name())
             self._diag_pub.publish(diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
         def destroy_node(self) -> None:

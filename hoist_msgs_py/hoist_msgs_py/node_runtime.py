@@ -38,7 +38,7 @@ from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from hoist_msgs_py.contract import SAMPLE_PERIOD_S, Topic
+from hoist_msgs_py.contract import SAMPLE_PERIOD_S, Level, Topic, status_name
 from hoist_msgs_py.records import RecordError, from_msg
 
 __all__ = [
@@ -418,28 +418,42 @@ def _format(value: Any) -> str:
     return f'{value:.6g}' if isinstance(value, float) else str(value)
 
 
-def status(node_name: str, level: str, message: str, values: Mapping[str, Any],
-           hardware_id: str = '') -> Any:
-    """Build a ``diagnostic_msgs/DiagnosticStatus``.
+def status(node_name: str, task: str, level: str, message: str, values: Mapping[str, Any],
+           hardware_id: str) -> Any:
+    """Build a ``diagnostic_msgs/DiagnosticStatus`` in the diagnostic_updater conventions.
 
     Parameters
     ----------
     node_name : str
-        The status name (the node's fully qualified name, with a suffix where it has several).
+        The node's name (``node.get_name()``, no namespace).
+    task : str
+        The task reported on (the contract's :class:`hoist_msgs_py.contract.Status` ``task``);
+        the status is named ``'<node_name>: <task>'`` (:func:`hoist_msgs_py.contract.
+        status_name`).
     level : str
-        ``'ok'``, ``'warn'``, ``'error'`` or ``'stale'``.
+        ``'ok'``, ``'warn'``, ``'error'`` or ``'stale'`` (the byte values 0-3 of
+        :class:`hoist_msgs_py.contract.Level`).
     message : str
         Short summary.
     values : mapping
         Key-value pairs; floats are written with 6 significant digits, the rest with ``str``.
     hardware_id : str
-        Hardware id, empty for software nodes.
+        The device reported on, or the node's name for a software node; never empty.
+
+    Raises
+    ------
+    ValueError
+        If ``hardware_id`` is empty or ``level`` unknown.
     """
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
-    levels = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
-              'error': DiagnosticStatus.ERROR, 'stale': DiagnosticStatus.STALE}
-    st = DiagnosticStatus(level=levels[level], name=node_name, message=message,
+    if not hardware_id:
+        raise ValueError(f'status {status_name(node_name, task)!r}: hardware_id must be set')
+    try:
+        byte = bytes([Level[level.upper()]])
+    except KeyError:
+        raise ValueError(f'status level {level!r}: must be ok, warn, error or stale') from None
+    st = DiagnosticStatus(level=byte, name=status_name(node_name, task), message=message,
                           hardware_id=hardware_id)
     st.values = [KeyValue(key=str(k), value=_format(v)) for k, v in values.items()]
     return st

@@ -28,9 +28,11 @@ import rclpy
 from rclpy.node import Node
 
 from hoist_msgs_py.bag_writer import BagWriteError, BagWriter, WriterParams
+from hoist_msgs_py import contract
 from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, Topic
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
                                         finite_rule, run_node, status)
+from hoist_msgs_py.contract import status_name
 from hoist_msgs_py.ros_qos import qos_profile
 
 #: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
@@ -148,7 +150,8 @@ class Recorder(Node):
             msg = deserialize_message(data, DiagnosticArray)
         except Exception:  # noqa: BLE001 - a malformed message is recorded as received
             return False
-        return bool(msg.status) and all(s.name.startswith(self._fqn) for s in msg.status)
+        own = status_name(self.get_name(), contract.RECORDER_STATUS.task)
+        return bool(msg.status) and all(s.name == own for s in msg.status)
 
     def matched_publishers(self) -> Dict[str, int]:
         """Return the publishers each recording subscription has matched, by resolved topic."""
@@ -178,8 +181,9 @@ class Recorder(Node):
         return values
 
     def _publish_status(self) -> None:
-        st = status(f'{self._fqn}: bag', 'ok', f'recording to {self.writer.path}',
-                    self.status_values(), hardware_id='recorder')
+        st = status(self.get_name(), contract.RECORDER_STATUS.task, 'ok',
+                    f'recording to {self.writer.path}', self.status_values(),
+                    hardware_id=self.get_name())
         self._diag_pub.publish(diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
     def destroy_node(self) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 from typing import Any, Optional, Sequence
 
+from hoist_msgs_py import contract
 from hoist_msgs_py.contract import CDO_ESTIMATE
 from hoist_msgs_py.node_runtime import ParameterRuleError, array_rule, declare, run_node
 from hoist_observers.tdo_node import ObserverNode
@@ -28,6 +29,8 @@ def hurwitz_rule(values: Any) -> Optional[str]:
 
 class CdoNode(ObserverNode):
     """The ``cdo`` node (see the module docstring and ``docs/nodes.md``)."""
+
+    status_spec = contract.CDO_STATUS
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('cdo', CDO_ESTIMATE, **kwargs)

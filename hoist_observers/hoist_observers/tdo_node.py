@@ -19,19 +19,20 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from hoist_msgs_py import contract
 from hoist_msgs_py.contract import (DEFAULT_NAMESPACE, DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE,
                                     Topic)
 from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, array_rule, declare,
-                                        declare_dt, declare_executor, run_node, status,
-                                        warn_unknown_overrides)
+                                        declare_dt, declare_executor, diagnostic_array,
+                                        run_node, status, warn_unknown_overrides)
 from hoist_msgs_py.records import to_msg
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.design_params import declare_design
 
 #: Seconds between two throttled warnings of the same kind.
 WARN_THROTTLE_S = 1.0
-#: Period of the node's own /diagnostics status, wall-clock seconds.
-DIAGNOSTICS_PERIOD_S = 1.0
+#: Period of the node's own /diagnostics status, wall-clock seconds (the contract's default).
+DIAGNOSTICS_PERIOD_S = contract.DIAGNOSTIC_PERIOD_S
 
 
 class ObserverNode(Node):
@@ -55,6 +56,9 @@ class ObserverNode(Node):
         If a parameter breaks its rule (the node is left to the caller: see
         :func:`hoist_msgs_py.node_runtime.run_node`).
     """
+
+    #: The node's /diagnostics status in the contract (a subclass sets its own).
+    status_spec: contract.Status = contract.TDO_STATUS
 
     def __init__(self, node_name: str, out_topic: Topic, **kwargs: Any) -> None:
         kwargs.setdefault('namespace', DEFAULT_NAMESPACE)
@@ -148,10 +152,9 @@ class ObserverNode(Node):
         level = 'warn' if problems else 'ok'
         message = ('samples ' + ', '.join(problems)) if problems else \
             f'{o.accepted} samples processed'
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [status(self.get_fully_qualified_name(), level, message, values)]
-        self._diag_pub.publish(arr)
+        st = status(self.get_name(), self.status_spec.task, level, message, values,
+                    hardware_id=self.get_name())
+        self._diag_pub.publish(diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
 
 class TdoNode(ObserverNode):

@@ -12,6 +12,9 @@
     timeout_s: 0.05             # no measurement for this long after a command: backend error
     open_timeout_s: 2.0         # the target must answer RESET within this
     resend_after_s: 0.01        # resend an unanswered command after this (0: never)
+    # --- lifecycle (docs/real-rig.md): false = come up unconfigured, bring up with
+    #     hoist-lifecycle rig configure / activate; true = configure and activate at start
+    autostart: false
     # --- timing and safety (the rig node)
     timing: lockstep            # lockstep with a lock-step target; realtime with a 1 kHz target
     command_timeout_s: 0.02     # watchdog on wall time: 0 V and a latched fault
@@ -24,4 +27,4 @@
     publish_clock: true
     exit_at_end: false
     exit_on_fault: false
-    diagnostics_period_s: 0.5
+    diagnostics_period_s: 1.0

@@ -8,6 +8,9 @@
     scenario: ''                 # scenario YAML file; '' = the packaged paper rig
     seed: -1                     # -1 = the scenario's sim.seed
     overrides: ''                # YAML mapping of dotted keys, e.g. '{profile.hoist_height_m: 0.3}'
+    # --- lifecycle (rig node): true = configure and activate at start (a managed rig_sim:
+    #     false, then hoist-lifecycle rig configure / activate)
+    autostart: true
     # --- timing (rig node, shared with rig_driver)
     timing: lockstep             # lockstep | realtime
     executor: events             # events (rclpy.experimental.EventsExecutor) | single_threaded
@@ -18,7 +21,7 @@
     exit_at_end: false           # true: exit 0 when the profile ends (the graph runner's choice)
     exit_on_fault: false         # true: exit 3 once a fault is latched and reported
     exit_linger_s: 0.3           # keep the node up this long before exiting (last messages)
-    diagnostics_period_s: 0.5    # /diagnostics status period, wall seconds
+    diagnostics_period_s: 1.0    # /diagnostics status period, wall seconds
     # --- start of the run: wait for the graph before sample 0
     # Lock-step: sample 0 goes out only once the graph is there (a sample published before
     # its subscribers exist is lost, and the rig would wait for its command for ever).

@@ -29,10 +29,13 @@ class RigBackend(abc.ABC):
         Sample period, s.
     n_steps : int or None
         Samples in the profile, None if endless.
+    hardware_id : str
+        What the backend drives, the ``hardware_id`` of the rig's ``/diagnostics`` status.
     """
 
     dt_s: float = SAMPLE_PERIOD_S
     n_steps: Optional[int] = None
+    hardware_id: str = 'rig'
 
     @abc.abstractmethod
     def open(self) -> np.ndarray:
@@ -82,6 +85,7 @@ class SimBackend(RigBackend):
         n = getattr(self.rig, 'n_steps', None)
         self.n_steps = None if n is None else int(n)
         self._n_channels = len(RIG_MEASUREMENT.channels)
+        self.hardware_id = f'simulation: {getattr(scenario, "name", "") or "scenario"}'
 
     def open(self) -> np.ndarray:
         """Reset the model and return y[0], with the model's kernels loaded.

@@ -15,10 +15,18 @@ Parameters of its own (the rest are the rig node's, see ``docs/real-rig.md``):
 - ``open_timeout_s`` (2.0): longest wait for the target to answer RESET;
 - ``resend_after_s`` (0.01): resend an unanswered command after this long (0: never).
 
+The driver is a managed node (:class:`~hoist_plant.rig_node.RigNode`) that does **not**
+autostart by default: it comes up *unconfigured*, with no session with the target; configure
+opens the socket and does the RESET / INFO handshake (a target that does not answer, or whose
+INFO disagrees with the graph, is a FAILURE naming the cause, and the driver stays
+unconfigured), activate applies the commands. ``-p autostart:=true`` configures and activates
+at start, and a failed configure then exits with code 4.
+
 Example::
 
     fake_rig_target --port 25000 &
     rig_driver --ros-args --params-file hoist_plant/config/rig_driver.yaml
+    hoist-lifecycle rig configure && hoist-lifecycle rig activate
 """
 
 from __future__ import annotations
@@ -51,8 +59,8 @@ DRIVER_PARAMS = (
 def build_udp_backend(node: Any) -> UdpBackend:
     """Declare the driver parameters on ``node`` and build the (unopened) backend.
 
-    The rig loop opens it at its first tick (one RESET handshake) and reads the target's
-    sample period and profile length from it then.
+    The rig node opens it at the lifecycle transition configure (one RESET handshake) and
+    reads the target's sample period and profile length from it then.
 
     Raises
     ------
@@ -75,10 +83,11 @@ class RigDriverNode(RigNode):
     Parameters
     ----------
     **kwargs
-        Passed to :class:`hoist_plant.rig_node.RigNode`.
+        Passed to :class:`hoist_plant.rig_node.RigNode` (``autostart`` defaults to False).
     """
 
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault('autostart', False)
         super().__init__(build_udp_backend, **kwargs)
 
 

@@ -18,7 +18,12 @@ Who calls what:
   the periodic status, ends the process after the linger time;
 - :meth:`RigLoop.reset_fault`, :meth:`RigLoop.estop` and :meth:`RigLoop.release_start` (a
   rig with ``start_hold`` waits for it before sample 0) from the services;
-- :meth:`RigLoop.reject_malformed` for a command the contract refused.
+- :meth:`RigLoop.reject_malformed` for a command the contract refused;
+- :meth:`RigLoop.open`, :meth:`RigLoop.activate` and :meth:`RigLoop.deactivate` from the
+  node's lifecycle transitions (configure, activate, deactivate): opened, the loop waits
+  *inactive* (no sample stepped or published, 0 V) until activated; deactivated, it steps the
+  backend once more at 0 V if it had applied a command, then waits inactive again. A loop
+  never opened explicitly opens at its first tick and starts at once.
 
 What the rig refuses (malformed, non-finite, stale, future) or clamps is counted on the status
 and summed up in one WARN line at most every :data:`REJECTION_LOG_PERIOD_S` while it keeps
@@ -100,7 +105,7 @@ class RigLoopParams:
     exit_at_end: bool = False
     exit_on_fault: bool = False
     max_steps: int = 0
-    diagnostics_period_s: float = 0.5
+    diagnostics_period_s: float = 1.0
     start_measurement_subscribers: int = 0
     start_command_publishers: int = 0
     start_settle_s: float = 0.0
@@ -165,7 +170,7 @@ class RigLoop:
         self.n_steps: Optional[int] = self._profile_length()
         self.k = 0
         self.state = 'starting'
-        self.phase = 'open'          # open, start, lockstep, realtime, fault, done, exit
+        self.phase = 'open'  # open, inactive, start, lockstep, realtime, fault, done, linger, exit
         self.exit_code: Optional[int] = None
         self.malformed = 0
         # The rejection summary: counts by reason since the last WARN line, newest offender.
@@ -194,6 +199,8 @@ class RigLoop:
         # apply (safety + RIG_APPLIED), backend step + limit check.
         self._profile_s = [0.0, 0.0, 0.0, 0.0]
         self._rt_from = (0, 0)          # real time: statistics from the end of the warm-up
+        self._started = False           # sample 0 has been published (start counts met)
+        self._stepped_since_activate = False
 
     @property
     def tick_period_s(self) -> float:
@@ -308,6 +315,79 @@ class RigLoop:
         """Release the backend (idempotent)."""
         self.backend.close()
 
+    # ------------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        """Open the backend and wait, inactive, for :meth:`activate` (the node's configure).
+
+        Without it the first :meth:`tick` opens the backend and starts at once (the loop on
+        its own, as the unit tests drive it).
+
+        Raises
+        ------
+        RigBackendError
+            If the backend cannot be opened (a driver: target unreachable, handshake refused).
+        """
+        self._open_backend()
+        self.phase = 'inactive'
+        self.state = 'inactive'
+
+    def activate(self) -> None:
+        """Apply commands from now on (the node's activate); see :meth:`deactivate`.
+
+        The first activation waits for the graph (``start_*``) before sample 0. After a
+        deactivation the run carries on where it stood: y[k] is published again and the
+        watchdog arms with the next fresh command (the start counts are not waited for again).
+        """
+        if self.phase != 'inactive':
+            return
+        if not self._started:
+            self.state = 'waiting for graph'
+            self.phase = 'start'
+            self._t0_start = self._wall()
+            self._t_met = None
+            return
+        self.state = 'fault' if self.safety.faulted else 'running'
+        if self._profile_done(self.k):
+            self._finish()
+        elif self.params.timing == 'lockstep' or self._k_stop is not None:
+            self._begin_lockstep(self._k_stop)
+        else:
+            self._begin_realtime()
+
+    def deactivate(self) -> None:
+        """Stop applying commands, with 0 V on the valves (the node's deactivate).
+
+        If the loop has applied a command since it was activated, the backend is stepped once
+        more at 0 V (a target is sent ``COMMAND(k, 0 V)``: a lock-step target's DAC then
+        holds 0 V, a real-time target applies it and its own watchdog holds it) and the
+        ``RIG_APPLIED`` record of that sample says 0 V in the safe state; its measurement is
+        kept for the next activation. Then no sample is stepped or published until
+        :meth:`activate`; a latched fault stays latched.
+
+        Raises
+        ------
+        RigBackendError
+            If that last 0 V step fails (the valves are then the target's watchdog's).
+        """
+        if self.phase in ('inactive', 'exit', 'linger', 'open'):
+            return
+        stepped = (self._stepped_since_activate
+                   and self.phase in ('lockstep', 'realtime', 'fault'))
+        self._stepped_since_activate = False
+        self.safety.disarm()
+        if self.phase != 'done':
+            self.phase = 'inactive'
+        self.state = 'inactive'
+        if stepped:
+            u = np.zeros(2)
+            y = np.asarray(self.backend.step(u), dtype=np.float64)
+            self.k += 1
+            self._y = y
+            self._publish_applied(self.k - 1, u, lockstep=True, safe=True)
+            if self._profile_done(self.k):
+                self._finish()
+                self.state = 'inactive'
+
     # ------------------------------------------------------------------ the machine
     def _guard(self, step: Callable[[], None]) -> None:
         """Run ``step``; a backend error releases the valves and ends the process (4)."""
@@ -332,7 +412,7 @@ class RigLoop:
             self._check_fault()
         elif phase == 'realtime':
             self._tick_realtime()
-        elif phase == 'fault':
+        elif phase in ('fault', 'inactive'):
             self.publish_status()
         elif phase == 'done':
             self.publish_status(message='profile complete')
@@ -342,7 +422,7 @@ class RigLoop:
                     self.publish_status(force=True)
                 self._end(self._exit_pending, linger=False)
 
-    def _open(self) -> None:
+    def _open_backend(self) -> None:
         self._y = np.asarray(self.backend.open(), dtype=np.float64)
         dt_s = float(self.backend.dt_s)
         if not (math.isfinite(dt_s) and dt_s > 0):
@@ -350,6 +430,9 @@ class RigLoop:
         self.dt_s = dt_s
         self.n_steps = self._profile_length()
         self.safety.max_lag_samples = self._command_window()
+
+    def _open(self) -> None:
+        self._open_backend()
         self.state = 'waiting for graph'
         self.phase = 'start'
         self._t0_start = self._wall()
@@ -392,6 +475,7 @@ class RigLoop:
         self.publish_status()
 
     def _run(self) -> None:
+        self._started = True
         self._t_run0 = self._wall()                     # lock-step: reset at k = 0's command
         self.state = 'running'
         self._log.info(
@@ -484,6 +568,7 @@ class RigLoop:
             prof[1] += t2 - self._t_wait0
         u = self.safety.output()
         y = np.asarray(self.backend.step(u), dtype=np.float64)
+        self._stepped_since_activate = True
         t3 = perf()
         prof[3] += t3 - t2
         k += 1
@@ -545,6 +630,7 @@ class RigLoop:
         self.safety.check_watchdog()
         u = self.safety.output()
         y = np.asarray(self.backend.step(u), dtype=np.float64)
+        self._stepped_since_activate = True
         k = self.k + 1
         self.k = k
         self._y = y
@@ -597,14 +683,15 @@ class RigLoop:
             for old in sorted(self._t_pub)[:2048]:
                 del self._t_pub[old]
 
-    def _publish_applied(self, k: int, u: np.ndarray, lockstep: bool = False) -> None:
+    def _publish_applied(self, k: int, u: np.ndarray, lockstep: bool = False,
+                         safe: bool = False) -> None:
         age = -1 if self._cmd_stamp is None else k - self._cmd_stamp
         lat = self._lat_of_k.pop(k, math.nan)
         if lockstep:
             lat = math.nan
         self._ages.append(age)
         self._publish_applied_cb(k, (float(u[0]), float(u[1]), float(age), lat,
-                                     1.0 if self.safety.faulted else 0.0))
+                                     1.0 if safe or self.safety.faulted else 0.0))
         if len(self._lat_of_k) > 4096:
             self._lat_of_k.clear()
 

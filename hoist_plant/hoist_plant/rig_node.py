@@ -18,6 +18,30 @@ The timing modes, the safety layer and the exit codes are the loop's (``docs/tim
 node never spins: the process that holds it owns the executor
 (:func:`hoist_msgs_py.node_runtime.run_node`), and the node sets :attr:`RigNode.exit_code` when
 the process should end (``exit_at_end``, ``exit_on_fault``, a backend error, a start timeout).
+
+The node is a managed (lifecycle) node, ``rclpy.lifecycle.LifecycleNode``, with the standard
+services ``rig/change_state``, ``rig/get_state``, ``rig/get_available_states``,
+``rig/get_available_transitions`` and ``rig/get_transition_graph`` (lifecycle_msgs):
+
+- *unconfigured*: the backend is closed (no session with a target), valves at 0 V;
+- **configure**: a fresh :class:`RigLoop` opens the backend (``rig_driver``: socket and the
+  RESET / INFO handshake; ``rig_sim``: the model reset to sample 0, its kernels loaded). A
+  failure (target unreachable, handshake refused) logs an error naming the cause, reports it
+  on ``/diagnostics`` (ERROR) and returns FAILURE: the node stays *unconfigured*;
+- *inactive*: no sample is stepped or published (no measurement, ``/clock`` or applied
+  record), valve commands are ignored (counted, ``commands_while_inactive``), 0 V;
+- **activate**: commands are applied (the loop waits for the graph before sample 0 the first
+  time, and carries on at the sample it stood at after a deactivation);
+- **deactivate**: back to 0 V (one last backend step at 0 V if a command was applied, its
+  ``RIG_APPLIED`` record in the safe state), then *inactive*;
+- **cleanup** closes the backend (*unconfigured*); **shutdown** closes it from any state.
+
+``/diagnostics`` (status ``rig: safety``) is published in every state, with the lifecycle
+state in ``lifecycle_state``. With the parameter ``autostart`` the node configures and
+activates itself at its first timer tick, and a failed configure then ends the process with
+:data:`EXIT_BACKEND_ERROR` (4), as before the node was managed: the graph runner and the tests
+start the rig that way. ``rig_sim`` autostarts by default, ``rig_driver`` does not (a real rig
+is brought up step by step, ``docs/real-rig.md``; ``hoist-lifecycle`` drives the transitions).
 """
 
 from __future__ import annotations
@@ -28,7 +52,7 @@ from typing import Any, Callable, Dict, Optional, Sequence, Union
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock as RclpyClock, ClockType
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -40,7 +64,7 @@ from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, declare_exe
                                         quiet_at_shutdown, status)
 from hoist_msgs_py.records import RecordError, from_msg, sample_of, to_msg
 from hoist_msgs_py.ros_qos import qos_profile
-from hoist_plant.backend import RigBackend
+from hoist_plant.backend import RigBackend, RigBackendError
 from hoist_plant.rig_loop import (EXIT_BACKEND_ERROR, EXIT_FAULT, EXIT_OK,  # noqa: F401
                                   EXIT_START_TIMEOUT, TIMING_MODES, RigLoop, RigLoopParams)
 from hoist_plant.safety import SafetyConfigError, SafetyLimits
@@ -74,8 +98,9 @@ _PARAMS = (
      '(else hold the safe state until rig/reset_fault)'),
     ('max_steps', 0, int_rule(0),
      "stop the profile after this many samples (0: the backend's n_steps)"),
-    ('diagnostics_period_s', 0.5, finite_rule('positive'),
-     'period of the /diagnostics status, s of wall time'),
+    ('diagnostics_period_s', contract.DIAGNOSTIC_PERIOD_S, finite_rule('positive'),
+     'period of the /diagnostics status, s of wall time (a fault, a reset and every '
+     'lifecycle transition are reported at once)'),
     ('start.measurement_subscribers', 0, int_rule(0),
      'before sample 0, wait until the measurement has this many matched subscriptions'),
     ('start.command_publishers', 0, int_rule(0),
@@ -137,18 +162,22 @@ def declare_rig_parameters(node: Any) -> RigLoopParams:
         clock_period_samples=v['clock_period_samples'])
 
 
-class RigNode(Node):
-    """The rig: a backend behind the topic contract, with timing and safety.
+class RigNode(LifecycleNode):
+    """The rig: a backend behind the topic contract, with timing, safety and a lifecycle.
 
     Parameters
     ----------
     backend : RigBackend or callable
         The backend, or ``factory(node) -> RigBackend`` called after the rig parameters are
-        declared (so it can declare and read its own parameters on the node).
+        declared (so it can declare and read its own parameters on the node). It is opened at
+        the lifecycle transition *configure*, not here.
     clock : callable
         Wall clock for the watchdog and timing statistics (``time.monotonic``).
+    autostart : bool
+        Default of the ``autostart`` parameter (configure and activate at the first tick).
     **kwargs
-        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides`` ...).
+        Passed to :class:`rclpy.lifecycle.LifecycleNode` (``context``,
+        ``parameter_overrides`` ...).
 
     Raises
     ------
@@ -158,11 +187,18 @@ class RigNode(Node):
     """
 
     def __init__(self, backend: Union[RigBackend, Callable[['RigNode'], RigBackend]],
-                 clock: Callable[[], float] = time.monotonic, **kwargs: Any) -> None:
+                 clock: Callable[[], float] = time.monotonic, autostart: bool = True,
+                 **kwargs: Any) -> None:
         kwargs.setdefault('namespace', contract.DEFAULT_NAMESPACE)
         super().__init__('rig', **kwargs)
         self.params = declare_rig_parameters(self)
+        self.autostart: bool = declare(
+            self, 'autostart', bool(autostart),
+            'configure and activate at start (a failed configure then exits 4); false: stay '
+            'unconfigured until a lifecycle transition is requested (rig/change_state)',
+            read_only=True)
         self.backend: RigBackend = backend if isinstance(backend, RigBackend) else backend(self)
+        self._clock = clock
         sample_qos = qos_profile(contract.SAMPLE_QOS)
         self._pub_y = self.create_publisher(JointState, RIG_MEASUREMENT.name, sample_qos)
         self._pub_applied = self.create_publisher(JointState, RIG_APPLIED.name, sample_qos)
@@ -172,12 +208,13 @@ class RigNode(Node):
         self._sub_cmd = self.create_subscription(
             JointState, VALVE_COMMAND.name, quiet_at_shutdown(self, self._on_command),
             sample_qos)
-        try:
-            self.loop = RigLoop(self.backend, self.params, clock, self._publish_sample,
-                                self._publish_applied, self._report, self._connections,
-                                log=self.get_logger())
-        except ValueError as exc:
-            raise ParameterRuleError(str(exc)) from None
+        self.loop = self._new_loop()
+        self._loop_opened = False          # a loop is opened once; configure builds a new one
+        self._exit_code: Optional[int] = None
+        self._autostart_pending = self.autostart
+        self._configure_error = ''
+        self._ignored_inactive = 0
+        self._t_idle_diag = -float('inf')
         self.create_service(Trigger, contract.RESET_FAULT_SERVICE,
                             quiet_at_shutdown(self, self._on_reset))
         self.create_service(Trigger, contract.ESTOP_SERVICE,
@@ -189,14 +226,22 @@ class RigNode(Node):
         self._msg_applied = to_msg(RIG_APPLIED, 0, [0.0] * len(RIG_APPLIED.channels))
         self._msg_clock = Clock()
         self._timer = self.create_timer(self.loop.tick_period_s,
-                                        quiet_at_shutdown(self, self.loop.tick),
+                                        quiet_at_shutdown(self, self._on_tick),
                                         clock=RclpyClock(clock_type=ClockType.STEADY_TIME))
+
+    def _new_loop(self) -> RigLoop:
+        try:
+            return RigLoop(self.backend, self.params, self._clock, self._publish_sample,
+                           self._publish_applied, self._report, self._connections,
+                           log=self.get_logger())
+        except ValueError as exc:
+            raise ParameterRuleError(str(exc)) from None
 
     # ------------------------------------------------------------ what the loop holds
     @property
     def exit_code(self) -> Optional[int]:
         """The process's exit code once the rig is done (None while it runs)."""
-        return self.loop.exit_code
+        return self._exit_code if self._exit_code is not None else self.loop.exit_code
 
     @property
     def k(self) -> int:
@@ -223,15 +268,106 @@ class RigNode(Node):
         """The loop's state (``starting``, ``running``, ``fault``, ``profile complete`` ...)."""
         return self.loop.state
 
+    @property
+    def lifecycle_state(self) -> str:
+        """The lifecycle state's label (``unconfigured``, ``inactive``, ``active`` ...)."""
+        return str(self._state_machine.current_state[1])
+
     def destroy_node(self) -> None:
         """Release the backend, then the node."""
         self.loop.close()
         super().destroy_node()
 
+    # ------------------------------------------------------------- lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the backend in a fresh loop; FAILURE (still unconfigured) if it cannot."""
+        if self._loop_opened:
+            self.loop = self._new_loop()
+        self._loop_opened = True
+        try:
+            self.loop.open()
+        except RigBackendError as exc:
+            self.loop.close()
+            self._configure_error = f'configure failed: {exc}'
+            self.get_logger().error(f'{self._configure_error}; the rig stays unconfigured, '
+                                    'valves at 0 V')
+            self._publish_idle_status(force=True)
+            return TransitionCallbackReturn.FAILURE
+        self._configure_error = ''
+        n = self.loop.n_steps
+        self.get_logger().info(f'configured ({self.backend.hardware_id}, dt = '
+                               f'{self.loop.dt_s * 1e3:g} ms, '
+                               f'{n if n is not None else "endless"} samples): inactive, '
+                               'valves at 0 V')
+        self.loop.publish_status(force=True)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Apply commands from now on."""
+        self.loop.activate()
+        self.get_logger().info('activated: valve commands are applied')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Back to 0 V (one last 0 V step if a command was applied); ERROR if that fails."""
+        try:
+            self.loop.deactivate()
+        except RigBackendError as exc:
+            self.get_logger().error(f'deactivate: the 0 V step failed ({exc}); closing the '
+                                    "backend, the valves are the target's watchdog's")
+            return TransitionCallbackReturn.ERROR
+        self.get_logger().info(f'deactivated at sample {self.loop.k}: valves at 0 V')
+        self.loop.publish_status(force=True)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the backend (a driver: STOP and the socket)."""
+        self.loop.close()
+        self.get_logger().info('cleaned up: backend closed, unconfigured')
+        self._publish_idle_status(force=True)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Go to 0 V if active, close the backend."""
+        if state.label == 'active':
+            try:
+                self.loop.deactivate()
+            except RigBackendError as exc:
+                self.get_logger().error(f'shutdown: the 0 V step failed ({exc})')
+        self.loop.close()
+        self.get_logger().info('shut down: backend closed')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Close the backend; the node goes to unconfigured."""
+        self.loop.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _on_tick(self) -> None:
+        if self._autostart_pending:
+            self._autostart_pending = False
+            self._autostart()
+            return
+        if self.lifecycle_state in ('inactive', 'active'):
+            self.loop.tick()
+        else:
+            self._publish_idle_status()
+
+    def _autostart(self) -> None:
+        """Configure and activate; a failed configure ends the process with 4."""
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            self.get_logger().error(f'backend error: {self._configure_error} (autostart)')
+            self._exit_code = EXIT_BACKEND_ERROR
+            return
+        self.trigger_activate()
+
     # ------------------------------------------------------------- callbacks
     def _on_command(self, msg: JointState) -> None:
         # Not node_runtime.SampleIntake: a non-finite command is the safety layer's to refuse
         # and count (rejected_nonfinite), and commands carry no order of their own to keep.
+        if self.lifecycle_state != 'active':
+            self._ignored_inactive += 1
+            return
         try:
             _, u = from_msg(VALVE_COMMAND, msg)
         except RecordError as exc:
@@ -242,6 +378,9 @@ class RigNode(Node):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
+        if self.lifecycle_state == 'unconfigured':
+            response.success, response.message = False, 'unconfigured: nothing to reset'
+            return response
         response.success, response.message = self.loop.reset_fault()
         return response
 
@@ -279,8 +418,22 @@ class RigNode(Node):
         m.position = list(values)
         self._pub_applied.publish(m)
 
+    def _publish_idle_status(self, force: bool = False) -> None:
+        """Report the status while unconfigured (the loop reports it once configured)."""
+        now = self._clock()
+        if not force and now - self._t_idle_diag < self.params.diagnostics_period_s:
+            return
+        self._t_idle_diag = now
+        if self._configure_error:
+            self._report('error', self._configure_error, {'state': 'unconfigured'}, self.k)
+        else:
+            self._report('ok', 'unconfigured: backend closed, valves at 0 V',
+                         {'state': 'unconfigured'}, self.k)
+
     def _report(self, level: str, message: str, values: Dict[str, Any], k: int) -> None:
-        st = status(f'{self.get_fully_qualified_name()}: rig', level, message, values,
-                    hardware_id=type(self.backend).__name__)
+        values = dict(values, lifecycle_state=self.lifecycle_state,
+                      commands_while_inactive=self._ignored_inactive)
+        st = status(self.get_name(), contract.RIG_STATUS.task, level, message, values,
+                    hardware_id=self.backend.hardware_id)
         self._pub_diag.publish(diagnostic_array(contract.stamp_to_ns(k, self.loop.dt_s),
                                                 [st]))

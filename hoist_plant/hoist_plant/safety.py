@@ -276,6 +276,17 @@ class SafetySupervisor:
         """Arm the watchdog now, as if a fresh command had just arrived."""
         self._last_fresh_s = self._clock()
 
+    def disarm(self) -> None:
+        """Forget the newest command and the watchdog's arming; a latched fault stays.
+
+        The rig node calls it when it leaves the lifecycle state *active*: 0 V until the next
+        fresh command, and the watchdog arms again with that command.
+        """
+        self._u = np.zeros(2)
+        self._u_stamp = None
+        self._last_fresh_s = None
+        self.refused_since_fresh = {}
+
     def check_watchdog(self) -> bool:
         """Latch a watchdog fault if no fresh command came in time; return whether faulted."""
         if self._fault is None and self._last_fresh_s is not None:

@@ -113,6 +113,7 @@ class UdpBackend(RigBackend):
                                             f'{", ".join(sorted(unknown))}')
             base = UdpBackendConfig(**fields)  # type: ignore[arg-type]
         self.config = base
+        self.hardware_id = f'udp://{base.target_host}:{base.target_port}'
         self.dt_s = base.expected_dt_s
         self.n_steps = None
         self._sock: Optional[socket.socket] = None

@@ -227,7 +227,10 @@ def rig_params(rig: str, timing: str, port: Optional[int], extra: Dict[str, Any]
         'timing': timing, 'command_timeout_s': 0.02, 'diagnostics_period_s': 0.1,
         'start.measurement_subscribers': 1, 'start.command_publishers': 1,
         'start.settle_s': 0.3, 'start.timeout_s': 30.0, 'exit_on_fault': False,
-        'exit_at_end': False}
+        'exit_at_end': False,
+        # configure and activate at start (rig_driver's default is false); the lifecycle
+        # transitions have sessions of their own (test_lifecycle.py)
+        'autostart': True}
     if rig == 'rig_sim':
         p['scenario'] = scenario_path()
         p['overrides'] = SCENARIO_OVERRIDES
@@ -417,7 +420,7 @@ class Commander:
         """Return which of ``topics`` the recorder's newest status shows no publisher on."""
         for _, arr in reversed(list(self.seen.diag)):
             for st in arr.status:
-                if st.name == f'{NS}/recorder: bag':
+                if st.name == contract.RECORDER_STATUS.name:
                     v = status_values(st)
                     return [t for t in topics if int(v.get(f'publishers {t}', '0')) < 1]
         return list(topics)
@@ -442,12 +445,12 @@ def status_values(status: Any) -> Dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 
 
-def rig_statuses(seen: Seen, suffix: str = ': rig') -> List[Tuple[float, Any]]:
+def rig_statuses(seen: Seen, name: str = contract.RIG_STATUS.name) -> List[Tuple[float, Any]]:
     """Return (wall, DiagnosticStatus) of the rig's own status, in arrival order."""
     out = []
     for t, arr in seen.diag:
         for st in arr.status:
-            if st.name.endswith(suffix) and st.name.startswith(f'{NS}/rig'):
+            if st.name == name:
                 out.append((t, st))
     return out
 
