@@ -53,3 +53,34 @@ def test_namespace_resolution():
     assert contract.RIG_MEASUREMENT.index('tension_2') == 1
     with pytest.raises(KeyError, match='no channel'):
         contract.RIG_MEASUREMENT.index('tension_3')
+
+
+def test_status_names_follow_the_diagnostic_updater_convention_and_are_unique():
+    c = contract
+
+    names = [s.name for s in c.STATUSES]
+    assert len(set(names)) == len(names)
+    assert c.RIG_STATUS.name == 'rig: safety'
+    for s in c.STATUSES:
+        assert s.name == f'{s.node}: {s.task}' and '/' not in s.name
+    assert c.DIAGNOSTIC_PERIOD_S == 1.0
+
+
+def test_levels_are_the_diagnostic_status_bytes():
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from hoist_msgs_py.node_runtime import status
+    c = contract
+
+    for name, byte in (('ok', DiagnosticStatus.OK), ('warn', DiagnosticStatus.WARN),
+                       ('error', DiagnosticStatus.ERROR), ('stale', DiagnosticStatus.STALE)):
+        st = status('rig', 'safety', name, 'm', {'x': 1.5}, hardware_id='udp://h:1')
+        assert st.level == byte and c.level_of(st.level) == c.Level[name.upper()]
+        assert st.name == 'rig: safety' and st.hardware_id == 'udp://h:1'
+    assert c.level_of(2) is c.Level.ERROR
+    with pytest.raises(ValueError):
+        c.level_of(b'\x07')
+    with pytest.raises(ValueError, match='hardware_id'):
+        status('rig', 'safety', 'ok', 'm', {}, hardware_id='')
+    with pytest.raises(ValueError, match='level'):
+        status('rig', 'safety', 'fine', 'm', {}, hardware_id='x')

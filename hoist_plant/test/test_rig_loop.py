@@ -392,3 +392,48 @@ def test_the_rig_loop_imports_without_rclpy():
     code = 'import sys; sys.modules["rclpy"] = None; import hoist_plant.rig_loop; print("ok")'
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == 'ok', r.stderr
+
+
+# ------------------------------------------------------------------------- lifecycle hooks
+def test_opened_loop_stays_inactive_until_activated_and_ignores_ticks():
+    w = World(exit_at_end=False, limits=SafetyLimits(command_timeout_s=5.0))
+    w.loop.open()
+    assert w.backend.opens == 1 and w.loop.phase == 'inactive' and w.loop.state == 'inactive'
+    for _ in range(50):
+        w.advance(0.01)
+    assert w.y == [] and w.applied == [] and w.backend.applied == []
+    assert w.status and w.status[-1][2]['state'] == 'inactive'
+    w.loop.activate()
+    w.run_lockstep(lambda k: [1.0, -1.0], n_ticks=30)
+    assert w.y == list(range(20)) and w.loop.state == 'profile complete'
+
+
+def test_deactivate_steps_once_at_0v_in_the_safe_state_and_reactivation_carries_on():
+    w = World(exit_at_end=False, limits=SafetyLimits(command_timeout_s=5.0))
+    w.loop.open()
+    w.loop.activate()
+    w.run_lockstep(lambda k: [1.0, -1.0] if k < 5 else None, n_ticks=30)
+    assert w.loop.k == 5 and w.y[-1] == 5          # waiting for the command of sample 5
+    w.loop.deactivate()
+    k, rec = w.applied[-1]
+    assert k == 5 and rec[A_V1] == 0.0 and rec[A_V1 + 1] == 0.0 and rec[A_SAFE] == 1.0
+    np.testing.assert_array_equal(w.backend.applied[-1], [0.0, 0.0])
+    n_y, n_applied = len(w.y), len(w.applied)
+    for _ in range(50):                             # no watchdog trip, no sample while inactive
+        w.advance(0.01)
+    assert (len(w.y), len(w.applied)) == (n_y, n_applied) and not w.loop.safety.faulted
+    w.loop.deactivate()                             # idempotent: no second 0 V step
+    assert len(w.backend.applied) == 6
+    w.loop.activate()
+    assert w.y[-1] == 6                             # y[k + 1], after the 0 V step
+    w.run_lockstep(lambda k: [0.5, 0.5], n_ticks=5)
+    assert w.loop.k > 6 and w.applied[-1][1][A_V1] == 0.5
+
+
+def test_deactivate_before_any_command_does_not_step():
+    w = World(exit_at_end=False, limits=SafetyLimits(command_timeout_s=5.0))
+    w.loop.open()
+    w.loop.activate()
+    w.run_lockstep(lambda k: None, n_ticks=5)       # y[0] out, no command
+    w.loop.deactivate()
+    assert w.backend.applied == [] and w.applied == [] and w.loop.phase == 'inactive'
