@@ -369,14 +369,13 @@ class RigLoop:
         RigBackendError
             If that last 0 V step fails (the valves are then the target's watchdog's).
         """
-        if self.phase in ('inactive', 'exit', 'linger', 'open'):
-            return
+        if self.phase in ('inactive', 'exit', 'linger', 'open', 'done'):
+            return                # 'done': the profile is over and the backend closed
         stepped = (self._stepped_since_activate
                    and self.phase in ('lockstep', 'realtime', 'fault'))
         self._stepped_since_activate = False
         self.safety.disarm()
-        if self.phase != 'done':
-            self.phase = 'inactive'
+        self.phase = 'inactive'
         self.state = 'inactive'
         if stepped:
             u = np.zeros(2)
@@ -385,8 +384,7 @@ class RigLoop:
             self._y = y
             self._publish_applied(self.k - 1, u, lockstep=True, safe=True)
             if self._profile_done(self.k):
-                self._finish()
-                self.state = 'inactive'
+                self._finish()                  # the 0 V step was the profile's last
 
     # ------------------------------------------------------------------ the machine
     def _guard(self, step: Callable[[], None]) -> None:

@@ -437,3 +437,15 @@ def test_deactivate_before_any_command_does_not_step():
     w.run_lockstep(lambda k: None, n_ticks=5)       # y[0] out, no command
     w.loop.deactivate()
     assert w.backend.applied == [] and w.applied == [] and w.loop.phase == 'inactive'
+
+
+def test_deactivate_after_the_profile_keeps_its_state():
+    w = World(exit_at_end=False, limits=SafetyLimits(command_timeout_s=5.0))
+    w.loop.open()
+    w.loop.activate()
+    w.run_lockstep(lambda k: [1.0, -1.0], n_ticks=40)
+    assert w.loop.state == 'profile complete'
+    n = len(w.backend.applied)
+    w.loop.deactivate()
+    w.loop.activate()
+    assert w.loop.state == 'profile complete' and len(w.backend.applied) == n
