@@ -204,6 +204,8 @@ def test_every_transition_succeeds_and_reaches_its_state(lifecycle_run):
               ('activate', 'active [3]'), ('deactivate', 'inactive [2]'),
               ('cleanup', 'unconfigured [1]'), ('configure', 'inactive [2]'),
               ('shutdown', 'finalized [4]')]
+    print(f'[{r.rig}] hoist-lifecycle round trips (process start, discovery, call), s: '
+          + ', '.join(f'{s.command} {s.t_done - s.t_call:.2f}' for s in r.steps))
     got = [(s.command, s.out) for s in r.steps if s.command != 'transitions']
     assert got == expect, [(s.command, s.rc, s.out, s.err) for s in r.steps]
     assert all(s.rc == 0 for s in r.steps), [(s.command, s.err) for s in r.steps]
