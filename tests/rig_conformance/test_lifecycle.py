@@ -14,6 +14,10 @@ ignored), and the last applied record before each inactive period is 0 V in the 
 A failed configure (no target listening; a target whose INFO the driver refuses) exits the
 CLI with 1 and an error naming the cause, and the driver stays unconfigured until a configure
 against a good target succeeds.
+
+With ``HOIST_RIG_TARGET=host:port`` the driver's session runs against that target (its
+profile must outlast the session, about 30 s of lock-step samples at ~1 kHz); the checks that
+start fake targets of their own are skipped then.
 """
 
 from __future__ import annotations
@@ -115,7 +119,9 @@ def run_lifecycle(rig: str, tmp: Path) -> LifecycleRun:
     run = LifecycleRun(rig)
     target = None
     port = None
-    if rig == 'rig_driver':
+    if rig == 'rig_driver' and EXTERNAL_TARGET:
+        port = int(EXTERNAL_TARGET.rpartition(':')[2])
+    elif rig == 'rig_driver':
         target, port = _target(tmp, domain, 'fake_rig_target', 0, paper_rig=True)
     params = write_params(tmp / 'rig.yaml', rig_params(rig, 'lockstep', port, LIFECYCLE_PARAMS))
     cmd = Commander(domain)
@@ -189,8 +195,6 @@ _CACHE: Dict[str, LifecycleRun] = {}
 @pytest.fixture(scope='module', params=('rig_sim', 'rig_driver'))
 def lifecycle_run(request: Any, tmp_path_factory: Any) -> LifecycleRun:
     rig = request.param
-    if rig == 'rig_driver' and EXTERNAL_TARGET:
-        pytest.skip('the lifecycle session starts its own fake_rig_target')
     if rig not in _CACHE:
         _CACHE[rig] = run_lifecycle(rig, tmp_path_factory.mktemp(f'{rig}_lifecycle'))
     return _CACHE[rig]
@@ -283,8 +287,8 @@ def test_diagnostics_report_the_lifecycle_state_in_every_state(lifecycle_run):
 
 def test_driver_opens_one_session_per_configure_and_stops_it_at_cleanup(lifecycle_run):
     r = lifecycle_run
-    if r.rig != 'rig_driver':
-        pytest.skip("a session with a target is the driver's")
+    if r.rig != 'rig_driver' or EXTERNAL_TARGET:
+        pytest.skip("read from fake_rig_target's log (the driver's own target)")
     sessions = re.findall(r'RESET session (0x[0-9a-f]+)', r.target_log)
     assert len(sessions) == len(set(sessions)) == 2, r.target_log[-2000:]
     assert len(re.findall(r'STOP from', r.target_log)) == 2, r.target_log[-2000:]
