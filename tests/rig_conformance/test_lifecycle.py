@@ -48,8 +48,7 @@ LIFECYCLE_DOMAIN = {'rig_sim': 96, 'rig_driver': 97, 'failed_configure': 98}
 #: Settings of the lifecycle sessions: the paper rig's 30 s profile (it must not end during the
 #: session), a watchdog a loaded machine does not trip (this is not the watchdog's test), a
 #: quick status.
-LIFECYCLE_PARAMS = {'autostart': False, 'command_timeout_s': 0.5, 'diagnostics_period_s': 0.2,
-                    'scenario': ''}
+LIFECYCLE_PARAMS = {'autostart': False, 'command_timeout_s': 0.5, 'diagnostics_period_s': 0.2}
 #: The commander answers each measurement this much later, s: at most ~1000 samples/s, so the
 #: profile outlasts the session.
 ANSWER_DELAY_S = 0.001
@@ -123,7 +122,8 @@ def run_lifecycle(rig: str, tmp: Path) -> LifecycleRun:
         port = int(EXTERNAL_TARGET.rpartition(':')[2])
     elif rig == 'rig_driver':
         target, port = _target(tmp, domain, 'fake_rig_target', 0, paper_rig=True)
-    params = write_params(tmp / 'rig.yaml', rig_params(rig, 'lockstep', port, LIFECYCLE_PARAMS))
+    extra = dict(LIFECYCLE_PARAMS, **({'scenario': ''} if rig == 'rig_sim' else {}))
+    params = write_params(tmp / 'rig.yaml', rig_params(rig, 'lockstep', port, extra))
     cmd = Commander(domain)
 
     def policy(k: int) -> List[Tuple[float, float]]:
