@@ -306,6 +306,7 @@ class RigNode(LifecycleNode):
         """Apply commands from now on."""
         self.loop.activate()
         self.get_logger().info('activated: valve commands are applied')
+        self.loop.publish_status(force=True)
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -336,6 +337,7 @@ class RigNode(LifecycleNode):
                 self.get_logger().error(f'shutdown: the 0 V step failed ({exc})')
         self.loop.close()
         self.get_logger().info('shut down: backend closed')
+        self._publish_idle_status(force=True)
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -419,16 +421,18 @@ class RigNode(LifecycleNode):
         self._pub_applied.publish(m)
 
     def _publish_idle_status(self, force: bool = False) -> None:
-        """Report the status while unconfigured (the loop reports it once configured)."""
+        """Report the status while unconfigured or finalized (else the loop reports it)."""
         now = self._clock()
         if not force and now - self._t_idle_diag < self.params.diagnostics_period_s:
             return
         self._t_idle_diag = now
-        if self._configure_error:
-            self._report('error', self._configure_error, {'state': 'unconfigured'}, self.k)
+        state = ('finalized' if self.lifecycle_state in ('shuttingdown', 'finalized')
+                 else 'unconfigured')
+        if self._configure_error and state == 'unconfigured':
+            self._report('error', self._configure_error, {'state': state}, self.k)
         else:
-            self._report('ok', 'unconfigured: backend closed, valves at 0 V',
-                         {'state': 'unconfigured'}, self.k)
+            self._report('ok', f'{state}: backend closed, valves at 0 V', {'state': state},
+                         self.k)
 
     def _report(self, level: str, message: str, values: Dict[str, Any], k: int) -> None:
         values = dict(values, lifecycle_state=self.lifecycle_state,
