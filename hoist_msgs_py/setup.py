@@ -28,6 +28,7 @@ setup(
             'hoist-replay = hoist_msgs_py.replay_node:main',
             'live_view = hoist_msgs_py.live_view_node:main',
             'hoist_container = hoist_msgs_py.container:main',
+            'hoist-lifecycle = hoist_msgs_py.lifecycle_cli:main',
         ],
     },
 )
