@@ -4,8 +4,9 @@ The graph runs as separate processes through :func:`hoist_control.graph.run_one`
 ``hoist-experiment --mode graph`` runs per controller). Mid-profile the controller process is
 killed with SIGKILL. Required:
 
-- the rig reaches the safe state (0 V, fault latched) within its watchdog time of the last
-  command, seen on the wire by a listener in this test (wall time) and in the recorded bag;
+- the rig reaches the safe state (0 V, fault latched) within 25 ms of its watchdog time after
+  the last command: the bag names the samples (the last one applied, the first at 0 V), a
+  listener in this test (its own process's wall clock, not the rig's figure) times them;
 - the run is reported as aborted with the reason (``record.meta['aborted']`` names the
   watchdog), not as a crash of the runner, and no metrics of a partial run pass for a result;
 - every other node (recorder, tdo, cdo, rig) shuts down cleanly: the rig exits with its fault
@@ -37,12 +38,11 @@ PEER_DOMAIN_ID = 90
 WATCHDOG_S = 0.25
 #: Kill the controller once this test has seen the rig publish this sample (hoisting).
 KILL_AT = 1200
-#: Slack on top of the watchdog for the two transport hops and scheduling, s.
-SLACK_S = 0.05
-#: How much later than the rig this test's listener may see the last command, s: its executor
-#: thread shares the test process (and the 2 cores) with the graph runner; 19 ms was seen, which
-#: made a correct 100 ms watchdog look like 81 ms.
-LISTENER_LAG_S = 0.025
+#: The issue's bound: the watchdog trips within this of its setting, measured outside the rig.
+WATCHDOG_BOUND_S = 0.025
+#: Niceness of the listener's executor thread (best effort, as the conformance commander's): it
+#: shares the test process and the 2 cores with the graph runner and the other engineers' jobs.
+LISTENER_NICE = -5
 I_SAFE = RIG_APPLIED.index('safe_state')
 I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
 
@@ -76,6 +76,10 @@ class Listener:
         self._thread.start()
 
     def _spin(self) -> None:
+        try:                                   # this thread only (Linux: a thread is a task)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), LISTENER_NICE)
+        except OSError:
+            pass
         while not self._stop.is_set():
             try:
                 self.executor.spin_once(timeout_sec=0.01)
@@ -147,35 +151,48 @@ def wait_sample(listener: Listener, k: int, alive: Any, timeout_s: float = 150.0
         time.sleep(0.005)
 
 
-def rig_reported_silence_s(rig_log: str) -> float:
-    """Return the command silence the rig's watchdog measured, from its fault message, s."""
-    import re
+def watchdog_reaction_s(k_safe: int, applied: List[Tuple[float, int, np.ndarray]]) -> float:
+    """Return the wall time from the rig's last normal sample to its first safe one, s.
 
-    found = re.findall(r'no fresh command for ([0-9.]+) ms', rig_log)
-    assert found, 'the rig logged no watchdog fault:\n' + rig_log[-2000:]
-    return float(found[0]) * 1e-3
-
-
-def check_safe_state(listener: Listener, t_kill: float, rig_log: str) -> float:
-    """Assert the rig's watchdog fired within its time of the last command; return the silence.
-
-    The reaction time asserted is the one the rig's own watchdog measured (its fault message,
-    wall time in the rig process). This process's listener shares two cores with the whole
-    graph and may see the last messages late or not before it closes, so what it saw is only
-    printed; the recorded bag (:func:`check_bag`) is the evidence of the samples.
+    ``k_safe`` is the first safe-state sample of the recorded bag; ``applied`` is what an
+    independent listener received of ``RIG_APPLIED`` (receive time, sample, values). In
+    lock-step the rig publishes the applied record of sample k_safe - 1 the moment it takes the
+    last command (stamped k_safe - 1) and the 0 V record of k_safe the moment its watchdog
+    trips: the time between the two arrivals at one subscription is the rig's reaction (the
+    transport hop is in both and cancels). Nothing of it is the rig's own figure.
     """
-    silence_s = rig_reported_silence_s(rig_log)
-    safe = [(t, k) for t, k, a in listener.applied if a[I_SAFE] == 1.0]
-    seen = (f'the listener saw 0 V at sample {safe[0][1]}, {(safe[0][0] - t_kill) * 1e3:.1f} ms '
-            'after the kill' if safe else 'the listener did not see the safe state in time')
-    print(f'kill -9 at sample ~{KILL_AT}: the rig measured {silence_s * 1e3:.1f} ms without a '
-          f'command (watchdog {WATCHDOG_S * 1e3:g} ms); {seen}')
-    assert WATCHDOG_S <= silence_s <= WATCHDOG_S + SLACK_S
-    return silence_s
+    last = [t for t, k, a in applied if k == k_safe - 1 and a[I_SAFE] == 0.0]
+    first_safe = [t for t, k, a in applied if k == k_safe and a[I_SAFE] == 1.0]
+    assert last, f'the listener did not receive the applied record of sample {k_safe - 1}'
+    assert first_safe, f'the listener did not receive the safe-state record of sample {k_safe}'
+    return min(first_safe) - min(last)
 
 
-def check_bag(bag_dir: Path) -> None:
-    """Assert the bag shows the last command, then the 0 V safe sample, and nothing after it."""
+def check_watchdog_timing(listener: Listener, bag_dir: Path, t_kill: float,
+                          watchdog_s: float = WATCHDOG_S,
+                          bound_s: float = WATCHDOG_BOUND_S) -> float:
+    """Assert the watchdog tripped within ``bound_s`` of ``watchdog_s``; return the reaction.
+
+    The first safe sample comes from the bag (:func:`check_bag`), its timing from the listener
+    (:func:`watchdog_reaction_s`).
+    """
+    k_safe = check_bag(bag_dir)
+    reaction_s = watchdog_reaction_s(k_safe, listener.applied)
+    cmd = [t for t, k in listener.cmd if k == k_safe - 1]
+    t_safe = min(t for t, k, a in listener.applied if k == k_safe and a[I_SAFE] == 1.0)
+    via_cmd = (f', {(t_safe - cmd[0]) * 1e3:.1f} ms after it received the last command'
+               if cmd else '')
+    print(f'kill -9 at sample ~{KILL_AT}: first safe sample {k_safe} in the bag, 0 V '
+          f'{reaction_s * 1e3:.1f} ms after the last normal sample at the listener{via_cmd}, '
+          f'{(t_safe - t_kill) * 1e3:.1f} ms after the kill (watchdog {watchdog_s * 1e3:g} ms, '
+          f'bound +-{bound_s * 1e3:g} ms; load {os.getloadavg()[0]:.2f})')
+    assert abs(reaction_s - watchdog_s) <= bound_s, (reaction_s, watchdog_s)
+    return reaction_s
+
+
+def check_bag(bag_dir: Path) -> int:
+    """Assert the bag shows the last command, then the 0 V safe sample, and nothing after it;
+    return the first safe sample."""
     from hoist_msgs_py.bag_reader import read_run
 
     bag = read_run(bag_dir, 'pi')
@@ -197,6 +214,7 @@ def check_bag(bag_dir: Path) -> None:
     assert k_safe - 2 <= k_cmd <= k_safe, (k_cmd, k_safe)
     y = bag.series[RIG_MEASUREMENT.name]
     assert int(np.rint(y.stamps_ns.max() / (contract.SAMPLE_PERIOD_S * 1e9))) == k_safe
+    return k_safe
 
 
 def kill_one(tmp_path: Path, domain: int, params: dict, victim: str, rig_wait_s: float
@@ -245,13 +263,12 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
                                                       'controller', 10.0)
     codes['controller'] = procs['controller'].popen.returncode
     logs = {n: p.tail(5) for n, p in procs.items()}
-    check_safe_state(listener, t_kill, procs['rig'].tail(200))
     assert rig_rc == 3, logs['rig']                       # EXIT_FAULT after the linger
     assert 'watchdog' in procs['rig'].tail(20)
     assert codes['controller'] == -signal.SIGKILL
     for name in ('recorder', 'tdo', 'cdo'):
         assert codes[name] == 0, (name, codes, logs[name])
-    check_bag(bag_dir)
+    check_watchdog_timing(listener, bag_dir, t_kill)
 
 
 def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, monkeypatch):
@@ -291,17 +308,40 @@ def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, mo
         f'run_one raised instead of reporting the run as aborted: {result.get("error")}')
     record, wall_s, facts = result['value']
     aborted = record.meta.get('aborted', '')
-    check_safe_state(listener, t_kill, aborted)
     print(f'run_one reported: aborted = {aborted!r}')
     assert 'watchdog' in aborted
     codes = facts['exit_codes']
     assert codes['controller'] == -signal.SIGKILL and codes['rig'] == 3, codes
     for name in ('recorder', 'tdo', 'cdo'):
         assert codes[name] == 0, codes
-    check_bag(Path(facts['bag']))
+    check_watchdog_timing(listener, Path(facts['bag']), t_kill)
 
 
 pytestmark = pytest.mark.timeout(300)
+
+
+def _applied(*rows: Tuple[float, int, float]) -> List[Tuple[float, int, np.ndarray]]:
+    out = []
+    for t, k, safe in rows:
+        a = np.zeros(len(RIG_APPLIED.channels))
+        a[I_SAFE] = safe
+        out.append((t, k, a))
+    return out
+
+
+def test_the_watchdog_timing_check_fails_a_rig_that_ignores_its_setting():
+    """The check of the kill tests fails a rig whose watchdog keeps its 20 ms default, one that
+    is 30 ms late, and a listener that saw no safe state; a 250 ms reaction passes."""
+    def check(reaction_s: float) -> bool:
+        rows = _applied((10.0, 1199, 0.0), (10.0 + reaction_s, 1200, 1.0))
+        return abs(watchdog_reaction_s(1200, rows) - WATCHDOG_S) <= WATCHDOG_BOUND_S
+
+    assert check(0.250) and check(0.272) and check(0.23)
+    assert not check(0.020) and not check(0.280) and not check(0.2)
+    with pytest.raises(AssertionError, match='safe-state record of sample 1200'):
+        watchdog_reaction_s(1200, _applied((10.0, 1199, 0.0), (10.3, 1200, 0.0)))
+    with pytest.raises(AssertionError, match='applied record of sample 1199'):
+        watchdog_reaction_s(1200, _applied((10.3, 1200, 1.0)))
 
 
 @pytest.mark.parametrize('victim', ['tdo', 'cdo', 'recorder'])
