@@ -24,6 +24,7 @@ suite tests the rig alone. Nothing here spells a topic name: everything comes fr
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -67,21 +68,32 @@ END_AT = 360
 CLAMP_V = (20.0, -20.0)
 BAD_FROM, BAD_TO = 150, 160              # bad input (bad_commands) before each normal command
 #: Realtime script.
-RT_SILENT_AT = 400
+RT_SILENT_AT = 1300                      # > 1 s of normal 1 kHz operation before the silence
 RT_BAD_AT = 300                          # one burst of bad input before the normal command
 RT_WARMUP_SAMPLES = 50
-#: Unexpected (load-induced) safe states a session tolerates, each reset and reported.
-MAX_SPURIOUS = 6
+#: The rig's watchdog in the lock-step sessions, s: far from the 20 ms default (so a rig that
+#: ignores ``command_timeout_s`` fails), and long enough that the commander in this process
+#: answers every sample in time on a loaded machine (sample time stands still in lock-step).
+LOCKSTEP_WATCHDOG_S = 0.1
+#: The rig's watchdog in the realtime sessions, s: the default of a real rig.
+RT_WATCHDOG_S = 0.02
 #: Niceness of the processes under test and of the commander's thread (best effort).
 PRIORITY_NICE = -5
+#: SCHED_RR priority of the realtime sessions' processes (best effort, see realtime_scheduling).
+RT_PRIORITY = 10
 RT_DRIVE_V = (10.0, -10.0)
 #: Tension-difference limit of the realtime session (N); the differential drive crosses it.
-RT_TENSION_DIFF_LIMIT_N = 600.0
+RT_TENSION_DIFF_LIMIT_N = 1200.0
 
 
 def normal_v(k: int) -> Tuple[float, float]:
-    """Return the normal command of sample k: +-0.5 V alternating, zero mean, no drift."""
-    return (0.5, -0.5) if k % 2 == 0 else (-0.5, 0.5)
+    """Return the normal command of sample k: +-0.2 V alternating, zero mean.
+
+    In real time a command that misses its tick leaves the one before applied twice: the
+    tension difference drifts (in 1300 samples of +-0.5 V it once crossed 600 N), so the
+    amplitude is small and the realtime session's limit well above the drift.
+    """
+    return (0.2, -0.2) if k % 2 == 0 else (-0.2, 0.2)
 
 
 #: The bad commands of :func:`bad_commands`: kind -> the counter of the rig's status it
@@ -151,6 +163,40 @@ def _raise_priority() -> None:
         os.setpriority(os.PRIO_PROCESS, 0, PRIORITY_NICE)
     except OSError:
         pass
+
+
+def realtime_scheduling(pids: Sequence[int], on: bool = True) -> str:
+    """Put every thread of ``pids`` under ``SCHED_RR`` at :data:`RT_PRIORITY` (or back to
+    ``SCHED_OTHER``); return what was done, for the checks' messages.
+
+    A rig host runs its control loop under a real-time policy; on this shared machine the
+    kernel's autogroups share the CPU between login sessions whatever a process's nice value,
+    so a 1 kHz session started beside other sessions' jobs got about 1 core and fell behind its
+    schedule (seen: 762 samples/s, a watchdog tripping 32 ms after the last command at load
+    4-5). The realtime sessions switch their processes (rig, target, recorder, this process)
+    only once they are up (start-up is CPU-heavy), and back at the end. Without the
+    permission nothing changes, and the checks meet the machine's load as it is.
+    """
+    policy = os.SCHED_RR if on else os.SCHED_OTHER
+    param = os.sched_param(RT_PRIORITY if on else 0)
+    done = 0
+    for pid in pids:
+        try:
+            tids = [int(t) for t in os.listdir(f'/proc/{pid}/task')]
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, policy, param)
+                done += 1
+            except OSError:
+                pass
+    name = 'SCHED_RR' if on else 'SCHED_OTHER'
+    return f'{name} on {done} threads' if done else f'{name} refused (not permitted)'
+
+
+class UnexpectedSafeState(AssertionError):
+    """The rig went to the safe state where the script did not make it (the cause named)."""
 
 
 class Proc:
@@ -224,7 +270,7 @@ def start_target(log_dir: Path, domain: int, mode: str = 'lockstep',
 
 def rig_params(rig: str, timing: str, port: Optional[int], extra: Dict[str, Any]) -> Dict:
     p: Dict[str, Any] = {
-        'timing': timing, 'command_timeout_s': 0.02, 'diagnostics_period_s': 0.1,
+        'timing': timing, 'command_timeout_s': RT_WATCHDOG_S, 'diagnostics_period_s': 0.1,
         'start.measurement_subscribers': 1, 'start.command_publishers': 1,
         'start.settle_s': 0.3, 'start.timeout_s': 30.0, 'exit_on_fault': False,
         'exit_at_end': False}
@@ -275,7 +321,6 @@ class Commander:
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node('conformance_commander', namespace=NS, context=self.ctx)
         self.seen = Seen()
-        self.spurious: List[Tuple[int, str]] = []
         self.policy: Callable[[int], List[Tuple[float, float]]] = lambda k: [normal_v(k)]
         #: Which samples are answered with :func:`bad_commands` first.
         self.bad_at: Callable[[int], bool] = lambda k: False
@@ -295,6 +340,19 @@ class Commander:
         self.executor = EventsExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
+        # No collection pauses while it answers the rig (a gen-2 collection over the earlier
+        # sessions' records can take tens of ms): the objects so far are frozen, the collector
+        # is off until close().
+        gc.freeze()
+        gc.disable()
+        # The script's thread too: it takes the GIL every few ms, and the executor's thread
+        # waits for it whenever the scheduler preempts it holding the GIL.
+        self._main_tid = threading.get_native_id()
+        self._main_nice = os.getpriority(os.PRIO_PROCESS, self._main_tid)
+        try:
+            os.setpriority(os.PRIO_PROCESS, self._main_tid, PRIORITY_NICE)
+        except OSError:
+            pass
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
@@ -362,13 +420,13 @@ class Commander:
 
     def wait_for(self, cond: Callable[[], bool], timeout_s: float, what: str,
                  procs: Sequence['Proc'] = (), expected: int = 0) -> None:
-        """Wait until ``cond()``; fail early if a process died.
+        """Wait until ``cond()``; fail early if a process died or the rig went safe unbidden.
 
         ``expected`` is how many safe-state episodes the script caused before this wait (one
-        that satisfies ``cond`` is the one waited for). A further
-        episode is a *spurious* trip (on this shared 2-core machine, a process not scheduled
-        for 20 ms trips the wall-time watchdog): it is recorded in :attr:`spurious`, reset,
-        and the script carries on; more than :data:`MAX_SPURIOUS` fail the session.
+        that satisfies ``cond`` is the one waited for). A further episode is an unexpected
+        safe state: the wait fails, naming its cause (the rig's fault text from /diagnostics,
+        else the fault line of its log, ``procs[0]``). Nothing is forgiven or reset here: a
+        rig that faults at random does not pass.
         """
         t_end = time.monotonic() + timeout_s
         while not cond():
@@ -380,38 +438,50 @@ class Commander:
                 if not p.alive():
                     raise AssertionError(f'{p.name} exited ({p.p.returncode}) while waiting '
                                          f'for {what}:\n{p.text()[-3000:]}')
-            if self.safe_episodes() > expected + len(self.spurious):
-                t_grace = time.monotonic() + 0.2   # its status may still be on its way
+            if self.safe_episodes() > expected:
+                t_grace = time.monotonic() + 0.3   # its status may still be on its way
                 while time.monotonic() < t_grace:
                     if cond():                     # the episode the script waited for
                         return
                     time.sleep(0.005)
-                statuses = rig_statuses(self.seen)
-                why = statuses[-1][1].message if statuses else '?'
-                self.spurious.append((self.safe_applied()[-1][1], why))
-                if len(self.spurious) > MAX_SPURIOUS:
-                    raise AssertionError(f'{len(self.spurious)} unexpected safe states while '
-                                         f'waiting for {what}: {self.spurious}'
-                                         + ''.join(f'\n--- {p.name}:\n{p.text()[-3000:]}'
-                                                   for p in procs))
-                time.sleep(0.02)
-                self.call('reset')
+                t_start, k = self.safe_episode_starts()[expected]
+                sent = [s for s in self.seen.sent if s[0] < t_start]
+                last = (f'; the commander sent its last command before it (stamped '
+                        f'{sent[-1][1]}) {(t_start - sent[-1][0]) * 1e3:.1f} ms before it '
+                        'received the 0 V record' if sent else '')
+                raise UnexpectedSafeState(
+                    f'unexpected safe state at sample {k} while waiting for {what} (load '
+                    f'{os.getloadavg()[0]:.2f}): {self.fault_cause(t_start, procs[:1])}{last}')
             time.sleep(0.002)
+
+    def fault_cause(self, after_t: float, procs: Sequence['Proc'] = ()) -> str:
+        """Return the rig's fault text of a safe state that began at ``after_t``.
+
+        From the first ERROR status with a ``fault_kind`` on /diagnostics received since, else
+        the newest ``rig fault at sample`` line of the rig's log, else says neither has it.
+        """
+        for t, st in rig_statuses(self.seen):
+            if t >= after_t - 0.05 and status_values(st).get('fault_kind'):
+                return f'/diagnostics: {st.message}'
+        for p in procs:
+            lines = [ln for ln in p.text().splitlines() if 'rig fault at sample' in ln]
+            if lines:
+                return f'{p.name} log: {lines[-1].strip()}'
+        return 'the rig published no fault text on /diagnostics and logged none'
+
+    def safe_episode_starts(self) -> List[Tuple[float, int]]:
+        """Return (receive time, sample) of each RIG_APPLIED going from safe_state 0 to 1."""
+        i = RIG_APPLIED.index('safe_state')
+        out, prev = [], 0.0
+        for t, k, a in list(self.seen.applied):
+            if a[i] == 1.0 and prev != 1.0:
+                out.append((t, k))
+            prev = a[i]
+        return out
 
     def safe_episodes(self) -> int:
         """Return how many times RIG_APPLIED went from safe_state 0 to 1."""
-        i = RIG_APPLIED.index('safe_state')
-        n, prev = 0, 0.0
-        for a in list(self.seen.applied):
-            if a[2][i] == 1.0 and prev != 1.0:
-                n += 1
-            prev = a[2][i]
-        return n
-
-    def safe_now(self) -> bool:
-        """Return whether the newest RIG_APPLIED record is in the safe state."""
-        return bool(self.seen.applied) and self.seen.applied[-1][2][
-            RIG_APPLIED.index('safe_state')] == 1.0
+        return len(self.safe_episode_starts())
 
     def recorder_unmatched(self, topics: Sequence[str]) -> List[str]:
         """Return which of ``topics`` the recorder's newest status shows no publisher on."""
@@ -436,6 +506,12 @@ class Commander:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
+        try:
+            os.setpriority(os.PRIO_PROCESS, self._main_tid, self._main_nice)
+        except OSError:
+            pass
+        gc.enable()
+        gc.unfreeze()
 
 
 def status_values(status: Any) -> Dict[str, str]:
@@ -509,7 +585,7 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
     domain = DOMAIN[(rig, 'lockstep')]
     cmd = Commander(domain)
     ev: Dict[str, Any] = {}
-    proc, target = _start_rig(rig, 'lockstep', tmp, {})
+    proc, target = _start_rig(rig, 'lockstep', tmp, {'command_timeout_s': LOCKSTEP_WATCHDOG_S})
     try:
         def policy(k: int) -> List[Tuple[float, float]]:
             if CLAMP_FROM <= k < CLAMP_TO:
@@ -566,7 +642,7 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
         trc = target.stop() if target is not None else None
         cmd.close()
     ev['target_rc'] = trc
-    ev['spurious'] = list(cmd.spurious)
+    ev['load'] = ', '.join(f'{x:.2f}' for x in os.getloadavg())
     return Run(rig, 'lockstep', cmd.seen, ev, rc, proc.text(),
                target.text() if target is not None else '')
 
@@ -603,8 +679,8 @@ def run_realtime(rig: str, tmp: Path) -> Run:
         bad = {'sent': False}
 
         def bad_at(k: int) -> bool:
-            # once, at the first sample from RT_BAD_AT on that is not in a (load) safe state
-            if bad['sent'] or k < RT_BAD_AT or cmd.safe_now():
+            # once, at the first sample from RT_BAD_AT on
+            if bad['sent'] or k < RT_BAD_AT:
                 return False
             bad['sent'] = True
             return True
@@ -615,11 +691,13 @@ def run_realtime(rig: str, tmp: Path) -> Run:
                   (c.name for c in (RIG_MEASUREMENT, RIG_APPLIED, VALVE_COMMAND, contract.CLOCK))]
         cmd.wait_for(lambda: not cmd.recorder_unmatched(topics), 60.0,
                      'the recorder matching ' + ', '.join(topics), procs, 0)
+        pids = [p.p.pid for p in procs] + [os.getpid()]
+        ev['scheduling'] = realtime_scheduling(pids)
         ev['start'] = cmd.call('start')
         cmd.wait_for(lambda: cmd.last_k() >= RT_SILENT_AT, 60.0, f'sample {RT_SILENT_AT}',
                      procs, 0)
-        # the burst went out (a load trip may have delayed it) and 100 samples since, before
-        # the silence: what follows the burst is normal commands only
+        # the burst went out and 100 samples since, before the silence: what follows the burst
+        # is normal commands only
         cmd.wait_for(lambda: bool(cmd.seen.bad_sent)
                      and cmd.last_k() >= cmd.seen.bad_sent[0][1] + 100, 30.0,
                      '100 samples after the bad-input burst', procs, 0)
@@ -654,8 +732,9 @@ def run_realtime(rig: str, tmp: Path) -> Run:
         trc = target.stop() if target is not None else None
         ev['recorder_rc'] = rec.stop()
         cmd.close()
+        realtime_scheduling([os.getpid()], on=False)
     ev['target_rc'] = trc
-    ev['spurious'] = list(cmd.spurious)
+    ev['load'] = ', '.join(f'{x:.2f}' for x in os.getloadavg())
     return Run(rig, 'realtime', cmd.seen, ev, rc, proc.text(),
                target.text() if target is not None else '', bag=bag)
 
@@ -665,23 +744,32 @@ def rig(request: Any) -> str:
     return request.param
 
 
-_CACHE: Dict[Tuple[str, str], Run] = {}
+#: Each session runs once: its Run, or the AssertionError that ended it (re-raised for every
+#: check that needs the session, never retried).
+_CACHE: Dict[Tuple[str, str], Any] = {}
+
+
+def _session(rig: str, timing: str, tmp_path_factory: Any) -> Run:
+    key = (rig, timing)
+    if key not in _CACHE:
+        script = run_lockstep if timing == 'lockstep' else run_realtime
+        try:
+            _CACHE[key] = script(rig, tmp_path_factory.mktemp(f'{rig}_{timing}'))
+        except AssertionError as exc:
+            _CACHE[key] = exc
+    if isinstance(_CACHE[key], AssertionError):
+        pytest.fail(f'the {timing} session of {rig} failed: {_CACHE[key]}', pytrace=False)
+    return _CACHE[key]
 
 
 @pytest.fixture(scope='module')
 def lockstep_run(rig: str, tmp_path_factory: Any) -> Run:
-    key = (rig, 'lockstep')
-    if key not in _CACHE:
-        _CACHE[key] = run_lockstep(rig, tmp_path_factory.mktemp(f'{rig}_lockstep'))
-    return _CACHE[key]
+    return _session(rig, 'lockstep', tmp_path_factory)
 
 
 @pytest.fixture(scope='module')
 def realtime_run(rig: str, tmp_path_factory: Any) -> Run:
-    key = (rig, 'realtime')
-    if key not in _CACHE:
-        _CACHE[key] = run_realtime(rig, tmp_path_factory.mktemp(f'{rig}_realtime'))
-    return _CACHE[key]
+    return _session(rig, 'realtime', tmp_path_factory)
 
 
 def read_bag(bag: Path) -> Dict[str, List[Tuple[int, Any]]]:

@@ -10,16 +10,16 @@ import subprocess
 import time
 
 import numpy as np
-import pytest
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,
                                     VALVE_COMMAND)
 
 from .conftest import (BAD_FROM, BAD_KINDS, BAD_TO, BIN, CLAMP_FROM, CLAMP_TO, CLAMP_V, DOMAIN,
-                       END_AT, EXTERNAL_TARGET, NAN_FROM, NAN_TO, NS, RT_BAD_AT, RT_DRIVE_V,
-                       RT_TENSION_DIFF_LIMIT_N, WATCHDOG_AT, normal_v, read_bag, rig_params,
-                       rig_statuses, ros_env, status_values, write_params)
+                       END_AT, EXTERNAL_TARGET, LOCKSTEP_WATCHDOG_S, NAN_FROM, NAN_TO, NS,
+                       RT_BAD_AT, RT_DRIVE_V, RT_SILENT_AT, RT_TENSION_DIFF_LIMIT_N,
+                       RT_WARMUP_SAMPLES, RT_WATCHDOG_S, WATCHDOG_AT, normal_v, read_bag,
+                       rig_params, rig_statuses, ros_env, status_values, write_params)
 
 I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
 I_AGE = RIG_APPLIED.index('command_age_samples')
@@ -27,8 +27,15 @@ I_SAFE = RIG_APPLIED.index('safe_state')
 I_K = RIG_MEASUREMENT.index('sample_index')
 I_T = (RIG_MEASUREMENT.index('tension_1'), RIG_MEASUREMENT.index('tension_2'))
 DT = contract.SAMPLE_PERIOD_S
-#: The issue's bound: valves at 0 V within 25 ms of the last command.
+#: The issue's bound: valves at 0 V within 25 ms of the last command (of the watchdog's time).
 WATCHDOG_BOUND_S = 0.025
+#: How far the rig may be ahead of its 1 kHz schedule as the commander sees it, s (receive
+#: jitter of the best-received sample of a window; a rig never steps before a tick is due).
+SCHEDULE_LEAD_S = 0.005
+#: Relative bound on the period the commander measures in real time (1 ms).
+PERIOD_TOLERANCE = 0.05
+#: Receive jitter allowed on the outside watchdog figures, s (two samples of one subscription).
+RECEIVE_JITTER_S = 0.001
 
 
 def ns(topic):
@@ -78,9 +85,7 @@ def test_lockstep_one_sample_per_command_and_clock_matches(lockstep_run):
     distinct = sorted(set(ks))
     assert distinct == list(range(distinct[-1] + 1))     # no sample skipped
     repeats = len(ks) - len(distinct)
-    spurious = lockstep_run.events['spurious']
-    # y[k] is published again after each reset (2 scripted, plus one per spurious trip)
-    assert 2 <= repeats <= 2 + len(spurious)
+    assert repeats == 2                      # y[k] is published again after each reset
     # /clock is best effort (contract.CLOCK_QOS): every value is a published sample's time
     clock_k = {contract.ns_to_sample(t) for t in lockstep_run.seen.clock_ns}
     # The two are separate readers: at the end of the session the /clock of the last sample
@@ -89,15 +94,42 @@ def test_lockstep_one_sample_per_command_and_clock_matches(lockstep_run):
     assert clock_k - set(distinct) <= {distinct[-1] + 1}
     assert len(clock_k) >= 0.5 * len(distinct)
     applied = applied_by_k(lockstep_run)
-    tripped = {k for k, _ in spurious}
     for k in range(1, WATCHDOG_AT - 1):
-        if not (CLAMP_FROM <= k < CLAMP_TO) and k not in tripped:
+        if not (CLAMP_FROM <= k < CLAMP_TO):
             np.testing.assert_array_equal(applied[k][list(I_U)], normal_v(k), err_msg=str(k))
             assert applied[k][I_AGE] == 0
             assert applied[k][I_SAFE] == 0
 
 
 # ----------------------------------------------------------------- 4. realtime 1 kHz rate
+def first_receipts(samples, k_from=-math.inf, k_to=math.inf):
+    """Return [(k, wall)] of the first receipt of each sample k_from <= k < k_to, by k."""
+    first = {}
+    for t, k, *_ in samples:
+        if k_from <= k < k_to and k not in first:
+            first[k] = t
+    return sorted(first.items())
+
+
+def schedule_from_receipts(receipts, dt=DT, n_edge=100):
+    """Return (period, lead) of a real-time rig from the wall times its samples arrived.
+
+    The rig steps sample k on the tick due at T0 + k dt, never before and later when starved
+    of CPU (it then catches up), so each arrival is t_k = T0 + k dt + lag_k + hop_k with
+    lag_k >= 0. The best-received sample (least lag and hop) of the first and of the last
+    ``n_edge`` samples lie on the schedule: the slope between them is the period. ``lead`` is
+    how far any sample came before the first edge's schedule (a rig faster than dt leads by
+    dt - period per sample). Both are measured from the outside: sample stamps and the
+    receiver's clock only.
+    """
+    ks = np.array([k for k, _ in receipts], dtype=float)
+    off = np.array([t for _, t in receipts]) - ks * dt
+    a = int(np.argmin(off[:n_edge]))
+    b = len(off) - n_edge + int(np.argmin(off[-n_edge:]))
+    period = dt + (off[b] - off[a]) / (ks[b] - ks[a])
+    return period, float(off[a] - off.min())
+
+
 def test_realtime_runs_at_1khz_without_gaps_in_the_bag(realtime_run):
     bag = read_bag(realtime_run.bag)
     y = bag[ns(RIG_MEASUREMENT)]
@@ -107,18 +139,20 @@ def test_realtime_runs_at_1khz_without_gaps_in_the_bag(realtime_run):
     assert distinct == list(range(ks[0], ks[0] + len(distinct)))   # every tick recorded
     assert all(b >= a for a, b in zip(ks, ks[1:]))                 # in order
     dups = sorted(k for k in distinct if ks.count(k) > 1)
-    spurious = realtime_run.events['spurious']
-    assert len(dups) <= 1 + len(spurious), dups   # y[k] again after a reset in the warm-up
-    assert len(ks) > 500
+    assert dups == []                      # no reset before the realtime watchdog trip
+    assert len(ks) > RT_SILENT_AT
     clock = bag[ns(CLOCK)]
     assert len(clock) >= 0.9 * len(ks)
-    # wall-clock rate seen by the commander over the normal phase
-    seen = [(t, k) for t, k, _ in realtime_run.seen.y if 50 <= k < 400]
-    rate = (seen[-1][1] - seen[0][1]) / (seen[-1][0] - seen[0][0])
-    trips = realtime_run.events['spurious']
-    print(f'[{realtime_run.rig}] realtime: {rate:.0f} samples/s seen by the commander; '
-          f'samples recorded twice: {dups or "none"}; spurious (load) trips: {trips or "none"}')
-    assert 500.0 < rate < 1250.0, rate            # 1 kHz; < 1 kHz when the CPU is starved
+    # the period, from the wall times the commander received the samples of the normal phase
+    receipts = first_receipts(realtime_run.seen.y, RT_WARMUP_SAMPLES + 1, RT_SILENT_AT)
+    period_s, lead_s = schedule_from_receipts(receipts)
+    (k0, t0), (k1, t1) = receipts[0], receipts[-1]
+    print(f'[{realtime_run.rig}] realtime: period {period_s * 1e3:.4f} ms from the arrivals of '
+          f'samples {k0}-{k1} ({(k1 - k0) / (t1 - t0):.0f} samples/s on average), at most '
+          f'{lead_s * 1e3:.2f} ms ahead of the schedule; load {realtime_run.events["load"]}; '
+          f'{realtime_run.events["scheduling"]}')
+    assert abs(period_s / DT - 1.0) <= PERIOD_TOLERANCE, (period_s, realtime_run.events['load'])
+    assert lead_s <= SCHEDULE_LEAD_S, lead_s
 
 
 # ---------------------------------------------------------------------------- 5. clamping
@@ -141,76 +175,88 @@ def test_nonfinite_commands_are_rejected_counted_never_applied(lockstep_run):
 
 
 # --------------------------------------------------------------------------- 7. watchdog
-def test_watchdog_zero_volts_within_25ms_lockstep_wall_time(lockstep_run):
-    """Lock-step: sample time stands still while the rig waits, so this is on wall time.
+def lockstep_reaction_s(applied, k_cmd, k_safe):
+    """Return the wall time from the rig taking the command stamped ``k_cmd`` to its 0 V record
+    of ``k_safe``, from the receive times of RIG_APPLIED at one subscription.
 
-    The rig publishes RIG_APPLIED of sample k the moment it takes the command stamped k, and
-    the 0 V record the moment the watchdog trips: the time between the two arrivals at the
-    commander is the rig's reaction (the transport hop cancels).
+    In lock-step the rig publishes RIG_APPLIED of sample k the moment it takes the command
+    stamped k, and the 0 V record the moment its watchdog trips: the time between the two
+    arrivals is the rig's reaction (the transport hop is in both and cancels).
     """
+    t_taken = min(t for t, k, a in applied if k == k_cmd and a[I_SAFE] == 0.0)
+    t_safe = min(t for t, k, a in applied if k == k_safe and a[I_SAFE] == 1.0)
+    return t_safe - t_taken
+
+
+def test_watchdog_zero_volts_within_25ms_lockstep_wall_time(lockstep_run):
+    """Lock-step: sample time stands still while the rig waits, so this is on wall time, seen
+    by the commander (:func:`lockstep_reaction_s`); the session's watchdog is
+    LOCKSTEP_WATCHDOG_S, far from the 20 ms default."""
     ev = lockstep_run.events
     t_safe, k_safe, a = ev['watchdog_safe']
     t_cmd, k_cmd, _ = ev['watchdog_last_sent']
     assert (k_cmd, k_safe) == (WATCHDOG_AT - 1, WATCHDOG_AT)
     np.testing.assert_array_equal(a[list(I_U)], [0.0, 0.0])
-    t_taken = min(t for t, k, _ in lockstep_run.seen.applied if k == k_cmd)
-    reaction_s = t_safe - t_taken
-    # the rig's own figure, in the fault it published on /diagnostics
+    reaction_s = lockstep_reaction_s(lockstep_run.seen.applied, k_cmd, k_safe)
+    # the rig's own figure, in the fault it published on /diagnostics (printed only)
     reason = [st.message for _, st in rig_statuses(lockstep_run.seen)
               if f'stamped {k_cmd})' in st.message and 'no fresh command' in st.message]
     assert reason, 'no watchdog fault naming the last command on /diagnostics'
-    rig_ms = float(re.search(r'no fresh command for ([0-9.]+) ms', reason[0]).group(1))
-    print(f'[{lockstep_run.rig}] lock-step watchdog: the rig reports "{reason[0]}"; commander: '
-          f'0 V {reaction_s * 1e3:.1f} ms after the rig took the last command '
-          f'({(t_safe - t_cmd) * 1e3:.1f} ms after it was sent)')
-    assert 20.0 <= rig_ms <= WATCHDOG_BOUND_S * 1e3
-    # seen from outside (this process may lag): never before 20 ms after the command was sent
-    assert t_safe - t_cmd >= 0.0195 and reaction_s <= 0.25
+    print(f'[{lockstep_run.rig}] lock-step watchdog ({LOCKSTEP_WATCHDOG_S * 1e3:g} ms): '
+          f'commander: 0 V {reaction_s * 1e3:.1f} ms after the rig took the last command '
+          f'({(t_safe - t_cmd) * 1e3:.1f} ms after it was sent); the rig reports "{reason[0]}"; '
+          f'load {ev["load"]}')
+    assert LOCKSTEP_WATCHDOG_S - 2 * RECEIVE_JITTER_S <= reaction_s
+    assert reaction_s <= LOCKSTEP_WATCHDOG_S + WATCHDOG_BOUND_S
+
+
+def rt_watchdog_window_s(receipts, applied_bag, c, onset):
+    """Return (lo, up): bounds on the wall time from the rig's receipt of its last command
+    (stamped ``c``) to the watchdog trip at the tick after sample ``onset``, s.
+
+    The bag says when the command arrived in sample terms: ``j``, the first sample whose
+    applied record carries it (age j - c), so it came between the ticks that published y[j]
+    and y[j+1]. The trip happened at the tick that published y[onset + 1]. The wall times of
+    those ticks are the commander's receive times of those samples (one subscription: the hop
+    cancels). So ``lo`` = t(y[onset+1]) - t(y[j+1]) <= reaction <= t(y[onset+1]) - t(y[j]) =
+    ``up``; neither is the rig's own figure.
+    """
+    j = min(k for k, a in applied_bag if k >= c and k - a[I_AGE] == c and a[I_SAFE] == 0.0)
+    t = dict(receipts)
+    missing = [k for k in (j, j + 1, onset + 1) if k not in t]
+    assert not missing, f'the commander did not receive samples {missing}'
+    return t[onset + 1] - t[j + 1], t[onset + 1] - t[j]
 
 
 def test_watchdog_zero_volts_within_25ms_measured_from_the_bag(realtime_run):
-    """The bag shows 0 V at most 25 ms after the rig received the last command.
-
-    The bag's time is sample time (log time = header stamp); in real time a sample is one tick
-    of the rig's 1 kHz wall clock. The rig received the last command, stamped c, at sample
-    time c + its ``command_latency_s`` (recorded in the applied record of c), or, when that
-    record has no latency because the command missed its tick, during the tick before the
-    first sample that applied it. The commander's wall clock cross-checks it.
-    """
+    """The bag shows 0 V at most 25 ms after the rig received the last command, timed from the
+    outside: the bag's stamps name the samples, the commander's receive times time them
+    (:func:`rt_watchdog_window_s`)."""
     bag = read_bag(realtime_run.bag)
 
     def k_of(m):
         return contract.ns_to_sample(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
 
     silent_t = realtime_run.events['silent_t']
-    before = [(t, k) for t, k, _ in realtime_run.seen.y if silent_t - 0.3 < t < silent_t]
-    rate = (before[-1][1] - before[0][1]) / (before[-1][0] - before[0][0])
-    if rate < 900.0:
-        pytest.skip(f'the host kept only {rate:.0f} samples/s before the silence: sample time '
-                    'in the bag is not wall time then (machine overloaded)')
     t_sent, c, _ = max(s for s in realtime_run.seen.sent if s[0] < silent_t + 0.05)
     commands = {k_of(m) for _, m in bag[ns(VALVE_COMMAND)]}
     assert c in commands, f'the last command ({c}) is not in the bag'
     applied = sorted((k_of(m), np.asarray(m.position)) for _, m in bag[ns(RIG_APPLIED)])
     onset = next(k for k, a in applied if k > c and a[I_SAFE] == 1.0)
-    # the rig was running normally when the last command came (not in a spurious trip)
+    # the rig was running normally when the last command came
     at_c = [a for k, a in applied if k == c]
     assert at_c and at_c[-1][I_SAFE] == 0.0, f'rig in the safe state at sample {c}'
-    latency_s = at_c[-1][RIG_APPLIED.index('command_latency_s')]
-    if math.isfinite(latency_s):
-        received = c + latency_s / DT
-    else:
-        received = min(k for k, a in applied if k > c and k - a[I_AGE] == c) - 0.5
-    reaction_bag_s = (onset - received) * DT
+    receipts = first_receipts(realtime_run.seen.y)
+    lo_s, up_s = rt_watchdog_window_s(receipts, applied, c, onset)
     # the same from the commander's wall clock: last command sent -> first 0 V received
     t_safe = min(t for t, k, a in realtime_run.seen.applied if k == onset)
-    reaction_wall_s = t_safe - t_sent
-    print(f'[{realtime_run.rig}] realtime watchdog from the bag: last command stamped {c}, '
-          f'received at sample {received:.1f}, first 0 V sample {onset}: '
-          f'{reaction_bag_s * 1e3:.1f} ms ({(onset - c) * DT * 1e3:.0f} ms after its stamp); '
-          f'commander wall clock {reaction_wall_s * 1e3:.1f} ms (incl. two transport hops)')
-    assert reaction_bag_s <= WATCHDOG_BOUND_S
-    assert reaction_wall_s >= 0.019              # the rig did not cut off early
+    print(f'[{realtime_run.rig}] realtime watchdog ({RT_WATCHDOG_S * 1e3:g} ms): last command '
+          f'stamped {c}, first 0 V sample {onset} ({(onset - c) * DT * 1e3:.0f} samples on); '
+          f'the rig reacted in {lo_s * 1e3:.1f}-{up_s * 1e3:.1f} ms (commander receive times '
+          f'of the samples); commander: 0 V received {(t_safe - t_sent) * 1e3:.1f} ms after it '
+          f'sent the last command (incl. two hops); load {realtime_run.events["load"]}')
+    assert up_s <= WATCHDOG_BOUND_S + RECEIVE_JITTER_S, up_s
+    assert lo_s >= RT_WATCHDOG_S - DT - RECEIVE_JITTER_S, lo_s    # the rig did not cut early
     held = [a for k, a in applied if k >= onset and a[I_SAFE] == 1.0]
     assert len(held) >= 100                      # the rig kept ticking at 0 V
     assert all(a[I_U[0]] == 0.0 and a[I_U[1]] == 0.0 for a in held)
@@ -266,6 +312,12 @@ def test_crossing_a_limit_goes_to_the_safe_state(realtime_run):
     assert max(diff) > RT_TENSION_DIFF_LIMIT_N
     i_cross = next(i for i, d in enumerate(diff) if d > RT_TENSION_DIFF_LIMIT_N)
     k_cross = int(ys[i_cross][I_K])
+    k_drive = min(k for _, k, a in realtime_run.seen.applied
+                  if tuple(a[list(I_U)]) == RT_DRIVE_V)
+    before = [d for d, y in zip(diff, ys) if y[I_K] < k_drive]
+    print(f'[{realtime_run.rig}] tension difference: at most {max(before):.0f} N before the '
+          f'drive (from sample {k_drive}), {diff[i_cross]:.0f} N at sample {k_cross} (limit '
+          f'{RT_TENSION_DIFF_LIMIT_N:g} N)')
     applied = {contract.ns_to_sample(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec):
                np.asarray(m.position) for _, m in bag[ns(RIG_APPLIED)]}
     later = [applied[k] for k in range(k_cross + 1, k_cross + 50) if k in applied]
@@ -287,9 +339,7 @@ def test_diagnostics_present_periodic_and_meaningful(lockstep_run):
     assert final.level == final.OK and v['safe_state'] == '0'
     assert v['timing'] == 'lockstep'                     # the params file is honoured
     assert int(v['sample_index']) >= END_AT
-    spurious = lockstep_run.events['spurious']
-    print(f'[{lockstep_run.rig}] lock-step spurious (load) trips: {spurious or "none"}')
-    assert int(v['faults']) == 2 + len(spurious)         # the watchdog and the e-stop
+    assert int(v['faults']) == 2                         # the watchdog and the e-stop
     t_final = lockstep_run.events['final_status_t']
     sent_before = sum(1 for t, _, _ in lockstep_run.seen.sent if t < t_final - 0.05)
     sent_all = len(lockstep_run.seen.sent) + 1           # + the late command while latched
@@ -376,16 +426,11 @@ def test_bad_input_in_real_time_with_the_recorder(realtime_run):
         if t > run.seen.bad_sent[0][0] and m:
             assert 0 <= int(m.group(1)) <= k_max, status.message
     assert all(-1 <= a[I_AGE] <= k_max for _, _, a in run.seen.applied)
-    # the commands right after the burst were applied: no safe state within 50 samples of
-    # it, unless the load tripped the watchdog there (a spurious trip of the session, whose
-    # fault text the check above has cleared of a rogue stamp)
+    # the commands right after the burst were applied: no safe state within 50 samples of it
     after = [(k, a) for _, k, a in run.seen.applied if k_bad <= k <= k_bad + 50]
     assert len(after) >= 50
-    # (a spurious trip is booked at its newest safe sample, up to a few hundred samples on)
-    if not [k for k, _ in run.events['spurious'] if k_bad <= k <= k_bad + 300]:
-        assert all(a[I_SAFE] == 0.0 for _, a in after), \
-            [k for k, a in after if a[I_SAFE] == 1.0]
-        assert all(0 <= a[I_AGE] <= 20 for _, a in after)
+    assert all(a[I_SAFE] == 0.0 for _, a in after), [k for k, a in after if a[I_SAFE] == 1.0]
+    assert all(0 <= a[I_AGE] <= 20 for _, a in after)
     # the recorder kept running and closed a readable bag holding the bad messages
     assert run.events['recorder_rc'] == 0
     bag = read_bag(run.bag)
