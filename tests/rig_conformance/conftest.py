@@ -20,6 +20,14 @@ Each rig is run through two scripted sessions, each one set of processes started
 
 The commander is a small rclpy node in the test process, not the project's controller, so the
 suite tests the rig alone. Nothing here spells a topic name: everything comes from the contract.
+
+The lock-step sessions run the rig's watchdog at :data:`LOCKSTEP_WATCHDOG_S` (100 ms), the
+realtime ones at the 20 ms default, their processes under ``SCHED_RR`` once up where permitted
+(:func:`realtime_scheduling`). A safe state the script did not cause fails the session at the
+step that met it, with the rig's fault text (:class:`UnexpectedSafeState`); every fault the
+script causes it resets itself (the last, the limit fault, ends the session). Timing checks
+take their figures from the outside: the bag's stamps name the samples, the commander's
+receive times time them.
 """
 
 from __future__ import annotations

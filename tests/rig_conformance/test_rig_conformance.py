@@ -10,6 +10,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,
@@ -513,3 +514,88 @@ def test_driver_without_a_target_exits_with_a_clear_error(tmp_path):
     assert r.returncode == 4, r.stderr[-2000:]          # EXIT_BACKEND_ERROR
     assert f'127.0.0.1:{port} did not answer RESET' in r.stderr
     assert time.monotonic() - t0 < 30.0
+
+
+# ------------------------------------------------- 15. the checks fail the cases they exclude
+def _arrivals(n, period_s, k0=50, t0=100.0, starve=(), seed=0):
+    """Synthetic first receipts of samples k0..k0+n-1 of a rig stepping every ``period_s``,
+    with 0.1-0.4 ms hops; ``starve``: (k, ms) the rig got no CPU for that long before sample k,
+    and then caught up two samples per 1 ms tick, as RigLoop does."""
+    rng = np.random.default_rng(seed)
+    out, lag = [], 0.0
+    stalls = dict(starve)
+    for i in range(n):
+        k = k0 + i
+        lag = max(0.0, lag - 0.5 * period_s) + stalls.get(k, 0.0) * 1e-3
+        out.append((k, t0 + i * period_s + lag + rng.uniform(1e-4, 4e-4)))
+    return out
+
+
+def test_the_1khz_check_fails_a_2khz_and_a_500hz_rig_and_passes_a_starved_1khz_one():
+    ok = _arrivals(1250, DT, starve=[(300, 30.0), (700, 15.0), (1000, 40.0)])
+    period, lead = schedule_from_receipts(ok)
+    assert abs(period / DT - 1.0) <= PERIOD_TOLERANCE and lead <= SCHEDULE_LEAD_S
+    for wrong in (0.5 * DT, 2.0 * DT):
+        period, _ = schedule_from_receipts(_arrivals(1250, wrong))
+        assert abs(period / DT - 1.0) > PERIOD_TOLERANCE, wrong
+    # 1 kHz on average, but ahead of its schedule for a while (a 2 kHz burst)
+    fast = _arrivals(300, DT) + [(350 + i, 100.3 + i * 0.5 * DT) for i in range(100)]
+    fast += [(450 + i, 100.4 + i * DT) for i in range(850)]
+    assert schedule_from_receipts(fast)[1] > SCHEDULE_LEAD_S
+
+
+def test_the_realtime_watchdog_check_fails_a_rig_that_ignores_its_setting():
+    """The rig took command c during sample c; a rig tripping 20 ms later passes, one keeping
+    a 5 ms or a 40 ms watchdog fails the bounds of the bag check."""
+    receipts = _arrivals(200, DT, k0=1000)
+    c = 1100
+
+    def window(onset):
+        applied = [(k, np.array([0.2, -0.2, float(k - min(k, c)), 0.0, float(k >= onset)]))
+                   for k in range(1000, 1200)]
+        return rt_watchdog_window_s(receipts, applied, c, onset)
+
+    def passes(lo, up):
+        return up <= WATCHDOG_BOUND_S + RECEIVE_JITTER_S and \
+            lo >= RT_WATCHDOG_S - DT - RECEIVE_JITTER_S
+    assert passes(*window(c + 20))
+    assert not passes(*window(c + 5)) and not passes(*window(c + 40))
+
+
+def test_the_lockstep_watchdog_check_fails_the_20ms_default_and_a_late_rig():
+    def applied(reaction_s):
+        a0, a1 = np.zeros(len(RIG_APPLIED.channels)), np.zeros(len(RIG_APPLIED.channels))
+        a1[I_SAFE] = 1.0
+        return [(5.0, WATCHDOG_AT - 1, a0), (5.0 + reaction_s, WATCHDOG_AT, a1)]
+
+    def passes(r):
+        return LOCKSTEP_WATCHDOG_S - 2 * RECEIVE_JITTER_S <= r <= \
+            LOCKSTEP_WATCHDOG_S + WATCHDOG_BOUND_S
+    for r, ok in ((0.104, True), (0.02, False), (0.13, False)):
+        assert passes(lockstep_reaction_s(applied(r), WATCHDOG_AT - 1, WATCHDOG_AT)) == ok, r
+
+
+def test_an_unexpected_safe_state_fails_the_wait_and_names_its_cause():
+    """Commander.wait_for on what a commander saw (no ROS): a safe state the script did not
+    cause ends the wait with the rig's fault text; the one it caused does not."""
+    from types import SimpleNamespace as NS_
+
+    from .conftest import Commander, Seen, UnexpectedSafeState
+
+    def record(safe):
+        a = np.zeros(len(RIG_APPLIED.channels))
+        a[I_SAFE] = safe
+        return a
+
+    cmd = Commander.__new__(Commander)            # its checks only: no node, no executor
+    cmd.seen = Seen()
+    t = time.monotonic()
+    cmd.seen.applied = [(t - 0.5, 10, record(0.0)), (t - 0.4, 11, record(1.0))]
+    status = NS_(name=f'{NS}/rig: rig', message='fault: watchdog: no fresh command for 20.4 ms',
+                 values=[NS_(key='fault_kind', value='watchdog')])
+    cmd.seen.diag = [(t - 0.39, NS_(status=[status]))]
+    with pytest.raises(UnexpectedSafeState, match='at sample 11 .*no fresh command for 20.4'):
+        cmd.wait_for(lambda: False, 5.0, 'sample 500', expected=0)
+    cmd.wait_for(lambda: True, 5.0, 'sample 500', expected=0)            # met: no check
+    with pytest.raises(AssertionError, match='timed out'):
+        cmd.wait_for(lambda: False, 0.05, 'sample 500', expected=1)     # the one expected
