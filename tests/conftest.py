@@ -137,6 +137,8 @@ class Probe:
         q = qos_profile(contract.SAMPLE_QOS)
         self.pub = self.node.create_publisher(JointState, contract.VALVE_COMMAND.name, q)
         self.y: List[tuple] = []
+        #: (receive time, k) of every measurement, ``time.monotonic()``.
+        self.y_t: List[tuple] = []
         self.applied: List[tuple] = []
         self.diag: List[Any] = []
         self.clock: List[int] = []
@@ -157,6 +159,7 @@ class Probe:
         from hoist_msgs_py.records import from_msg, sample_of, to_msg
         _, y = from_msg(self.c.RIG_MEASUREMENT, msg)
         k = sample_of(msg)
+        self.y_t.append((time.monotonic(), k))
         self.y.append((k, y))
         u = self.policy(k, y)
         if u is not None:

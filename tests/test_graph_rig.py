@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from rig_conformance.test_rig_conformance import first_receipts, rt_watchdog_window_s
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
@@ -15,6 +16,9 @@ A_V2 = RIG_APPLIED.index('valve_voltage_2')
 A_AGE = RIG_APPLIED.index('command_age_samples')
 A_LAT = RIG_APPLIED.index('command_latency_s')
 A_SAFE = RIG_APPLIED.index('safe_state')
+#: The watchdog of the realtime test, s: far from the 20 ms default (a rig ignoring the
+#: parameter fails the bound).
+RT_WATCHDOG_S = 0.2
 
 
 TINY = {}
@@ -159,7 +163,7 @@ def test_realtime_ages_latency_and_watchdog(procs, probe, tmp_path):
     # Semantics only (speed is bench/realtime.py's business): ages, latencies, watchdog.
     probe.policy = lambda k, y: [3.0, 3.0] if k < 300 else None
     rig = start_rig(procs, tmp_path, timing='realtime', max_steps=750, exit_at_end=True,
-                    command_timeout_s=0.2)
+                    command_timeout_s=RT_WATCHDOG_S)
     assert wait_exit(probe, rig, 60) == 0, procs.output(rig)
     probe.spin_until(lambda: len(probe.applied) >= 750, 2)
     a = np.array([v for _, v in probe.applied])
@@ -175,7 +179,16 @@ def test_realtime_ages_latency_and_watchdog(procs, probe, tmp_path):
     assert np.all(lat[np.isfinite(lat)] > 0)
     # The controller fell silent after sample 299: 0 V and the safe state after the watchdog.
     safe = np.flatnonzero(a[:, A_SAFE] == 1)
-    assert safe.size and 300 <= ks[safe[0]] <= 300 + 250, ks[safe[:3]]
+    assert safe.size and ks[safe[0]] > 300, ks[safe[:3]]
+    # How long after the last command the rig went safe, from the outside: the applied
+    # records name the samples, the probe's receive times of the measurements time them. The
+    # setting is 10 times the 20 ms default, and the bound excludes the default (a rig left at
+    # 20 ms: 20.5-20.9 ms, failed).
+    lo_s, up_s = rt_watchdog_window_s(first_receipts(probe.y_t), list(zip(ks, a)), 299,
+                                      int(ks[safe[0]]))
+    print(f'realtime watchdog {RT_WATCHDOG_S * 1e3:g} ms: the rig went safe {lo_s * 1e3:.1f}-'
+          f'{up_s * 1e3:.1f} ms after it received the last command (probe receive times)')
+    assert RT_WATCHDOG_S - 0.002 <= lo_s and up_s <= RT_WATCHDOG_S + 0.025, (lo_s, up_s)
     assert np.all(a[safe[0]:, A_V1] == 0.0) and np.all(a[safe[0]:, A_SAFE] == 1)
     assert np.all(a[first:safe[0], A_V1] == 3.0)
     vals = probe.rig_values()

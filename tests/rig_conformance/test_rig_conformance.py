@@ -218,15 +218,21 @@ def rt_watchdog_window_s(receipts, applied_bag, c, onset):
     The bag says when the command arrived in sample terms: ``j``, the first sample whose
     applied record carries it (age j - c), so it came between the ticks that published y[j]
     and y[j+1]. The trip happened at the tick that published y[onset + 1]. The wall times of
-    those ticks are the commander's receive times of those samples (one subscription: the hop
+    those ticks are the listener's receive times of those samples (one subscription: the hop
     cancels). So ``lo`` = t(y[onset+1]) - t(y[j+1]) <= reaction <= t(y[onset+1]) - t(y[j]) =
-    ``up``; neither is the rig's own figure.
+    ``up``; neither is the rig's own figure. ``receipts``: [(k, wall)] of the first receipt of
+    each sample (:func:`first_receipts`).
     """
     j = min(k for k, a in applied_bag if k >= c and k - a[I_AGE] == c and a[I_SAFE] == 0.0)
     t = dict(receipts)
-    missing = [k for k in (j, j + 1, onset + 1) if k not in t]
-    assert not missing, f'the commander did not receive samples {missing}'
-    return t[onset + 1] - t[j + 1], t[onset + 1] - t[j]
+    # A sample lost in transport is replaced by its received neighbour on the safe side: the
+    # bounds widen by a tick per lost sample, and stay bounds.
+    before = [k for k in t if k <= j]
+    after = [k for k in t if k >= j + 1]
+    trip = [k for k in t if k >= onset + 1]
+    assert before and after and trip, f'the listener received no samples around {j}, {onset}'
+    t_trip = t[min(trip)]
+    return t_trip - t[min(after)], t_trip - t[max(before)]
 
 
 def test_watchdog_zero_volts_within_25ms_measured_from_the_bag(realtime_run):
