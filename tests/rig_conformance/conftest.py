@@ -21,7 +21,7 @@ Each rig is run through two scripted sessions, each one set of processes started
 The commander is a small rclpy node in the test process, not the project's controller, so the
 suite tests the rig alone. Nothing here spells a topic name: everything comes from the contract.
 
-The lock-step sessions run the rig's watchdog at :data:`LOCKSTEP_WATCHDOG_S` (100 ms), the
+The lock-step sessions run the rig's watchdog at :data:`LOCKSTEP_WATCHDOG_S` (250 ms), the
 realtime ones at the 20 ms default, their processes under ``SCHED_RR`` once up where permitted
 (:func:`realtime_scheduling`). A safe state the script did not cause fails the session at the
 step that met it, with the rig's fault text (:class:`UnexpectedSafeState`); every fault the
@@ -81,8 +81,10 @@ RT_BAD_AT = 300                          # one burst of bad input before the nor
 RT_WARMUP_SAMPLES = 50
 #: The rig's watchdog in the lock-step sessions, s: far from the 20 ms default (so a rig that
 #: ignores ``command_timeout_s`` fails), and long enough that the commander in this process
-#: answers every sample in time on a loaded machine (sample time stands still in lock-step).
-LOCKSTEP_WATCHDOG_S = 0.1
+#: answers every sample in time on a loaded machine (sample time stands still in lock-step;
+#: at 100 ms the commander once left the rig 108 ms without a command at load 11). As the
+#: fault-injection tests' lock-step watchdog.
+LOCKSTEP_WATCHDOG_S = 0.25
 #: The rig's watchdog in the realtime sessions, s: the default of a real rig.
 RT_WATCHDOG_S = 0.02
 #: Niceness of the processes under test and of the commander's thread (best effort).

@@ -37,6 +37,10 @@ SCHEDULE_LEAD_S = 0.005
 PERIOD_TOLERANCE = 0.05
 #: Receive jitter allowed on the outside watchdog figures, s (two samples of one subscription).
 RECEIVE_JITTER_S = 0.001
+#: Jitter allowed on the lower one of the realtime window (:func:`rt_watchdog_window_s`), s:
+#: the tick after the command's arrival can be late by the driver's round trip to its target
+#: (seen: 18.0-22.1 ms at load 11); a rig cutting off at 15 ms or earlier still fails.
+EARLY_JITTER_S = 0.003
 
 
 def ns(topic):
@@ -263,7 +267,7 @@ def test_watchdog_zero_volts_within_25ms_measured_from_the_bag(realtime_run):
           f'of the samples); commander: 0 V received {(t_safe - t_sent) * 1e3:.1f} ms after it '
           f'sent the last command (incl. two hops); load {realtime_run.events["load"]}')
     assert up_s <= WATCHDOG_BOUND_S + RECEIVE_JITTER_S, up_s
-    assert lo_s >= RT_WATCHDOG_S - DT - RECEIVE_JITTER_S, lo_s    # the rig did not cut early
+    assert lo_s >= RT_WATCHDOG_S - DT - EARLY_JITTER_S, lo_s      # the rig did not cut early
     held = [a for k, a in applied if k >= onset and a[I_SAFE] == 1.0]
     assert len(held) >= 100                      # the rig kept ticking at 0 V
     assert all(a[I_U[0]] == 0.0 and a[I_U[1]] == 0.0 for a in held)
@@ -551,8 +555,8 @@ def test_the_1khz_check_fails_a_2khz_and_a_500hz_rig_and_passes_a_starved_1khz_o
 
 
 def test_the_realtime_watchdog_check_fails_a_rig_that_ignores_its_setting():
-    """The rig took command c during sample c; a rig tripping 20 ms later passes, one keeping
-    a 5 ms or a 40 ms watchdog fails the bounds of the bag check."""
+    """The rig took command c during sample c; a rig tripping 20-23 ms later passes, one
+    tripping after 5, 15, 26 or 40 ms fails the bounds of the bag check."""
     receipts = _arrivals(200, DT, k0=1000)
     c = 1100
 
@@ -563,12 +567,13 @@ def test_the_realtime_watchdog_check_fails_a_rig_that_ignores_its_setting():
 
     def passes(lo, up):
         return up <= WATCHDOG_BOUND_S + RECEIVE_JITTER_S and \
-            lo >= RT_WATCHDOG_S - DT - RECEIVE_JITTER_S
-    assert passes(*window(c + 20))
-    assert not passes(*window(c + 5)) and not passes(*window(c + 40))
+            lo >= RT_WATCHDOG_S - DT - EARLY_JITTER_S
+    assert passes(*window(c + 20)) and passes(*window(c + 23))
+    for onset in (c + 5, c + 15, c + 26, c + 40):
+        assert not passes(*window(onset)), onset
 
 
-def test_the_lockstep_watchdog_check_fails_the_20ms_default_and_a_late_rig():
+def test_the_lockstep_watchdog_check_fails_the_20ms_default_an_early_and_a_late_rig():
     def applied(reaction_s):
         a0, a1 = np.zeros(len(RIG_APPLIED.channels)), np.zeros(len(RIG_APPLIED.channels))
         a1[I_SAFE] = 1.0
@@ -577,7 +582,8 @@ def test_the_lockstep_watchdog_check_fails_the_20ms_default_and_a_late_rig():
     def passes(r):
         return LOCKSTEP_WATCHDOG_S - 2 * RECEIVE_JITTER_S <= r <= \
             LOCKSTEP_WATCHDOG_S + WATCHDOG_BOUND_S
-    for r, ok in ((0.104, True), (0.02, False), (0.13, False)):
+    for r, ok in ((LOCKSTEP_WATCHDOG_S + 0.004, True), (0.02, False),
+                  (LOCKSTEP_WATCHDOG_S + 0.03, False), (LOCKSTEP_WATCHDOG_S - 0.01, False)):
         assert passes(lockstep_reaction_s(applied(r), WATCHDOG_AT - 1, WATCHDOG_AT)) == ok, r
 
 
