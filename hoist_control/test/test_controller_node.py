@@ -274,7 +274,15 @@ def _closed_loop(h, rig, tdo, cdo, k0, k1, us, dead=False):
     rig.y = y
 
 
-def test_controller_restarted_mid_run_resumes_without_a_voltage_spike():
+#: The restart test's ramp, s: long enough that the ramp engages on this rig's voltages (at
+#: the 0.05 s default, 0.2 V per sample, it never does: docs/nodes.md).
+RESTART_RAMP_S = 1.0
+N_RUN, K_KILL, N_DEAD = 1500, 800, 20
+
+
+def _restart_run(restart_ramp_s):
+    """The closed loop with the node as controller, killed at K_KILL, N_DEAD samples at 0 V,
+    restarted with ``restart_ramp_s``; return (commands, the uninterrupted run's, diagnostics)."""
     import hoist_plant.scenario
     from hoist_plant.rig import RigModel
 
@@ -283,40 +291,66 @@ def test_controller_restarted_mid_run_resumes_without_a_voltage_spike():
     design = DesignModel.from_scenario_dict(scenario.design)
     overrides = [Parameter(f'design.{k}', value=float(v)) for k, v in scenario.design.items()]
     overrides += [Parameter('controller', value='mdobc'),
-                  Parameter('estimate_timeout_s', value=2.0)]
+                  Parameter('estimate_timeout_s', value=2.0),
+                  Parameter('restart_ramp_s', value=float(restart_ramp_s))]
     h = Harness(overrides, design=False)
     try:
         rig = RigModel(scenario)
         rig.y = rig.reset()
         tdo, cdo = Tdo(design), Cdo(design)
-        n_run, k_kill, n_dead = 1500, 800, 20
-        us = np.full((n_run, 2), np.nan)
-        _closed_loop(h, rig, tdo, cdo, 0, k_kill, us)
+        us = np.full((N_RUN, 2), np.nan)
+        _closed_loop(h, rig, tdo, cdo, 0, K_KILL, us)
         h.stop()                                    # the controller process dies ...
-        _closed_loop(h, rig, tdo, cdo, k_kill, k_kill + n_dead, us, dead=True)
+        _closed_loop(h, rig, tdo, cdo, K_KILL, K_KILL + N_DEAD, us, dead=True)
         h.start(overrides)                          # ... the rig's watchdog held 0 V; restart
-        _closed_loop(h, rig, tdo, cdo, k_kill + n_dead, n_run, us)
-        # The normal range: the same loop, uninterrupted, with the core called directly.
-        rig = RigModel(scenario)
-        y = rig.reset()
-        tdo, cdo = Tdo(design), Cdo(design)
-        core = make_controller('mdobc', design, Gains(), 1e-3)
-        ref = np.zeros_like(us)
-        prev = (np.zeros(2), np.zeros(2))
-        for k in range(n_run):
-            est = (tdo.update(y), cdo.update(y))
-            ref[k] = core.update(y, *prev)
-            prev = est
-            y = rig.step(ref[k])
-        assert np.array_equal(us[:k_kill], ref[:k_kill])
-        after = us[k_kill + n_dead:]
-        assert np.max(np.abs(after)) <= np.max(np.abs(ref))
-        assert np.max(np.abs(np.diff(after, axis=0))) <= np.max(np.abs(np.diff(ref, axis=0)))
-        assert np.max(np.abs(after[0])) <= np.max(np.abs(ref))
-        d = h.node.diagnostic_values()
-        assert d['bumpless_ramps'] == 1 and d['tdo.fallbacks'] == 0
+        _closed_loop(h, rig, tdo, cdo, K_KILL + N_DEAD, N_RUN, us)
+        diagnostics = h.node.diagnostic_values()
     finally:
         h.close()
+    # The normal range: the same loop, uninterrupted, with the core called directly.
+    rig = RigModel(scenario)
+    y = rig.reset()
+    tdo, cdo = Tdo(design), Cdo(design)
+    core = make_controller('mdobc', design, Gains(), 1e-3)
+    ref = np.zeros_like(us)
+    prev = (np.zeros(2), np.zeros(2))
+    for k in range(N_RUN):
+        est = (tdo.update(y), cdo.update(y))
+        ref[k] = core.update(y, *prev)
+        prev = est
+        y = rig.step(ref[k])
+    return us, ref, diagnostics
+
+
+def ramps_from_zero(after, step_v, n=10):
+    """Return whether the first ``n`` commands after a restart stay in the ramp's envelope
+    from 0 V (the rig held 0 V): |u[i]| <= (i + 1) step and |u[i] - u[i-1]| <= step."""
+    eps = 1e-12
+    head = np.asarray(after[:n])
+    envelope = np.arange(1, n + 1)[:, None] * step_v + eps
+    steps = np.abs(np.diff(np.vstack([np.zeros(2), head]), axis=0))
+    return bool(np.all(np.abs(head) <= envelope) and np.all(steps <= step_v + eps))
+
+
+def test_controller_restarted_mid_run_resumes_without_a_voltage_spike():
+    us, ref, d = _restart_run(RESTART_RAMP_S)
+    assert np.array_equal(us[:K_KILL], ref[:K_KILL])
+    after = us[K_KILL + N_DEAD:]
+    step_v = 10.0 * 1e-3 / RESTART_RAMP_S              # u_max * dt / restart_ramp_s
+    # The ramp's shape: from 0 V, at most one step per sample, until it meets the core.
+    assert ramps_from_zero(after, step_v), after[:10]
+    assert np.max(np.abs(after)) <= np.max(np.abs(ref))
+    assert np.max(np.abs(np.diff(after, axis=0))) <= np.max(np.abs(np.diff(ref, axis=0)))
+    assert d['bumpless_ramps'] == 1 and d['tdo.fallbacks'] == 0
+    # The failing case: the same restart without a ramp jumps to the core's output at once
+    # (which the uninterrupted run's bounds above let pass).
+    us0, _, d0 = _restart_run(0.0)
+    after0 = us0[K_KILL + N_DEAD:]
+    print(f'first command after the restart: {after[0]} V with the ramp, {after0[0]} V '
+          f'without (ramp step {step_v:g} V per sample)')
+    assert d0['bumpless_ramps'] == 0
+    assert not ramps_from_zero(after0, step_v), after0[:10]
+    assert np.max(np.abs(after0)) <= np.max(np.abs(ref))          # the old bound: passes
 
 
 def test_joining_mid_run_ramps_from_zero_and_a_start_at_sample_0_does_not():
