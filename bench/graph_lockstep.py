@@ -11,7 +11,9 @@ sample-to-command latency. Target: >= 1000 steps/s (real time at 1 kHz).
 
 ``--transports``: ``udp`` is the project's DDS transport (hoist_msgs_py.dds_transport),
 ``middleware`` rmw_fastrtps's own (shared memory and UDP, with the stall after a dead peer of
-docs/real-rig.md): what UDP costs per step.
+docs/real-rig.md): what UDP costs per step. ``--publication-modes``: ``sync`` is rmw_fastrtps's
+default, ``async`` sets ``RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS`` for every process
+(Fast DDS asynchronous publication, docs/timing.md).
 """
 
 import argparse
@@ -39,6 +41,7 @@ def main() -> None:
     ap.add_argument('--max-steps', type=int, default=0)
     ap.add_argument('--nice', default='', help='e.g. recorder=10,tdo=5: lower those priorities')
     ap.add_argument('--transports', default='udp', help="'udp', 'middleware' or both")
+    ap.add_argument('--publication-modes', default='sync', help="'sync', 'async' or both")
     ap.add_argument('--clock-period', type=int, default=1,
                     help='rig publishes /clock every n samples (1: the contract)')
     args = ap.parse_args()
@@ -50,13 +53,19 @@ def main() -> None:
     env['PYTHONUNBUFFERED'] = '1'
     print(f'scenario {scenario.name}, load average before: {os.getloadavg()[0]:.2f}, '
           f'{os.cpu_count()} cpus')
-    print(f'{"transport":<10} {"controller":<10} {"executor":<16} {"steps":>6} {"steps/s":>8} '
-          f'{"publish":>8} '
+    print(f'{"transport":<10} {"publish":<7} {"controller":<10} {"executor":<16} {"steps":>6} '
+          f'{"steps/s":>8} {"publish":>8} '
           f'{"wait":>8} {"apply":>8} {"backend":>8} {"lat p50":>8} {"lat p99":>8}  (us, ms)')
-    runs = [(tr, ex, ctrl) for tr in args.transports.split(',')
+    runs = [(tr, pm, ex, ctrl) for tr in args.transports.split(',')
+            for pm in args.publication_modes.split(',')
             for ex in args.executors.split(',') for ctrl in args.controllers.split(',')]
-    for transport, ex, ctrl in runs:
+    for transport, mode, ex, ctrl in runs:
         env['HOIST_DDS_TRANSPORT'] = transport
+        env.pop('RMW_FASTRTPS_PUBLICATION_MODE', None)
+        if mode == 'async':
+            env['RMW_FASTRTPS_PUBLICATION_MODE'] = 'ASYNCHRONOUS'
+        elif mode != 'sync':
+            ap.error(f'--publication-modes: {mode!r} is not sync or async')
         with tempfile.TemporaryDirectory() as out:
             t0 = time.monotonic()
             _, wall, facts = run_one(ctrl, scenario, out, progress=False, executor=ex,
@@ -67,7 +76,7 @@ def main() -> None:
             f = {k: float(st.get(k, 'nan')) for k in (
                 'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
                 'step_backend_us', 'latency_p50_ms', 'latency_p99_ms')}
-            print(f'{transport:<10} {ctrl:<10} {ex:<16} {facts["steps"]:>6} '
+            print(f'{transport:<10} {mode:<7} {ctrl:<10} {ex:<16} {facts["steps"]:>6} '
                   f'{f["steps_per_s"]:>8.0f} '
                   f'{f["step_publish_us"]:>8.1f} {f["step_wait_command_us"]:>8.1f} '
                   f'{f["step_apply_us"]:>8.1f} {f["step_backend_us"]:>8.1f} '

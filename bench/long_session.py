@@ -14,9 +14,9 @@
    a little, since a cycle runs from one hoist start to the next and so takes the idle at the
    end of one repetition and the start of the next).
 3. ``hoist-analyze`` runs on each bag in a fresh process, with and without figures; printed:
-   wall time, real-time factor (recorded seconds per wall second), peak resident memory
-   (``ru_maxrss`` of the child) and the load average, and whether the whole-session and
-   per-cycle figures equal the base run's.
+   wall time, CPU time (user + system of the child), real-time factor (recorded seconds per
+   wall second), peak resident memory (``ru_maxrss`` of the child) and the load average, and
+   whether the whole-session and per-cycle figures equal the base run's.
 
 Targets (issue 12): peak memory <= 500 MB whatever the length; >= 60x real time.
 """
@@ -51,8 +51,8 @@ t0 = time.perf_counter()
 proc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                       text=True)
 wall = time.perf_counter() - t0
-rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-print(wall, rss, proc.returncode)
+use = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(wall, use.ru_maxrss, proc.returncode, use.ru_utime + use.ru_stime)
 sys.stderr.write(proc.stderr[-2000:])
 """
 
@@ -155,11 +155,11 @@ def measure(bag: Path, out: Path, figures: bool) -> dict:
     load = load_avg()
     proc = subprocess.run([sys.executable, '-c', _MEASURE, *cmd], capture_output=True,
                           text=True)
-    wall, rss_kb, rc = proc.stdout.split()
+    wall, rss_kb, rc, cpu = proc.stdout.split()
     if int(rc) != 0:
         raise RuntimeError(f'hoist-analyze failed: {proc.stderr}')
-    return {'wall_s': float(wall), 'rss_mb': int(rss_kb) / 1024, 'load': load,
-            'load_after': load_avg()}
+    return {'wall_s': float(wall), 'rss_mb': int(rss_kb) / 1024, 'cpu_s': float(cpu),
+            'load': load, 'load_after': load_avg()}
 
 
 def main() -> int:
@@ -198,6 +198,7 @@ def main() -> int:
             m = measure(bag, out, figures)
             label = 'with figures' if figures else '--no-figures'
             print(f'  hoist-analyze {label:13s}: {m["wall_s"]:7.2f} s wall, '
+                  f'{m["cpu_s"]:6.2f} s CPU, '
                   f'{seconds / m["wall_s"]:6.1f}x real time, peak RSS {m["rss_mb"]:6.0f} MB '
                   f'(load average before {m["load"]}; after {m["load_after"]})')
         got = next(iter(json.loads((out / 'metrics.json').read_text())['controllers'].values()))

@@ -368,7 +368,9 @@ def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypat
     rig_log = procs['rig'].tail(200)
     print(f'kill -9 of {victim} at sample ~{KILL_AT}: rig exit {rig_rc}; '
           f'{rig_log.strip().splitlines()[-1][:200]}')
-    assert 'fault' not in rig_log and rig_rc == 0, rig_log[-3000:]
+    assert 'fault' not in rig_log and rig_rc == 0, (
+        f'{rig_log[-3000:]}\n--- controller (load {os.getloadavg()[0]:.2f}):\n'
+        f"{procs['controller'].tail(40)}")
     assert 'profile complete' in rig_log
     assert procs[victim].popen.returncode == -signal.SIGKILL
     for name, rc in codes.items():
