@@ -350,9 +350,9 @@ class Commander:
         self.executor = EventsExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
-        # No collection pauses while it answers the rig (a gen-2 collection over the earlier
-        # sessions' records can take tens of ms): the objects so far are frozen, the collector
-        # is off until close().
+        # No collection pauses while it answers the rig: the objects so far are frozen, the
+        # collector is off until close(). (A gen-2 pass over the earlier sessions' records is
+        # the suspect of one 20 ms silence of the commander under SCHED_RR; not proven.)
         gc.freeze()
         gc.disable()
         # The script's thread too: it takes the GIL every few ms, and the executor's thread
