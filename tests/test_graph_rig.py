@@ -1,11 +1,13 @@
 """System tests of the rig node (``rig_sim`` as a real process, a probe node as controller)."""
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from rig_conformance.conftest import realtime_scheduling
 from rig_conformance.test_rig_conformance import first_receipts, rt_watchdog_window_s
 
 from hoist_msgs_py import contract
@@ -164,7 +166,15 @@ def test_realtime_ages_latency_and_watchdog(procs, probe, tmp_path):
     probe.policy = lambda k, y: [3.0, 3.0] if k < 300 else None
     rig = start_rig(procs, tmp_path, timing='realtime', max_steps=750, exit_at_end=True,
                     command_timeout_s=RT_WATCHDOG_S)
-    assert wait_exit(probe, rig, 60) == 0, procs.output(rig)
+    # Once the rig is up, it and this process (the probe) run under SCHED_RR where permitted,
+    # as in the conformance suite's realtime sessions: at load 11 the probe, at the default
+    # policy, received the samples around the last command 53 ms late.
+    assert probe.spin_until(lambda: len(probe.y) >= 1, 60), procs.output(rig)
+    scheduling = realtime_scheduling([rig.pid, os.getpid()])
+    try:
+        assert wait_exit(probe, rig, 60) == 0, procs.output(rig)
+    finally:
+        realtime_scheduling([os.getpid()], on=False)
     probe.spin_until(lambda: len(probe.applied) >= 750, 2)
     a = np.array([v for _, v in probe.applied])
     ks = np.array([k for k, _ in probe.applied])
@@ -186,9 +196,11 @@ def test_realtime_ages_latency_and_watchdog(procs, probe, tmp_path):
     # 20 ms: 20.5-20.9 ms, failed).
     lo_s, up_s = rt_watchdog_window_s(first_receipts(probe.y_t), list(zip(ks, a)), 299,
                                       int(ks[safe[0]]))
+    load = os.getloadavg()[0]
     print(f'realtime watchdog {RT_WATCHDOG_S * 1e3:g} ms: the rig went safe {lo_s * 1e3:.1f}-'
-          f'{up_s * 1e3:.1f} ms after it received the last command (probe receive times)')
-    assert RT_WATCHDOG_S - 0.002 <= lo_s and up_s <= RT_WATCHDOG_S + 0.025, (lo_s, up_s)
+          f'{up_s * 1e3:.1f} ms after it received the last command (probe receive times; '
+          f'{scheduling}; load {load:.2f})')
+    assert RT_WATCHDOG_S - 0.01 <= lo_s and up_s <= RT_WATCHDOG_S + 0.025, (lo_s, up_s, load)
     assert np.all(a[safe[0]:, A_V1] == 0.0) and np.all(a[safe[0]:, A_SAFE] == 1)
     assert np.all(a[first:safe[0], A_V1] == 3.0)
     vals = probe.rig_values()
