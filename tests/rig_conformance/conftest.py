@@ -425,7 +425,7 @@ class Commander:
         while not fut.done():
             if time.monotonic() > t_end:
                 raise AssertionError(f'service {which} did not answer in {timeout_s} s')
-            time.sleep(0.002)
+            time.sleep(0.005)
         return fut.result()
 
     def wait_for(self, cond: Callable[[], bool], timeout_s: float, what: str,
@@ -462,7 +462,7 @@ class Commander:
                 raise UnexpectedSafeState(
                     f'unexpected safe state at sample {k} while waiting for {what} (load '
                     f'{os.getloadavg()[0]:.2f}): {self.fault_cause(t_start, procs[:1])}{last}')
-            time.sleep(0.002)
+            time.sleep(0.005)
 
     def fault_cause(self, after_t: float, procs: Sequence['Proc'] = ()) -> str:
         """Return the rig's fault text of a safe state that began at ``after_t``.
@@ -480,14 +480,26 @@ class Commander:
         return 'the rig published no fault text on /diagnostics and logged none'
 
     def safe_episode_starts(self) -> List[Tuple[float, int]]:
-        """Return (receive time, sample) of each RIG_APPLIED going from safe_state 0 to 1."""
+        """Return (receive time, sample) of each RIG_APPLIED going from safe_state 0 to 1.
+
+        Incremental (the records scanned so far are remembered): the script's waits call it
+        every few ms, under SCHED_RR in the realtime sessions, where a scan of every record
+        each time cost the other processes on the machine their CPU.
+        """
         i = RIG_APPLIED.index('safe_state')
-        out, prev = [], 0.0
-        for t, k, a in list(self.seen.applied):
+        n, prev, out = getattr(self, '_episode_scan', (0, 0.0, []))
+        applied = self.seen.applied
+        end = len(applied)
+        for t, k, a in applied[n:end]:
             if a[i] == 1.0 and prev != 1.0:
                 out.append((t, k))
             prev = a[i]
-        return out
+        self._episode_scan = (end, prev, out)
+        return list(out)
+
+    def safe_since(self, after: float) -> bool:
+        """Return whether a safe-state episode began after wall time ``after``."""
+        return any(t > after for t, _ in self.safe_episode_starts())
 
     def safe_episodes(self) -> int:
         """Return how many times RIG_APPLIED went from safe_state 0 to 1."""
@@ -634,7 +646,7 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
         # -- e-stop while commands flow
         ev['estop_t'] = time.monotonic()
         ev['estop'] = cmd.call('estop')
-        cmd.wait_for(lambda: cmd.safe_applied(after=ev['estop_t']), 5.0,
+        cmd.wait_for(lambda: cmd.safe_since(ev['estop_t']), 5.0,
                      'the e-stop safe state', procs, 1)
         k_stop = cmd.last_k()
         time.sleep(0.3)
@@ -715,7 +727,7 @@ def run_realtime(rig: str, tmp: Path) -> Run:
         ev['k_silent'] = cmd.last_k()
         mode['m'] = 'silent'
         ev['silent_t'] = time.monotonic()
-        cmd.wait_for(lambda: cmd.safe_applied(after=ev['silent_t']), 5.0,
+        cmd.wait_for(lambda: cmd.safe_since(ev['silent_t']), 5.0,
                      'the realtime watchdog safe state', procs, 0)
         time.sleep(0.2)                                   # the rig keeps ticking at 0 V
         ev['watchdog_status'] = rig_statuses(cmd.seen)[-1][1]
