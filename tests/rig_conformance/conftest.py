@@ -89,8 +89,14 @@ LOCKSTEP_WATCHDOG_S = 0.25
 RT_WATCHDOG_S = 0.02
 #: Niceness of the processes under test and of the commander's thread (best effort).
 PRIORITY_NICE = -5
-#: SCHED_RR priority of the realtime sessions' processes (best effort, see realtime_scheduling).
+#: SCHED_RR priorities of the realtime sessions' processes (best effort, see
+#: realtime_scheduling): the rig (and its target) above the commander, so that on the one CPU
+#: they share the rig's tick never waits for the commander's thread.
+RT_PRIORITY_RIG = 20
 RT_PRIORITY = 10
+#: Keep the real-time threads on the last CPU (the others to the rest of the machine); off:
+#: see realtime_scheduling.
+ONE_RT_CPU = False
 RT_DRIVE_V = (10.0, -10.0)
 #: Tension-difference limit of the realtime session (N); the differential drive crosses it.
 RT_TENSION_DIFF_LIMIT_N = 1200.0
@@ -175,20 +181,28 @@ def _raise_priority() -> None:
         pass
 
 
-def realtime_scheduling(pids: Sequence[int], on: bool = True) -> str:
-    """Put every thread of ``pids`` under ``SCHED_RR`` at :data:`RT_PRIORITY` (or back to
-    ``SCHED_OTHER``); return what was done, for the checks' messages.
+def realtime_scheduling(pids: Sequence[int], on: bool = True, priority: int = RT_PRIORITY
+                        ) -> str:
+    """Put every thread of ``pids`` under ``SCHED_RR`` at ``priority`` on the last CPU (or back
+    to ``SCHED_OTHER`` on every CPU); return what was done, for the checks' messages.
 
     A rig host runs its control loop under a real-time policy; on this shared machine the
     kernel's autogroups share the CPU between login sessions whatever a process's nice value,
     so a 1 kHz session started beside other sessions' jobs got about 1 core and fell behind its
     schedule (seen: 762 samples/s, a watchdog tripping 32 ms after the last command at load
-    4-5). The realtime sessions switch their processes (rig, target, recorder, this process)
-    only once they are up (start-up is CPU-heavy), and back at the end. Without the
-    permission nothing changes, and the checks meet the machine's load as it is.
+    4-5). The realtime sessions switch the rig, its target and this process (the commander)
+    only once they are up (start-up is CPU-heavy), and back at the end; the recorder stays at
+    the default policy (its history holds 1 s). Without the permission nothing changes, and
+    the checks meet the machine's load as it is.
     """
     policy = os.SCHED_RR if on else os.SCHED_OTHER
-    param = os.sched_param(RT_PRIORITY if on else 0)
+    param = os.sched_param(priority if on else 0)
+    # With the recorder too under SCHED_RR, lock-step graph runs beside the suite lost their
+    # controller for more than 250 ms (2 of 4 runs); without it, 4 of 4 passed at load 6-7.
+    # With every real-time thread on one CPU (ONE_RT_CPU), 4 of 4 passed too, but the
+    # commander then left the rig 20 ms without a command at load 9-10.
+    n_cpu = os.cpu_count() or 1
+    mask = {n_cpu - 1} if on and n_cpu > 1 and ONE_RT_CPU else set(range(n_cpu))
     done = 0
     for pid in pids:
         try:
@@ -197,12 +211,14 @@ def realtime_scheduling(pids: Sequence[int], on: bool = True) -> str:
             continue
         for tid in tids:
             try:
+                os.sched_setaffinity(tid, mask)
                 os.sched_setscheduler(tid, policy, param)
                 done += 1
             except OSError:
                 pass
     name = 'SCHED_RR' if on else 'SCHED_OTHER'
-    return f'{name} on {done} threads' if done else f'{name} refused (not permitted)'
+    where = f' on CPU {n_cpu - 1}' if on and n_cpu > 1 and ONE_RT_CPU else ''
+    return f'{name}{where} on {done} threads' if done else f'{name} refused (not permitted)'
 
 
 class UnexpectedSafeState(AssertionError):
@@ -713,8 +729,10 @@ def run_realtime(rig: str, tmp: Path) -> Run:
                   (c.name for c in (RIG_MEASUREMENT, RIG_APPLIED, VALVE_COMMAND, contract.CLOCK))]
         cmd.wait_for(lambda: not cmd.recorder_unmatched(topics), 60.0,
                      'the recorder matching ' + ', '.join(topics), procs, 0)
-        pids = [p.p.pid for p in procs] + [os.getpid()]
-        ev['scheduling'] = realtime_scheduling(pids)
+        ev['scheduling'] = '; '.join((
+            realtime_scheduling([p.p.pid for p in (proc, target) if p is not None],
+                                priority=RT_PRIORITY_RIG),
+            realtime_scheduling([os.getpid()])))
         ev['start'] = cmd.call('start')
         cmd.wait_for(lambda: cmd.last_k() >= RT_SILENT_AT, 60.0, f'sample {RT_SILENT_AT}',
                      procs, 0)
