@@ -368,9 +368,14 @@ def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypat
     rig_log = procs['rig'].tail(200)
     print(f'kill -9 of {victim} at sample ~{KILL_AT}: rig exit {rig_rc}; '
           f'{rig_log.strip().splitlines()[-1][:200]}')
+    ctrl_log = procs['controller'].tail(40)
+    # A second graph on this ROS_DOMAIN_ID (another checkout's run of these tests) shows as
+    # commands far ahead of the rig's sample or a controller joining a run at sample > 0.
+    foreign = ('rig at sample 0' in rig_log and 'future' in rig_log) or \
+        'joining a run in progress' in ctrl_log
     assert 'fault' not in rig_log and rig_rc == 0, (
-        f'{rig_log[-3000:]}\n--- controller (load {os.getloadavg()[0]:.2f}):\n'
-        f"{procs['controller'].tail(40)}")
+        ('cross-talk suspected (another graph on this domain): ' if foreign else '')
+        + f'{rig_log[-3000:]}\n--- controller (load {os.getloadavg()[0]:.2f}):\n{ctrl_log}')
     assert 'profile complete' in rig_log
     assert procs[victim].popen.returncode == -signal.SIGKILL
     for name, rc in codes.items():
