@@ -38,9 +38,11 @@ PERIOD_TOLERANCE = 0.05
 #: Receive jitter allowed on the outside watchdog figures, s (two samples of one subscription).
 RECEIVE_JITTER_S = 0.001
 #: Jitter allowed on the lower one of the realtime window (:func:`rt_watchdog_window_s`), s:
-#: the tick after the command's arrival can be late by the driver's round trip to its target
-#: (seen: 18.0-22.1 ms at load 11); a rig cutting off at 15 ms or earlier still fails.
-EARLY_JITTER_S = 0.003
+#: the tick after the command's arrival can be late by the driver's round trip to its target,
+#: and the commander receives a sample a few ms late now and then (seen: 18.0-22.1 ms at load
+#: 11, 15.7-21.3 ms at load 3); a rig cutting off at 13 ms or earlier still fails. The bound
+#: that matters for safety is the upper one (not later than 25 ms).
+EARLY_JITTER_S = 0.005
 
 
 def ns(topic):
@@ -556,7 +558,7 @@ def test_the_1khz_check_fails_a_2khz_and_a_500hz_rig_and_passes_a_starved_1khz_o
 
 def test_the_realtime_watchdog_check_fails_a_rig_that_ignores_its_setting():
     """The rig took command c during sample c; a rig tripping 20-23 ms later passes, one
-    tripping after 5, 15, 26 or 40 ms fails the bounds of the bag check."""
+    tripping after 5, 12, 26 or 40 ms fails the bounds of the bag check."""
     receipts = _arrivals(200, DT, k0=1000)
     c = 1100
 
@@ -569,7 +571,7 @@ def test_the_realtime_watchdog_check_fails_a_rig_that_ignores_its_setting():
         return up <= WATCHDOG_BOUND_S + RECEIVE_JITTER_S and \
             lo >= RT_WATCHDOG_S - DT - EARLY_JITTER_S
     assert passes(*window(c + 20)) and passes(*window(c + 23))
-    for onset in (c + 5, c + 15, c + 26, c + 40):
+    for onset in (c + 5, c + 12, c + 26, c + 40):
         assert not passes(*window(onset)), onset
 
 
