@@ -15,7 +15,9 @@ callbacks. Targets: composed >= 3000 steps/s, processes >= 1000 steps/s (real ti
 
 ``--transports``: ``udp`` is the project's DDS transport (hoist_msgs_py.dds_transport),
 ``middleware`` rmw_fastrtps's own (shared memory and UDP, with the stall after a dead peer of
-docs/real-rig.md): what UDP costs per step.
+docs/real-rig.md): what UDP costs per step. ``--publication-modes``: ``sync`` is rmw_fastrtps's
+default, ``async`` sets ``RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS`` for every process
+(Fast DDS asynchronous publication, docs/timing.md).
 """
 
 import argparse
@@ -49,6 +51,7 @@ def main() -> None:
                     help='composed: the recorder in its own process or in the container')
     ap.add_argument('--gc', default='freeze', choices=('default', 'freeze', 'off'),
                     help="the container's garbage collection")
+    ap.add_argument('--publication-modes', default='sync', help="'sync', 'async' or both")
     ap.add_argument('--clock-period', type=int, default=1,
                     help='rig publishes /clock every n samples (1: the contract)')
     args = ap.parse_args()
@@ -60,15 +63,20 @@ def main() -> None:
     env['PYTHONUNBUFFERED'] = '1'
     print(f'scenario {scenario.name}, load average before: {os.getloadavg()[0]:.2f}, '
           f'{os.cpu_count()} cpus')
-    print(f'{"layout":<10} {"transport":<10} {"controller":<10} {"executor":<16} {"steps":>6} '
-          f'{"steps/s":>8} '
-          f'{"publish":>8} '
+    print(f'{"layout":<10} {"transport":<10} {"publish":<7} {"controller":<10} '
+          f'{"executor":<16} {"steps":>6} {"steps/s":>8} {"publish":>8} '
           f'{"wait":>8} {"apply":>8} {"backend":>8} {"lat p50":>8} {"lat p99":>8}  (us, ms)')
-    runs = [(lay, tr, ex, ctrl) for lay in args.layouts.split(',')
-            for tr in args.transports.split(',') for ex in args.executors.split(',')
-            for ctrl in args.controllers.split(',')]
-    for layout, transport, ex, ctrl in runs:
+    runs = [(lay, tr, pm, ex, ctrl) for lay in args.layouts.split(',')
+            for tr in args.transports.split(',')
+            for pm in args.publication_modes.split(',')
+            for ex in args.executors.split(',') for ctrl in args.controllers.split(',')]
+    for layout, transport, mode, ex, ctrl in runs:
         env['HOIST_DDS_TRANSPORT'] = transport
+        env.pop('RMW_FASTRTPS_PUBLICATION_MODE', None)
+        if mode == 'async':
+            env['RMW_FASTRTPS_PUBLICATION_MODE'] = 'ASYNCHRONOUS'
+        elif mode != 'sync':
+            ap.error(f'--publication-modes: {mode!r} is not sync or async')
         with tempfile.TemporaryDirectory() as out:
             t0 = time.monotonic()
             _, wall, facts = run_one(ctrl, scenario, out, progress=False, executor=ex,
@@ -81,7 +89,8 @@ def main() -> None:
             f = {k: float(st.get(k, 'nan')) for k in (
                 'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
                 'step_backend_us', 'latency_p50_ms', 'latency_p99_ms')}
-            print(f'{layout:<10} {transport:<10} {ctrl:<10} {ex:<16} {facts["steps"]:>6} '
+            print(f'{layout:<10} {transport:<10} {mode:<7} {ctrl:<10} {ex:<16} '
+                  f'{facts["steps"]:>6} '
                   f'{f["steps_per_s"]:>8.0f} '
                   f'{f["step_publish_us"]:>8.1f} {f["step_wait_command_us"]:>8.1f} '
                   f'{f["step_apply_us"]:>8.1f} {f["step_backend_us"]:>8.1f} '
