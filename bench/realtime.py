@@ -122,6 +122,13 @@ def main() -> None:
         print('longest callback, ms: ' + ', '.join(
             f'{n} {c:.2f} ({facts["cpu_max_call_by_node"][n]})'
             for n, c in facts['cpu_max_call_ms_by_node'].items()))
+    for n, top in facts.get('wall_top_by_node', {}).items():
+        if top:
+            print(f'longest {n} calls in wall time (> 2 ms): '
+                  + '; '.join(f'{ms:.1f} ms {what}' for ms, what in top))
+    if facts.get('executor_gap_top'):
+        print('longest waits between two callbacks (> 2 ms): '
+              + '; '.join(f'{ms:.1f} ms {what}' for ms, what in facts['executor_gap_top']))
     print(f'load average after: {os.getloadavg()[0]:.2f}')
 
 

@@ -752,6 +752,9 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
                                             for n, v in by_node['nodes'].items()}
         facts['cpu_max_call_by_node'] = {n: v.get('max_call', '')
                                          for n, v in by_node['nodes'].items()}
+        facts['wall_top_by_node'] = {n: v.get('wall_top', [])
+                                     for n, v in by_node['nodes'].items()}
+        facts['executor_gap_top'] = by_node.get('gap_top', [])
     try:
         record = read_run(bag_dir, controller, namespace=ns)
     except Exception as exc:  # the reader's own errors say what is wrong with the bag

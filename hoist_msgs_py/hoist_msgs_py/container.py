@@ -170,6 +170,13 @@ class CpuAccount:
         self.max_ns: Dict[str, int] = {}
         #: Which callback made that longest call, and when (``time.monotonic``).
         self.max_what: Dict[str, str] = {}
+        #: The longest calls in wall time (``(ms, what)``, 3 per node) and the longest waits
+        #: between the end of one callback and the start of the next (3, any node): a call
+        #: whose wall time is far above its CPU time was blocked (I/O, a lock), a long wait
+        #: with no callback is time the executor thread spent elsewhere.
+        self.wall_top: Dict[str, List[Tuple[float, str]]] = {}
+        self.gap_top: List[Tuple[float, str]] = []
+        self._t_end = 0
 
     def wrap(self, node: Any) -> None:
         """Wrap the callbacks of ``node``'s subscriptions, timers and services (before spin)."""
@@ -185,8 +192,15 @@ class CpuAccount:
         inner = getattr(callback, '__wrapped__', callback)
         label = getattr(inner, '__qualname__', repr(inner))
 
+        wall = time.perf_counter_ns
+        top = self.wall_top.setdefault(name, [])
+
         def accounted(*args: Any) -> Any:
+            w0 = wall()
             t0 = clock()
+            if self._t_end and w0 - self._t_end > 2_000_000:
+                self._keep(self.gap_top, (w0 - self._t_end) * 1e-6,
+                           f'before {name} {label} at t={time.monotonic():.3f} s')
             try:
                 return callback(*args)
             finally:
@@ -196,14 +210,26 @@ class CpuAccount:
                 if dt > longest[name]:
                     longest[name] = dt
                     what[name] = f'{label} at t={time.monotonic():.3f} s'
+                self._t_end = wall()
+                dw = self._t_end - w0
+                if dw > 2_000_000:
+                    self._keep(top, dw * 1e-6, f'{label} (cpu {dt * 1e-6:.2f} ms) at '
+                               f't={time.monotonic():.3f} s')
         return accounted
+
+    @staticmethod
+    def _keep(top: List[Tuple[float, str]], ms: float, what: str, n: int = 3) -> None:
+        top.append((ms, what))
+        top.sort(reverse=True)
+        del top[n:]
 
     def report(self) -> Dict[str, Any]:
         """Return ``{'nodes': {name: {cpu_s, calls, max_call_s}}, 'process_cpu_s': ...}``."""
         return {'nodes': {n: {'cpu_s': self.cpu_ns[n] * 1e-9, 'calls': self.calls[n],
                               'max_call_s': self.max_ns[n] * 1e-9,
-                              'max_call': self.max_what.get(n, '')} for n in self.cpu_ns},
-                'process_cpu_s': time.process_time()}
+                              'max_call': self.max_what.get(n, ''),
+                              'wall_top': self.wall_top.get(n, [])} for n in self.cpu_ns},
+                'gap_top': self.gap_top, 'process_cpu_s': time.process_time()}
 
 
 def _parser() -> argparse.ArgumentParser:
