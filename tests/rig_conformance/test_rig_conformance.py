@@ -605,7 +605,8 @@ def test_an_unexpected_safe_state_fails_the_wait_and_names_its_cause():
     cmd.seen = Seen()
     t = time.monotonic()
     cmd.seen.applied = [(t - 0.5, 10, record(0.0)), (t - 0.4, 11, record(1.0))]
-    status = NS_(name=f'{NS}/rig: rig', message='fault: watchdog: no fresh command for 20.4 ms',
+    status = NS_(name=contract.RIG_STATUS.name,
+                 message='fault: watchdog: no fresh command for 20.4 ms',
                  values=[NS_(key='fault_kind', value='watchdog')])
     cmd.seen.diag = [(t - 0.39, NS_(status=[status]))]
     with pytest.raises(UnexpectedSafeState, match='at sample 11 .*no fresh command for 20.4'):
