@@ -901,6 +901,7 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
             viewer = start_live_view(int(live_port), Path(out_dir), options['env'],
                                      options.get('namespace', contract.DEFAULT_NAMESPACE),
                                      options.get('prefer', 'venv'))
+            wait_serving(viewer, int(live_port))
         for name in controller_names:
             record, wall_s, _ = run_one(name, scenario, Path(out_dir), seed=seed,
                                         timing=timing, progress=progress, **options)
@@ -925,19 +926,50 @@ def start_live_view(port: int, out_dir: Path, env: Mapping[str, str],
                     prefer: str = 'venv') -> NodeProcess:
     """Start the ``live_view`` node beside the graph (``--live-view PORT``).
 
-    It is not one of the graph's nodes: the runner never waits for it, and its death is
+    It is not one of the graph's nodes: the runner waits only until it serves
+    (:func:`wait_serving`, before the first run), and its death is
     reported (:func:`live_view_state`), never a reason to stop a run. It runs at niceness
     :data:`LIVE_VIEW_NICENESS` and serves ``ws://127.0.0.1:PORT``; its output goes to
-    ``OUT/logs/live_view.log``.
+    ``OUT/logs/live_view.log``. It subscribes to every topic at once (``on_demand: false``), so
+    that its subscriptions are matched while the graph starts: subscribed on demand, a client
+    that connects just before sample 0 of a short composed run got no sample at all (the run
+    ended before the new subscriptions matched).
     """
     ns = '/' + namespace.strip('/')
     pfile = write_params_file(Path(out_dir) / 'graph' / 'live_view.yaml', f'{ns}/live_view',
-                              {'port': int(port)})
+                              {'port': int(port), 'on_demand': False})
     proc = start_node('live_view', find_executable('hoist_msgs_py', 'live_view', prefer), ns,
                       pfile, Path(out_dir) / 'logs' / 'live_view.log', env,
                       niceness=LIVE_VIEW_NICENESS)
     sys.stderr.write(f'live view: ws://127.0.0.1:{port} (log {proc.log_path})\n')
     return proc
+
+
+#: Longest wait for the live view to accept connections before the first run, s.
+LIVE_VIEW_START_TIMEOUT_S = 30.0
+
+
+def wait_serving(viewer: NodeProcess, port: int,
+                 timeout_s: float = LIVE_VIEW_START_TIMEOUT_S) -> bool:
+    """Wait until the live view accepts TCP connections on 127.0.0.1:``port``.
+
+    A composed run of a short profile can be over before a viewer started at niceness 10 on a
+    loaded machine has imported its modules; so the runner waits for the server (never for a
+    client). Returns False, with a line on stderr, if the viewer exited or ``timeout_s``
+    passed: the experiment goes on without it.
+    """
+    import socket
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and viewer.popen.poll() is None:
+        try:
+            with socket.create_connection(('127.0.0.1', port), timeout=0.5):
+                return True
+        except OSError:
+            time.sleep(0.1)
+    sys.stderr.write(f'live view: not serving on 127.0.0.1:{port}; '
+                     f'{live_view_state(viewer, port)}\n')
+    return False
 
 
 def live_view_state(viewer: NodeProcess, port: int) -> str:
