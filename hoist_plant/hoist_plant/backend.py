@@ -31,11 +31,16 @@ class RigBackend(abc.ABC):
         Samples in the profile, None if endless.
     hardware_id : str
         What the backend drives, the ``hardware_id`` of the rig's ``/diagnostics`` status.
+    sample : int or None
+        Sample index of the measurement the last :meth:`step` returned, if the backend knows
+        it; None: one sample per step. A target on its own clock (the UDP target in real
+        time) runs on while a step is late, so its measurement can be several samples ahead.
     """
 
     dt_s: float = SAMPLE_PERIOD_S
     n_steps: Optional[int] = None
     hardware_id: str = 'rig'
+    sample: Optional[int] = None
 
     @abc.abstractmethod
     def open(self) -> np.ndarray:

@@ -664,6 +664,12 @@ class RigLoop:
         y = np.asarray(self.backend.step(u), dtype=np.float64)
         self._stepped_since_activate = True
         k = self.k + 1
+        k_backend = self.backend.sample
+        if k_backend is not None and k_backend > k:
+            # The target ran on its own clock while this step was late: y is its sample
+            # k_backend, and the samples in between were never measured (a gap downstream).
+            self._t_next += (k_backend - k) * dt
+            k = k_backend
         self.k = k
         self._y = y
         self._t_next += dt

@@ -449,3 +449,36 @@ def test_deactivate_after_the_profile_keeps_its_state():
     w.loop.deactivate()
     w.loop.activate()
     assert w.loop.state == 'profile complete' and len(w.backend.applied) == n
+
+
+class RunningTarget(Backend):
+    """A target on its own clock: a late step's answer is the sample it has reached."""
+
+    def __init__(self, n_steps, skip_at):
+        super().__init__(n_steps)
+        self.skip_at = dict(skip_at)            # sample -> samples run on before answering
+
+    @property
+    def sample(self):
+        return self.k
+
+    def step(self, u_v):
+        self.k += self.skip_at.pop(self.k, 0)
+        if self.k >= self._n:
+            raise RigBackendError(f'no measurement for sample {self.k + 1}: profile over')
+        return super().step(u_v)
+
+
+def test_realtime_follows_a_target_that_ran_on_and_ends_with_its_profile():
+    # Before: the loop counted its own steps, so a target that had skipped 3 samples had
+    # finished its profile when the loop asked for 3 more (exit 4 at the end of every run).
+    w = World(backend=RunningTarget(60, {20: 3}), timing='realtime',
+              limits=SafetyLimits(command_timeout_s=0.02))
+    w.advance(0.0005)
+    while w.loop.exit_code is None and w.t < 200.0:
+        w.t += 0.0002
+        w.loop.command([1.0, 1.0], w.y[-1])
+        w.advance(0.0008)
+    assert w.loop.exit_code == EXIT_OK
+    assert w.y == list(range(21)) + list(range(24, 60))   # the measured samples, by index
+    assert w.loop.k == 60 and w.backend.k == 60
