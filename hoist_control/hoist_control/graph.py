@@ -930,14 +930,11 @@ def start_live_view(port: int, out_dir: Path, env: Mapping[str, str],
     (:func:`wait_serving`, before the first run), and its death is
     reported (:func:`live_view_state`), never a reason to stop a run. It runs at niceness
     :data:`LIVE_VIEW_NICENESS` and serves ``ws://127.0.0.1:PORT``; its output goes to
-    ``OUT/logs/live_view.log``. It subscribes to every topic at once (``on_demand: false``), so
-    that its subscriptions are matched while the graph starts: subscribed on demand, a client
-    that connects just before sample 0 of a short composed run got no sample at all (the run
-    ended before the new subscriptions matched).
+    ``OUT/logs/live_view.log``.
     """
     ns = '/' + namespace.strip('/')
     pfile = write_params_file(Path(out_dir) / 'graph' / 'live_view.yaml', f'{ns}/live_view',
-                              {'port': int(port), 'on_demand': False})
+                              {'port': int(port)})
     proc = start_node('live_view', find_executable('hoist_msgs_py', 'live_view', prefer), ns,
                       pfile, Path(out_dir) / 'logs' / 'live_view.log', env,
                       niceness=LIVE_VIEW_NICENESS)
