@@ -146,7 +146,9 @@ class Recorder(Node):
         return on_message
 
     def _is_own_status(self, data: bytes) -> bool:
-        if self._fqn_bytes not in data:     # the other nodes' statuses: no deserialization
+        # Its own status carries the node's full name as hardware_id; the other nodes'
+        # statuses are recorded without deserializing them.
+        if self._fqn_bytes not in data:
             return False
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.serialization import deserialize_message
@@ -155,7 +157,8 @@ class Recorder(Node):
         except Exception:  # noqa: BLE001 - a malformed message is recorded as received
             return False
         own = status_name(self.get_name(), contract.RECORDER_STATUS.task)
-        return bool(msg.status) and all(s.name == own for s in msg.status)
+        return bool(msg.status) and all(s.name == own and s.hardware_id == self._fqn
+                                        for s in msg.status)
 
     def matched_publishers(self) -> Dict[str, int]:
         """Return the publishers each recording subscription has matched, by resolved topic."""
@@ -187,7 +190,7 @@ class Recorder(Node):
     def _publish_status(self) -> None:
         st = status(self.get_name(), contract.RECORDER_STATUS.task, 'ok',
                     f'recording to {self.writer.path}', self.status_values(),
-                    hardware_id=self.get_name())
+                    hardware_id=self._fqn)      # which recorder: the names carry no namespace
         self._diag_pub.publish(diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
     def destroy_node(self) -> None:
