@@ -366,8 +366,15 @@ def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_sc
     thread = threading.Thread(target=watch, daemon=True)
     thread.start()
     try:
+        # The viewer is its own process, and the runner waits for the recorder's matches, not
+        # the viewer's. Composed, a 750-sample run took 0.23 s after the rig's release and was
+        # often over before the viewer's subscriptions had matched the container's publishers
+        # (4 of 6 runs on a quiet machine saw nothing). As processes, the graph's own
+        # connection wait covers the viewer's discovery too; subscribed from the start, its
+        # subscriptions exist before the publishers do.
         records, _ = run_graph(tiny_scenario, ['pi'], tmp_path, progress=False, env=env,
-                               live_view_port=port)
+                               live_view_port=port, live_view_on_demand=False,
+                               layout='processes')
     finally:
         stop.set()
         thread.join(30)

@@ -873,7 +873,8 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
         ``layout`` ('composed' or 'processes'), ``recorder`` ('container' or 'process'),
         ``gc_mode``, ``cpu_by_node``, ``rig`` (see :func:`run_one`),
         ``live_view_port`` (start the ``live_view`` node on this port beside the graph for the
-        whole experiment: :func:`start_live_view`).
+        whole experiment: :func:`start_live_view`), ``live_view_on_demand`` (its
+        ``on_demand``, default True).
 
     Returns
     -------
@@ -890,6 +891,7 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
     if timing not in ('lockstep', 'realtime'):
         raise GraphError(f"timing must be 'lockstep' or 'realtime', got {timing!r}")
     live_port = options.pop('live_view_port', None)
+    live_on_demand = bool(options.pop('live_view_on_demand', True))
     records: Dict[str, Any] = {}
     wall: Dict[str, float] = {}
     viewer: Optional[NodeProcess] = None
@@ -900,7 +902,7 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
             options['env'] = dict(options.get('env') or graph_environment())
             viewer = start_live_view(int(live_port), Path(out_dir), options['env'],
                                      options.get('namespace', contract.DEFAULT_NAMESPACE),
-                                     options.get('prefer', 'venv'))
+                                     options.get('prefer', 'venv'), on_demand=live_on_demand)
             wait_serving(viewer, int(live_port))
         for name in controller_names:
             record, wall_s, _ = run_one(name, scenario, Path(out_dir), seed=seed,
@@ -923,8 +925,13 @@ LIVE_VIEW_NICENESS = 10
 
 def start_live_view(port: int, out_dir: Path, env: Mapping[str, str],
                     namespace: str = contract.DEFAULT_NAMESPACE,
-                    prefer: str = 'venv') -> NodeProcess:
+                    prefer: str = 'venv', on_demand: bool = True) -> NodeProcess:
     """Start the ``live_view`` node beside the graph (``--live-view PORT``).
+
+    ``on_demand`` is the node's parameter: True (the default) subscribes to a topic only while
+    a client watches it; False subscribes to every topic at once (for a client that must see
+    a short run from its first sample: a tiny composed run can end before subscriptions made
+    when the client arrives have matched; it costs the loop as much as a client would).
 
     It is not one of the graph's nodes: the runner waits only until it serves
     (:func:`wait_serving`, before the first run), and its death is
@@ -934,7 +941,7 @@ def start_live_view(port: int, out_dir: Path, env: Mapping[str, str],
     """
     ns = '/' + namespace.strip('/')
     pfile = write_params_file(Path(out_dir) / 'graph' / 'live_view.yaml', f'{ns}/live_view',
-                              {'port': int(port)})
+                              {'port': int(port), 'on_demand': bool(on_demand)})
     proc = start_node('live_view', find_executable('hoist_msgs_py', 'live_view', prefer), ns,
                       pfile, Path(out_dir) / 'logs' / 'live_view.log', env,
                       niceness=LIVE_VIEW_NICENESS)
