@@ -26,15 +26,7 @@ import tempfile
 import time
 
 from hoist_control.graph import run_one
-from hoist_plant.scenario import load_scenario, packaged_scenario_path
-
-
-def load(name: str):
-    if name == 'paper':
-        return load_scenario()
-    if name == 'short':
-        return load_scenario(packaged_scenario_path('short.yaml'))
-    return load_scenario(name)
+from hoist_plant.scenario import load_named_scenario
 
 
 def main() -> None:
@@ -55,7 +47,7 @@ def main() -> None:
     ap.add_argument('--clock-period', type=int, default=1,
                     help='rig publishes /clock every n samples (1: the contract)')
     args = ap.parse_args()
-    scenario = load(args.scenario)
+    scenario = load_named_scenario(args.scenario)
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     env = dict(os.environ)
     env.setdefault('ROS_DOMAIN_ID', str(48))

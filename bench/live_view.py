@@ -26,7 +26,7 @@ from pathlib import Path
 from hoist_control.graph import (cpu_seconds, graph_environment, run_one, start_live_view,
                                  stop_nodes)
 from hoist_msgs_py.live_view import SUBPROTOCOL
-from hoist_plant.scenario import load_scenario, packaged_scenario_path
+from hoist_plant.scenario import load_named_scenario
 
 
 def free_port() -> int:
@@ -34,14 +34,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(('127.0.0.1', 0))
         return s.getsockname()[1]
-
-
-def load(name: str):
-    if name == 'paper':
-        return load_scenario()
-    if name == 'short':
-        return load_scenario(packaged_scenario_path('short.yaml'))
-    return load_scenario(name)
 
 
 class CountingClient(threading.Thread):
@@ -191,7 +183,7 @@ def main() -> None:
     ap.add_argument('--command-timeout-s', type=float, default=None,
                     help='real time: rig watchdog (default: the rig default, 20 ms)')
     args = ap.parse_args()
-    scenario = load(args.scenario)
+    scenario = load_named_scenario(args.scenario)
     base = dict(os.environ)
     base.setdefault('ROS_DOMAIN_ID', '94')
     base.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -25,15 +25,7 @@ import numpy as np
 from hoist_control.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, run_one,
                                  start_fake_target, stop_nodes)
 from hoist_msgs_py.contract import RIG_APPLIED
-from hoist_plant.scenario import load_scenario, packaged_scenario_path
-
-
-def load(name: str):
-    if name == 'paper':
-        return load_scenario()
-    if name == 'short':
-        return load_scenario(packaged_scenario_path('short.yaml'))
-    return load_scenario(name)
+from hoist_plant.scenario import load_named_scenario
 
 
 def main() -> None:
@@ -60,7 +52,7 @@ def main() -> None:
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     overrides = ({} if args.command_timeout_s is None
                  else {'command_timeout_s': args.command_timeout_s})
-    scenario = load(args.scenario)
+    scenario = load_named_scenario(args.scenario)
     env = dict(os.environ)
     env.setdefault('ROS_DOMAIN_ID', '49')
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -12,6 +12,7 @@ _EXPORTS = {
     'Scenario': 'hoist_plant.scenario',
     'ScenarioError': 'hoist_plant.scenario',
     'load_scenario': 'hoist_plant.scenario',
+    'load_named_scenario': 'hoist_plant.scenario',
     'packaged_scenario_path': 'hoist_plant.scenario',
     'HoistProfile': 'hoist_plant.profile',
     'RigModel': 'hoist_plant.rig',

@@ -28,7 +28,7 @@ import yaml
 __all__ = [
     'ScenarioError', 'Hydraulics', 'Valve', 'Cylinders', 'Ropes', 'Drums', 'Conveyance',
     'Structure', 'Disturbances', 'Sensors', 'ProfileParams', 'Sim', 'Scenario', 'load_scenario',
-    'DEFAULT_SCENARIO',
+    'load_named_scenario', 'NAMED_SCENARIOS', 'DEFAULT_SCENARIO',
 ]
 
 #: File name of the packaged default scenario (the paper's rig).
@@ -508,3 +508,20 @@ def load_scenario(path: Optional[Union[str, os.PathLike]] = None,
         _apply_overrides(data, overrides)
     name = data.pop('name', os.path.splitext(os.path.basename(p))[0])
     return _build(data, name)
+
+
+#: Short names of packaged scenarios the benchmarks and tools take instead of a path.
+NAMED_SCENARIOS = {'paper': DEFAULT_SCENARIO, 'short': 'short.yaml'}
+
+
+def load_named_scenario(name: str) -> Scenario:
+    """Load a packaged scenario by short name (:data:`NAMED_SCENARIOS`), else a YAML path.
+
+    Raises
+    ------
+    ScenarioError
+        As :func:`load_scenario`, for a path that is not a valid scenario file.
+    """
+    if name in NAMED_SCENARIOS:
+        return load_scenario(packaged_scenario_path(NAMED_SCENARIOS[name]))
+    return load_scenario(name)

@@ -137,3 +137,13 @@ def test_packaged_scenario_path_finds_the_shipped_files():
     assert load_scenario(packaged_scenario_path('short.yaml')).name == 'short'
     assert os.path.isfile(packaged_scenario_path('sensitivity/tension_lag_20hz.yaml'))
     assert not os.path.isfile(packaged_scenario_path('no_such.yaml'))
+
+
+def test_named_scenarios_are_the_packaged_files_and_a_path_is_a_path():
+    from hoist_plant.scenario import load_named_scenario, packaged_scenario_path
+    assert load_named_scenario('paper').name == load_scenario().name
+    assert load_named_scenario('short').name == 'short'
+    path = packaged_scenario_path('short.yaml')
+    assert load_named_scenario(path).name == 'short'
+    with pytest.raises(ScenarioError):
+        load_named_scenario('no_such_scenario.yaml')
