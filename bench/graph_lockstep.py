@@ -43,6 +43,8 @@ def main() -> None:
                     help='composed: the recorder in its own process or in the container')
     ap.add_argument('--gc', default='freeze', choices=('default', 'freeze', 'off'),
                     help="the container's garbage collection")
+    ap.add_argument('--sim-time', default='shared',
+                    help="the container's --sim-time: 'shared', 'per-node' or both")
     ap.add_argument('--publication-modes', default='sync', help="'sync', 'async' or both")
     ap.add_argument('--clock-period', type=int, default=1,
                     help='rig publishes /clock every n samples (1: the contract)')
@@ -58,11 +60,12 @@ def main() -> None:
     print(f'{"layout":<10} {"transport":<10} {"publish":<7} {"controller":<10} '
           f'{"executor":<16} {"steps":>6} {"steps/s":>8} {"publish":>8} '
           f'{"wait":>8} {"apply":>8} {"backend":>8} {"lat p50":>8} {"lat p99":>8}  (us, ms)')
-    runs = [(lay, tr, pm, ex, ctrl) for lay in args.layouts.split(',')
+    runs = [(lay, tr, pm, ex, ctrl, st) for lay in args.layouts.split(',')
             for tr in args.transports.split(',')
             for pm in args.publication_modes.split(',')
-            for ex in args.executors.split(',') for ctrl in args.controllers.split(',')]
-    for layout, transport, mode, ex, ctrl in runs:
+            for ex in args.executors.split(',') for ctrl in args.controllers.split(',')
+            for st in args.sim_time.split(',')]
+    for layout, transport, mode, ex, ctrl, sim_time in runs:
         env['HOIST_DDS_TRANSPORT'] = transport
         env.pop('RMW_FASTRTPS_PUBLICATION_MODE', None)
         if mode == 'async':
@@ -76,7 +79,7 @@ def main() -> None:
                                      rig_overrides={'clock_period_samples':
                                                     args.clock_period},
                                      layout=layout, recorder=args.recorder, gc_mode=args.gc,
-                                     cpu_by_node=layout == 'composed')
+                                     cpu_by_node=layout == 'composed', sim_time=sim_time)
             st = facts['rig_status']
             f = {k: float(st.get(k, 'nan')) for k in (
                 'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
@@ -87,7 +90,8 @@ def main() -> None:
                   f'{f["step_publish_us"]:>8.1f} {f["step_wait_command_us"]:>8.1f} '
                   f'{f["step_apply_us"]:>8.1f} {f["step_backend_us"]:>8.1f} '
                   f'{f["latency_p50_ms"]:>8.3f} {f["latency_p99_ms"]:>8.3f}  '
-                  f'(total {time.monotonic() - t0:.1f} s incl. start-up)')
+                  f'(total {time.monotonic() - t0:.1f} s incl. start-up'
+                  f'{", sim time " + sim_time if layout == "composed" else ""})')
             print('    CPU per step, us (while running): ' + ', '.join(
                 f'{n} {c:.0f}' for n, c in facts.get('cpu_us_per_step', {}).items()))
             if 'cpu_us_per_step_by_node' in facts:

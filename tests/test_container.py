@@ -96,3 +96,50 @@ def test_two_recorders_in_two_namespaces_take_their_own_ros_args(tmp_path):
     for ns, bag in bags.items():
         meta = (bag / 'metadata.yaml').read_text()
         assert f'run_{ns}' in meta and f'/{ns}/rig/measurement' in meta, meta
+
+
+def test_shared_sim_time_one_clock_subscription_drives_every_node_s_clock():
+    """``share_sim_time``: one ``/clock`` subscription per process, every clock follows it."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from hoist_msgs_py.container import share_sim_time
+
+    def clock_subs(nodes):
+        return [s for n in nodes for s in n.subscriptions if s.topic_name == '/clock']
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=DOMAIN_ID + 1)
+    sim = [Parameter('use_sim_time', value=True)]
+    nodes = [Node(f'n{i}', context=context, parameter_overrides=sim) for i in range(3)]
+    wall = Node('wall', context=context)
+    source = Node('source', context=context)
+    try:
+        assert len(clock_subs(nodes)) == 3          # each node on its own
+        assert share_sim_time([wall, *nodes]) == nodes
+        assert len(clock_subs(nodes + [wall])) == 1
+        assert all(n.get_parameter('use_sim_time').value for n in nodes)
+        pub = source.create_publisher(Clock, '/clock', 10)
+        executor = SingleThreadedExecutor(context=context)
+        for n in (*nodes, wall, source):
+            executor.add_node(n)
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = 12, 345
+        end = time.monotonic() + 30
+        while time.monotonic() < end and any(
+                n.get_clock().now().nanoseconds != 12_000_000_345 for n in nodes):
+            pub.publish(msg)
+            executor.spin_once(timeout_sec=0.05)
+        assert [n.get_clock().now().nanoseconds for n in nodes] == [12_000_000_345] * 3
+        assert wall.get_clock().now().nanoseconds > 10**18      # still wall time
+        # A node set back to wall time leaves the shared source (its own time source).
+        nodes[2].set_parameters([Parameter('use_sim_time', value=False)])
+        assert nodes[2].get_clock().now().nanoseconds > 10**18
+        executor.shutdown()
+    finally:
+        for n in (*nodes, wall, source):
+            n.destroy_node()
+        rclpy.try_shutdown(context=context)

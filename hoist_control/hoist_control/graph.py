@@ -581,13 +581,17 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             rig_overrides: Optional[Mapping[str, Any]] = None,
             niceness: Optional[Mapping[str, int]] = None, gains: Any = None,
             layout: str = 'composed', recorder: str = 'container', gc_mode: str = 'freeze',
-            cpu_by_node: bool = False, rig: str = 'rig_sim', rt_priority: int = 0
+            cpu_by_node: bool = False, rig: str = 'rig_sim', rt_priority: int = 0,
+            sim_time: str = 'shared', live_view_port: Optional[int] = None
             ) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
     ``layout`` (:data:`LAYOUTS`) and ``recorder`` (:data:`RECORDER_PLACES`) say which nodes
     share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc`` and
-    ``rt_priority`` its ``--rt-priority`` (composed only; 0: normal scheduling);
+    ``rt_priority`` its ``--rt-priority`` (composed only; 0: normal scheduling) and
+    ``sim_time`` its ``--sim-time`` (``'shared'``: one ``/clock`` subscription per container);
+    ``live_view_port``: the recorder serves the live view on ``ws://127.0.0.1:PORT`` while it
+    records (its ``live_view.port``; None: no live view);
     ``cpu_by_node`` has the container account its callbacks' CPU time by node
     (``facts['cpu_us_per_step_by_node']``). ``niceness`` is keyed by process name. ``rig`` is
     the rig's executable: ``rig_sim``, or ``rig_driver`` against a real-time target the caller
@@ -619,6 +623,8 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     # publisher on every topic it records (the settle time stays as a floor). Not in
     # node_parameters: whoever starts the nodes from those alone has no one to call it.
     params['rig']['start.hold'] = True
+    if live_view_port is not None:
+        params['recorder']['live_view.port'] = int(live_view_port)
     if rig not in RIGS:
         raise GraphError(f'rig must be one of {", ".join(RIGS)}, got {rig!r}')
     if rig != 'rig_sim':
@@ -635,7 +641,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     exes = {name: (package, exe) for name, package, exe in NODES}
     exes['rig'] = ('hoist_plant', rig)
     cpu_file = gdir / 'cpu_by_node.json'
-    options = ['--executor', executor, '--gc', gc_mode] + (
+    options = ['--executor', executor, '--gc', gc_mode, '--sim-time', sim_time] + (
         ['--cpu-report', str(cpu_file)] if cpu_by_node else []) + (
         ['--rt-priority', str(rt_priority)] if rt_priority else [])
     procs: List[NodeProcess] = []
@@ -872,9 +878,8 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
         to the ``tdo``, ``cdo`` and ``controller`` params files; default ``Gains()``),
         ``layout`` ('composed' or 'processes'), ``recorder`` ('container' or 'process'),
         ``gc_mode``, ``cpu_by_node``, ``rig`` (see :func:`run_one`),
-        ``live_view_port`` (start the ``live_view`` node on this port beside the graph for the
-        whole experiment: :func:`start_live_view`), ``live_view_on_demand`` (its
-        ``on_demand``, default True).
+        ``live_view_port`` (the recorder of each run serves the live view on this port: see
+        :func:`run_one`).
 
     Returns
     -------
@@ -890,32 +895,18 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
     """
     if timing not in ('lockstep', 'realtime'):
         raise GraphError(f"timing must be 'lockstep' or 'realtime', got {timing!r}")
-    live_port = options.pop('live_view_port', None)
-    live_on_demand = bool(options.pop('live_view_on_demand', True))
+    live_port = options.get('live_view_port')
     records: Dict[str, Any] = {}
     wall: Dict[str, float] = {}
-    viewer: Optional[NodeProcess] = None
-    try:
+    for name in controller_names:
+        record, wall_s, _ = run_one(name, scenario, Path(out_dir), seed=seed,
+                                    timing=timing, progress=progress, **options)
+        if scenario_path is not None:
+            record.meta['scenario_path'] = str(scenario_path)
         if live_port is not None:
-            # One viewer for the whole experiment, on the graph's domain: a client stays
-            # connected from one controller's run to the next.
-            options['env'] = dict(options.get('env') or graph_environment())
-            viewer = start_live_view(int(live_port), Path(out_dir), options['env'],
-                                     options.get('namespace', contract.DEFAULT_NAMESPACE),
-                                     options.get('prefer', 'venv'), on_demand=live_on_demand)
-            wait_serving(viewer, int(live_port))
-        for name in controller_names:
-            record, wall_s, _ = run_one(name, scenario, Path(out_dir), seed=seed,
-                                        timing=timing, progress=progress, **options)
-            if scenario_path is not None:
-                record.meta['scenario_path'] = str(scenario_path)
-            if viewer is not None:
-                record.meta['live_view'] = live_view_state(viewer, int(live_port))
-            records[name] = record
-            wall[name] = wall_s
-    finally:
-        if viewer is not None:
-            stop_nodes([viewer])
+            record.meta['live_view'] = f'served by the recorder on ws://127.0.0.1:{live_port}'
+        records[name] = record
+        wall[name] = wall_s
     return records, wall
 
 
@@ -926,16 +917,12 @@ LIVE_VIEW_NICENESS = 10
 def start_live_view(port: int, out_dir: Path, env: Mapping[str, str],
                     namespace: str = contract.DEFAULT_NAMESPACE,
                     prefer: str = 'venv', on_demand: bool = True) -> NodeProcess:
-    """Start the ``live_view`` node beside the graph (``--live-view PORT``).
+    """Start the ``live_view`` node as a process of its own beside a graph.
 
-    ``on_demand`` is the node's parameter: True (the default) subscribes to a topic only while
-    a client watches it; False subscribes to every topic at once (for a client that must see
-    a short run from its first sample: a tiny composed run can end before subscriptions made
-    when the client arrives have matched; it costs the loop as much as a client would).
-
-    It is not one of the graph's nodes: the runner waits only until it serves
-    (:func:`wait_serving`, before the first run), and its death is
-    reported (:func:`live_view_state`), never a reason to stop a run. It runs at niceness
+    Not what ``--live-view`` runs (the recorder serves it, :func:`run_one`); this is the other
+    way, a viewer process subscribing to the topics itself, kept for ``bench/live_view.py``,
+    which measures what that costs the loop. ``on_demand`` is the node's parameter: True (the
+    default) subscribes to a topic only while a client watches it. It runs at niceness
     :data:`LIVE_VIEW_NICENESS` and serves ``ws://127.0.0.1:PORT``; its output goes to
     ``OUT/logs/live_view.log``.
     """
@@ -947,40 +934,3 @@ def start_live_view(port: int, out_dir: Path, env: Mapping[str, str],
                       niceness=LIVE_VIEW_NICENESS)
     sys.stderr.write(f'live view: ws://127.0.0.1:{port} (log {proc.log_path})\n')
     return proc
-
-
-#: Longest wait for the live view to accept connections before the first run, s.
-LIVE_VIEW_START_TIMEOUT_S = 30.0
-
-
-def wait_serving(viewer: NodeProcess, port: int,
-                 timeout_s: float = LIVE_VIEW_START_TIMEOUT_S) -> bool:
-    """Wait until the live view accepts TCP connections on 127.0.0.1:``port``.
-
-    A composed run of a short profile can be over before a viewer started at niceness 10 on a
-    loaded machine has imported its modules; so the runner waits for the server (never for a
-    client). Returns False, with a line on stderr, if the viewer exited or ``timeout_s``
-    passed: the experiment goes on without it.
-    """
-    import socket
-
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end and viewer.popen.poll() is None:
-        try:
-            with socket.create_connection(('127.0.0.1', port), timeout=0.5):
-                return True
-        except OSError:
-            time.sleep(0.1)
-    sys.stderr.write(f'live view: not serving on 127.0.0.1:{port}; '
-                     f'{live_view_state(viewer, port)}\n')
-    return False
-
-
-def live_view_state(viewer: NodeProcess, port: int) -> str:
-    """Return ``'serving ws://...'`` or why the live view is not serving (it exited)."""
-    rc = viewer.popen.poll()
-    if rc is None:
-        return f'serving ws://127.0.0.1:{port}'
-    text = f'live_view exited with code {rc}: {viewer.tail(3)}'
-    sys.stderr.write(f'live view: {text}\n')
-    return text

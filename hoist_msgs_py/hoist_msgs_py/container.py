@@ -40,6 +40,16 @@ goes to ``SCHED_FIFO`` at priority N (:func:`hoist_msgs_py.node_runtime.realtime
 where that is not permitted, a warning on stderr says so and the container goes on at normal
 priority. Combine with ``--gc freeze`` (the default). See docs/timing.md.
 
+Sim time (``--sim-time``): every node on ``use_sim_time`` would subscribe to ``/clock`` on its
+own, and each of those deliveries is a Python callback at every sample (in lock-step the four
+of tdo, cdo, controller and recorder cost about a third of the process's CPU per step,
+``bench/graph_lockstep.py --sim-time``). ``shared`` (the default) gives the process ONE
+``/clock`` subscription: :func:`share_sim_time` keeps the time source of the first node on sim
+time and attaches the clocks of the others to it (rclpy's ``TimeSource.attach_clock``, the way
+one time source drives several clocks), so every node reads the same time as before, set by
+one callback. ``per-node`` leaves each node its own subscription (what a node gets when it runs
+alone). The first node's ``use_sim_time`` then governs the shared subscription.
+
 ``--cpu-report FILE`` wraps every subscription, timer and service callback with
 ``time.thread_time_ns`` accounting and writes ``{node: {'cpu_s': ..., 'calls': ...}}`` and the
 process's CPU time as JSON at exit (the benchmark's breakdown by node).
@@ -56,7 +66,7 @@ import time
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 __all__ = ['NODE_FACTORIES', 'ContainerError', 'resolve_factory', 'split_node_args',
-           'build_nodes', 'CpuAccount', 'run_container', 'main']
+           'build_nodes', 'share_sim_time', 'CpuAccount', 'run_container', 'main']
 
 #: Node name -> ``'module:callable'`` building it (the node's own package; imported lazily).
 NODE_FACTORIES: Dict[str, str] = {
@@ -70,6 +80,8 @@ NODE_FACTORIES: Dict[str, str] = {
 }
 #: Values of ``--gc``.
 GC_MODES = ('default', 'freeze', 'off')
+#: Values of ``--sim-time``.
+SIM_TIME_MODES = ('shared', 'per-node')
 #: Exit status of a container whose node list or a node's parameters were refused.
 EXIT_BAD_ARGUMENTS = 2
 
@@ -159,6 +171,32 @@ def build_nodes(nodes: Sequence[Tuple[str, Sequence[str]]], context: Any,
     return built
 
 
+def share_sim_time(nodes: Sequence[Any]) -> List[Any]:
+    """Give the nodes on sim time one ``/clock`` subscription; return the nodes sharing it.
+
+    The first node whose ``use_sim_time`` is true keeps its time source (and its ``/clock``
+    subscription); every other node on sim time has its own time source detached from it (its
+    subscription destroyed) and its clock attached to the first one's, which from then on sets
+    every attached clock from each ``/clock`` message. The nodes' ``use_sim_time`` parameters
+    stay true, and a node's own time source still turns its clock off if its ``use_sim_time``
+    is set false later.
+
+    The node's time source is rclpy's private ``Node._time_source`` (rclpy has no public
+    accessor); where it is missing, the nodes are left as they are (each with its own
+    subscription) and an empty list is returned.
+    """
+    on_sim = [n for n in nodes if n.has_parameter('use_sim_time')
+              and n.get_parameter('use_sim_time').value is True]
+    sources = [getattr(n, '_time_source', None) for n in on_sim]
+    if len(on_sim) < 2 or any(s is None for s in sources):
+        return []
+    owner = sources[0]
+    for source, node in zip(sources[1:], on_sim[1:]):
+        source.detach_node()
+        owner.attach_clock(node.get_clock())
+    return on_sim
+
+
 class CpuAccount:
     """Thread CPU time of every callback, by node (``time.thread_time_ns`` around each call)."""
 
@@ -240,6 +278,9 @@ def _parser() -> argparse.ArgumentParser:
                         help='executor of the process (default events)')
     parser.add_argument('--gc', choices=GC_MODES, default='freeze',
                         help='garbage collection while spinning (default freeze)')
+    parser.add_argument('--sim-time', choices=SIM_TIME_MODES, default='shared',
+                        help='nodes on sim time: one /clock subscription for the process '
+                        '(shared, the default) or one per node (per-node)')
     parser.add_argument('--spin-timeout-s', type=float, default=0.1,
                         help="longest spin between two checks of the nodes' exit_code, s "
                         '(default 0.1)')
@@ -254,19 +295,21 @@ def _parser() -> argparse.ArgumentParser:
 def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str = 'events',
                   gc_mode: str = 'freeze', timeout_s: float = 0.1,
                   cpu_report: Optional[str] = None, args: Optional[Sequence[str]] = None,
-                  rt_priority: int = 0) -> int:
+                  rt_priority: int = 0, sim_time: str = 'shared') -> int:
     """Build ``nodes`` in this process, spin them on one executor; return the exit status.
 
     The talker idiom of :func:`hoist_msgs_py.node_runtime.run_node`, for several nodes:
     UDP instead of shared memory, ``rclpy.init``, build, spin until a node sets ``exit_code``
     or the context shuts down, ``finally`` destroy every node (last built first) and
-    ``rclpy.try_shutdown``. ``rt_priority`` > 0: ``SCHED_FIFO`` for the executor thread.
+    ``rclpy.try_shutdown``. ``rt_priority`` > 0: ``SCHED_FIFO`` for the executor thread;
+    ``sim_time`` ``'shared'``: one ``/clock`` subscription (:func:`share_sim_time`).
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
     from hoist_msgs_py import dds_transport
     from hoist_msgs_py.bag_writer import BagWriteError
+    from hoist_msgs_py.live_view import LiveViewError
     from hoist_msgs_py.node_runtime import (EXIT_OK, ParameterRuleError, make_executor,
                                             quiet_sigint, realtime_scheduling, spin)
     from hoist_msgs_py.process import refuse_and_exit
@@ -280,9 +323,11 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     try:
         try:
             built = build_nodes(nodes, rclpy.get_default_context(),
-                                refuse=(ParameterRuleError, BagWriteError))
+                                refuse=(ParameterRuleError, BagWriteError, LiveViewError))
         except ContainerError as exc:
             refuse_and_exit('hoist_container', str(exc), EXIT_BAD_ARGUMENTS)
+        if sim_time == 'shared':
+            share_sim_time(built)
         if rt_priority > 0:
             realtime_scheduling(rt_priority, lambda text: print(f'hoist_container: {text}',
                                                                 file=sys.stderr, flush=True))
@@ -332,7 +377,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not 0 <= opts.rt_priority <= 99:
         parser.error(f'--rt-priority must be in [0, 99] (got {opts.rt_priority})')
     return run_container(nodes, opts.executor, opts.gc, opts.spin_timeout_s, opts.cpu_report,
-                         rt_priority=opts.rt_priority)
+                         rt_priority=opts.rt_priority, sim_time=opts.sim_time)
 
 
 if __name__ == '__main__':
