@@ -1,16 +1,19 @@
 """Live view: a Foxglove client's message rate, and the graph's pace with and without it.
 
-First the cost of one ``LiveViewServer.log`` call (the node's whole callback), without a client
-and with one subscribed. Then runs the graph (rig_sim, tdo, cdo, controller, recorder) three
-times per timing: without the ``live_view`` node, with it but no client, and with it and one
+First the cost of one ``LiveViewServer.log`` call (what the live view adds to a recorded
+message), without a client and with one subscribed. Then runs the graph (rig_sim, tdo, cdo,
+controller, recorder; composed) once per case and timing: without a live view; with the
+recorder's live view (``hoist-experiment --live-view``) and no client; with it and one
 WebSocket client subscribed to every topic (a ``websockets`` client in a thread of this
-process, speaking the Foxglove protocol). Prints for each run the lock-step steps/s
+process, speaking the Foxglove protocol); and, for comparison, the ``live_view`` node as a
+process of its own with one client (``--cases`` picks). Prints for each run the lock-step
+steps/s
 (``--timing lockstep``) or the rig's real-time figures from its /diagnostics (``--timing
 realtime``: latency p50/p99/max, tick overruns), and for the client the messages/s it received
 per topic while the rig ran, with the load average.
 
     .venv/bin/python bench/live_view.py [--scenario short|paper|FILE] [--timing both]
-        [--repeat N] [--command-timeout-s S]
+        [--repeat N] [--command-timeout-s S] [--rt-priority N] [--cases a,b,...]
 """
 
 import argparse
@@ -48,8 +51,18 @@ class CountingClient(threading.Thread):
 
     def run(self) -> None:
         from websockets.sync.client import connect
+        end = time.monotonic() + 60
+        while True:                 # the recorder serves once the graph has started
+            try:
+                ws = connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=60)
+                break
+            except OSError as exc:
+                if self.stop_event.is_set() or time.monotonic() > end:
+                    self.error = repr(exc)
+                    return
+                time.sleep(0.1)
         try:
-            with connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=60) as ws:
+            with ws:
                 topics = {}
                 while not self.stop_event.is_set():
                     try:
@@ -84,23 +97,41 @@ def wait_port(port: int, timeout_s: float = 60.0) -> None:
     raise RuntimeError(f'the live view did not listen on {port} within {timeout_s} s')
 
 
+#: The cases of a run: (name, where the live view runs, whether a client connects).
+CASES = {
+    'none': ('no live view', None, False),
+    'recorder': ('recorder, no client', 'recorder', False),
+    'recorder+client': ('recorder + 1 client', 'recorder', True),
+    'process+client': ('own process + 1 client', 'process', True),
+}
+
+
 def one_run(case: str, scenario, controller: str, timing: str, env: dict,
-            rig_overrides: dict) -> dict:
+            rig_overrides: dict, rt_priority: int = 0) -> dict:
+    label, where, with_client = CASES[case]
     load0 = os.getloadavg()[0]
     port = free_port()
     with tempfile.TemporaryDirectory() as out:
         viewer = client = None
         try:
-            if case != 'no live view':
+            if where == 'process':
                 viewer = start_live_view(port, Path(out), env)
                 wait_port(port)
-            if case == 'live view + 1 client':
+            if with_client:
+                # Connects once the recorder (or the viewer) serves; the rig's settle time
+                # after the graph connected gives it the time to subscribe.
                 client = CountingClient(f'ws://127.0.0.1:{port}')
                 client.start()
-                time.sleep(1.0)
+                if where == 'process':
+                    time.sleep(1.0)
             cpu0 = cpu_seconds(viewer.popen.pid) if viewer is not None else float('nan')
+            overrides = dict(rig_overrides)
+            if with_client:
+                overrides['start.settle_s'] = 3.0
             _, wall, facts = run_one(controller, scenario, Path(out), timing=timing,
-                                     progress=False, env=env, rig_overrides=rig_overrides)
+                                     progress=False, env=env, rig_overrides=overrides,
+                                     live_view_port=port if where == 'recorder' else None,
+                                     rt_priority=rt_priority, cpu_by_node=True)
             viewer_cpu = (cpu_seconds(viewer.popen.pid) - cpu0 if viewer is not None
                           else float('nan'))
         finally:
@@ -109,13 +140,13 @@ def one_run(case: str, scenario, controller: str, timing: str, env: dict,
                 client.join(5)
             if viewer is not None:
                 stop_nodes([viewer])
-    return {'case': case, 'wall': wall, 'facts': facts, 'client': client,
+    return {'case': label, 'wall': wall, 'facts': facts, 'client': client,
             'load': (load0, os.getloadavg()[0]), 'viewer_cpu_s': viewer_cpu}
 
 
 def report(r: dict, timing: str) -> None:
     f, st = r['facts'], r['facts'].get('rig_status', {})
-    line = f'  {r["case"]:<22} load {r["load"][0]:.2f}->{r["load"][1]:.2f}  '
+    line = f'  {r["case"]:<24} load {r["load"][0]:.2f}->{r["load"][1]:.2f}  '
     if timing == 'lockstep':
         line += f'steps {f.get("steps")}  {f.get("steps_per_s", float("nan")):.0f} steps/s'
     else:
@@ -124,6 +155,9 @@ def report(r: dict, timing: str) -> None:
                  f'{float(st.get("latency_max_ms", "nan")):.3f} ms  overruns '
                  f'{st.get("overruns")}')
     steps = f.get('steps') or 0
+    cpu = f.get('cpu_us_per_step', {})
+    if cpu:
+        line += '  CPU us/step ' + ', '.join(f'{n} {c:.0f}' for n, c in cpu.items())
     if r['viewer_cpu_s'] == r['viewer_cpu_s'] and steps:       # not NaN: a viewer ran
         line += (f'  live_view CPU {r["viewer_cpu_s"]:.2f} s '
                  f'({r["viewer_cpu_s"] / steps * 1e6:.0f} us/step)')
@@ -182,7 +216,15 @@ def main() -> None:
     ap.add_argument('--repeat', type=int, default=1, help='cycle through the cases N times')
     ap.add_argument('--command-timeout-s', type=float, default=None,
                     help='real time: rig watchdog (default: the rig default, 20 ms)')
+    ap.add_argument('--rt-priority', type=int, default=0,
+                    help="the container's --rt-priority (real time: SCHED_FIFO)")
+    ap.add_argument('--cases', default=','.join(CASES),
+                    help=f'comma list of {", ".join(CASES)} (default all)')
     args = ap.parse_args()
+    cases = args.cases.split(',')
+    for case in cases:
+        if case not in CASES:
+            ap.error(f'--cases: {case!r} is not one of {", ".join(CASES)}')
     scenario = load_named_scenario(args.scenario)
     base = dict(os.environ)
     base.setdefault('ROS_DOMAIN_ID', '94')
@@ -197,9 +239,9 @@ def main() -> None:
         overrides = ({} if timing == 'lockstep' or args.command_timeout_s is None
                      else {'command_timeout_s': args.command_timeout_s})
         for _ in range(args.repeat):
-            for case in ('no live view', 'live view, no client', 'live view + 1 client'):
-                report(one_run(case, scenario, args.controller, timing, env, overrides),
-                       timing)
+            for case in cases:
+                report(one_run(case, scenario, args.controller, timing, env, overrides,
+                               args.rt_priority), timing)
 
 
 if __name__ == '__main__':

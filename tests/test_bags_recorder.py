@@ -3,6 +3,7 @@
 import json
 import pathlib
 import signal
+import socket
 import sys
 import time
 
@@ -147,7 +148,19 @@ def test_recorder_refuses_a_non_empty_output_and_bad_parameters(tmp_path):
         p = procs.recorder(tmp_path / 'new2', 'topics:=[rig/nothing]', name='topics')
         assert p.wait(20) == 2
         assert "parameter topics: unknown ['rig/nothing']" in procs.output(p)
+        p = procs.recorder(tmp_path / 'new3', 'live_view.port:=70000', name='live_port')
+        assert p.wait(20) == 2
+        assert ("parameter 'live_view.port' must be -1 (no live view) or an integer in "
+                '0..65535') in procs.output(p)
+        with socket.socket() as taken:          # a port in use: refused, naming host and port
+            taken.bind(('127.0.0.1', 0))
+            taken.listen()
+            port = taken.getsockname()[1]
+            p = procs.recorder(tmp_path / 'new4', f'live_view.port:={port}', name='live_used')
+            assert p.wait(20) == 2
+        assert f'cannot serve on 127.0.0.1:{port}' in procs.output(p)
     finally:
         procs.close()
     assert (tmp_path / 'old' / 'keep.txt').read_text() == 'precious'
-    assert not (tmp_path / 'new').exists()
+    for refused in ('new', 'new3', 'new4'):
+        assert not (tmp_path / refused).exists(), refused

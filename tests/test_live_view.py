@@ -336,7 +336,7 @@ def test_bad_live_view_flags_are_named(argv, words, capsys):
 
 
 def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_scenario):
-    """``run_graph(..., live_view_port=P)``: a client's frames equal the recorded bag's."""
+    """``run_graph(..., live_view_port=P)``: the recorder's live view equals its bag, composed."""
     import socket
     import threading
 
@@ -366,23 +366,19 @@ def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_sc
     thread = threading.Thread(target=watch, daemon=True)
     thread.start()
     try:
-        # The viewer is its own process, and the runner waits for the recorder's matches, not
-        # the viewer's. Composed, a 750-sample run took 0.23 s after the rig's release and was
-        # often over before the viewer's subscriptions had matched the container's publishers
-        # (4 of 6 runs on a quiet machine saw nothing). As processes, the graph's own
-        # connection wait covers the viewer's discovery too; subscribed from the start, its
-        # subscriptions exist before the publishers do.
+        # The recorder serves the live view from its start; the runner never waits for a
+        # client, so the rig's settle time after the graph connected (5 s here) gives the
+        # client its time to connect and subscribe before the 0.23 s run.
         records, _ = run_graph(tiny_scenario, ['pi'], tmp_path, progress=False, env=env,
-                               live_view_port=port, live_view_on_demand=False,
-                               layout='processes')
+                               live_view_port=port, rig_overrides={'start.settle_s': 5.0})
     finally:
         stop.set()
         thread.join(30)
     record = records['pi']
     assert 'aborted' not in record.meta, record.meta
-    assert record.meta['live_view'] == f'serving ws://127.0.0.1:{port}'
+    assert record.meta['live_view'] == f'served by the recorder on ws://127.0.0.1:{port}'
     client = box.get('client')
-    assert client is not None, (tmp_path / 'logs' / 'live_view.log').read_text()
+    assert client is not None, "no client connected to the recorder's live view"
     assert client.server_info['op'] == 'serverInfo'
     bag = {}
     for topic, log_ns, data in BagSource(tmp_path / 'bags' / 'pi').messages():

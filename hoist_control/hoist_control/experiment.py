@@ -12,7 +12,7 @@
 process on one executor and the recorder in its own process; with ``--layout processes`` one
 process per node (docs/architecture.md). ``metrics.json`` names each run's layout and timing
 and, in real time, the rig's own timing figures (``realtime``). With
-``--live-view PORT`` also the ``live_view`` node, serving every topic to Foxglove on
+``--live-view PORT`` also has the recorder serve every topic to Foxglove on
 ``ws://127.0.0.1:PORT`` (docs/live-view.md). Both write
 ``DIR/metrics.json``, ``DIR/table3.md`` and ``DIR/figures/`` (:mod:`hoist_control.results`)
 and print the table. Exit status: 0; 2 for bad arguments; 1 if the graph could not run; 3 if
@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
                         'or one process per node')
     parser.add_argument('--live-view', type=_port, default=None, metavar='PORT',
                         help='graph mode only: serve every topic live to Foxglove on '
-                        'ws://127.0.0.1:PORT (the live_view node; docs/live-view.md)')
+                        'ws://127.0.0.1:PORT (served by the recorder; docs/live-view.md)')
     return parser
 
 

@@ -338,7 +338,10 @@ class LiveViewServer:
         if entry is None:                    # stopped, or a topic it does not serve
             return
         topic, channel = entry
-        channel.log(bytes(data), log_time=self.clock.log_time(topic, data))
+        log_time = self.clock.log_time(topic, data)     # the newest stamp, client or not
+        if not channel.has_sinks():                     # no client subscribed: nothing to do
+            return
+        channel.log(bytes(data), log_time=log_time)
         self.forwarded[resolved] += 1
 
     def status_values(self) -> Dict[str, str]:

@@ -10,6 +10,17 @@ with none (``unmatched``): the graph runner starts the rig once nothing it must 
 unmatched (:func:`hoist_control.graph.run_one`). The status is published at once whenever a
 match count changes, and every ``diagnostics_period_s`` otherwise.
 
+Live view (``live_view.port`` >= 0; off by default): the recorder also serves the topics it
+records on a Foxglove WebSocket server (:class:`hoist_msgs_py.live_view.LiveViewServer`, the
+channels, schemas and log times of the ``live_view`` node), handing each message's bytes to the
+server right after the bag writer. This is the live view of ``hoist-experiment --live-view``:
+the recorder already receives every message, so a client costs the graph no extra delivery
+(a separate viewer process is one more reader of every topic, paid by each publisher on the
+rig's thread: docs/live-view.md). A message is copied to the server only while some client is
+subscribed to its channel; the server drops the oldest messages of a slow client and never
+waits for a socket, and a failure of the server is logged once and ends the live view, never
+the recording.
+
 Example::
 
     recorder --ros-args -r __ns:=/hoist -p output:=bags/run1 -p label:=mdobc
@@ -33,12 +44,23 @@ from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, T
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
                                         finite_rule, run_node, status)
 from hoist_msgs_py.contract import status_name
+from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, LiveViewError,
+                                     LiveViewServer, backlog_rule, host_rule, live_channels,
+                                     port_rule)
 from hoist_msgs_py.ros_qos import qos_profile
 
 #: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
 RECORDER_DEPTH = 1000
 #: How often the recorder looks at its subscriptions' match counts, s (a change is published).
 MATCH_POLL_S = 0.1
+
+
+def live_port_rule(value: Any) -> Optional[str]:
+    """Rule of ``live_view.port``: -1 (no live view) or a port in 0..65535; None if valid."""
+    if value == -1 and not isinstance(value, bool):
+        return None
+    broken = port_rule(value)
+    return None if broken is None else f'must be -1 (no live view) or {broken[len("must be "):]}'
 
 
 def message_class(msg_type: str) -> type:
@@ -85,6 +107,17 @@ class Recorder(Node):
                          read_only=True)
         p_meta = declare(self, 'metadata', [''], 'Extra custom_data entries, "key=value" '
                          'strings.', read_only=True)
+        p_live = declare(self, 'live_view.port', -1, 'Serve the recorded topics live to '
+                         'Foxglove on ws://HOST:PORT (-1: no live view; 0: any free port, '
+                         'logged)', rule=live_port_rule, constraints='-1 or 0..65535',
+                         read_only=True)
+        p_live_host = declare(self, 'live_view.host', DEFAULT_HOST, 'Interface the live view '
+                              'binds: 127.0.0.1 this machine only; 0.0.0.0 every interface '
+                              '(see docs/live-view.md)', rule=host_rule,
+                              constraints='an IP address of this machine', read_only=True)
+        p_live_backlog = declare(self, 'live_view.backlog', DEFAULT_BACKLOG, 'Live view: data '
+                                 'messages queued per client; when full the oldest is dropped',
+                                 rule=backlog_rule, constraints='>= 1', read_only=True)
 
         known = {t.name: t for t in ALL_TOPICS}
         bad = [n for n in p_topics if n not in known]
@@ -109,7 +142,17 @@ class Recorder(Node):
         self._topics: List[Topic] = [known[n] for n in p_topics]
         self.writer = BagWriter(output, namespace=self.get_namespace(), topics=self._topics,
                                 label=p_label or None, custom_data=custom, params=params)
-        self.writer.open()
+        self.live: Optional[LiveViewServer] = None
+        if p_live >= 0:
+            self.live = LiveViewServer(live_channels(self.get_namespace(), list(p_topics)),
+                                       host=p_live_host, port=int(p_live),
+                                       backlog=int(p_live_backlog),
+                                       name='hoist recorder live view').start()
+        try:
+            self.writer.open()
+        except BaseException:
+            self._stop_live()
+            raise
         self._fqn = self.get_fully_qualified_name()
         self._fqn_bytes = self._fqn.encode()
         self._t0 = time.monotonic()
@@ -131,19 +174,46 @@ class Recorder(Node):
             self.create_timer(float(p_diag), self._publish_status, clock=steady)
             self.create_timer(MATCH_POLL_S, self._on_match_poll, clock=steady)
         self.get_logger().info(f'recording {len(self._topics)} topics of '
-                               f'{self.get_namespace()} to {self.writer.path}')
+                               f'{self.get_namespace()} to {self.writer.path}'
+                               + (f'; live view on {self.live.url}' if self.live else ''))
 
     def _make_callback(self, topic: Topic):
         write = self.writer.write
+        resolved = self.writer.resolved[topic]
         if topic is DIAGNOSTICS:
             def on_diagnostics(data: bytes) -> None:
                 if not self._is_own_status(data):
                     write(topic, data)
+                if self.live is not None:
+                    self._to_live(resolved, data)
             return on_diagnostics
+        if self.live is None:
+            def on_message(data: bytes) -> None:
+                write(topic, data)
+            return on_message
 
-        def on_message(data: bytes) -> None:
+        def on_message_live(data: bytes) -> None:
             write(topic, data)
-        return on_message
+            if self.live is not None:
+                self._to_live(resolved, data)
+        return on_message_live
+
+    def _to_live(self, resolved: str, data: bytes) -> None:
+        """Hand one message to the live view; a failure ends the live view, not the node."""
+        try:
+            self.live.log(resolved, data)
+        except Exception as exc:  # noqa: BLE001 - the recording must go on whatever happens
+            self.get_logger().error(f'live view stopped: {exc!r} (the recording goes on)')
+            self._stop_live()
+
+    def _stop_live(self) -> None:
+        live, self.live = self.live, None
+        if live is not None:
+            try:
+                live.stop()
+            except Exception as exc:  # noqa: BLE001 - stopping must not end the recording
+                rclpy.logging.get_logger(self.get_name()).warning(
+                    f'live view did not stop cleanly: {exc!r}')
 
     def _is_own_status(self, data: bytes) -> bool:
         # Its own status carries the node's full name as hardware_id; the other nodes'
@@ -185,6 +255,8 @@ class Recorder(Node):
         values['buffered'] = str(self.writer.buffered)
         values['chunks'] = str(self.writer.chunks_closed)
         values['bag'] = str(self.writer.path)
+        if self.live is not None:
+            values.update({f'live view {k}': v for k, v in self.live.status_values().items()})
         return values
 
     def _publish_status(self) -> None:
@@ -194,7 +266,8 @@ class Recorder(Node):
         self._diag_pub.publish(diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
     def destroy_node(self) -> None:
-        """Close the bag (summary, index, metadata.yaml) and log the counts."""
+        """Stop the live view, close the bag (summary, index, metadata.yaml), log the counts."""
+        self._stop_live()
         if self.writer.is_open:
             self.writer.close()
             # The context may already be shut down (SIGINT/SIGTERM): log without rosout.
@@ -209,7 +282,8 @@ def main(args: Optional[List[str]] = None) -> int:
 
     A bad parameter or an output that exists already: ``recorder: <why>`` on stderr, exit 2.
     """
-    return run_node('recorder', Recorder, args, refuse=(ParameterRuleError, BagWriteError))
+    return run_node('recorder', Recorder, args,
+                    refuse=(ParameterRuleError, BagWriteError, LiveViewError))
 
 
 if __name__ == '__main__':
