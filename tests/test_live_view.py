@@ -75,6 +75,8 @@ def test_channels_cover_the_contract_in_the_namespace_and_refuse_unknown_topics(
     ({'port': True}, "parameter 'port' must be an integer"),
     ({'host': 'rig.example'}, "parameter 'host' must be an IP address"),
     ({'backlog': 0}, "parameter 'backlog' must be an integer >= 1"),
+    ({'max_rate_hz': -1.0}, "parameter 'max_rate_hz' must be a finite number >= 0"),
+    ({'max_rate_hz': float('nan')}, "parameter 'max_rate_hz' must be a finite number >= 0"),
 ])
 def test_bad_server_parameters_are_refused_by_name(kwargs, message):
     with pytest.raises(LiveViewError, match=re.escape(message)):
@@ -177,7 +179,7 @@ class Client:
 
 def test_server_frames_and_a_slow_client_loses_only_old_messages():
     chans = live_channels('/hoist', ['rig/measurement'])
-    server = LiveViewServer(chans, port=0, backlog=8).start()
+    server = LiveViewServer(chans, port=0, backlog=8, max_rate_hz=0.0).start()
     try:
         client = Client(server.url)
         assert client.server_info['op'] == 'serverInfo'
@@ -200,6 +202,34 @@ def test_server_frames_and_a_slow_client_loses_only_old_messages():
         assert all(stamp == cdr_stamp_ns(p) for _, stamp, p in client.frames)
         client.close()
         assert server.forwarded['/hoist/rig/measurement'] == 200
+    finally:
+        server.stop()
+
+
+def test_max_rate_serves_the_same_samples_of_every_topic_and_every_diagnostics():
+    names = ['rig/measurement', 'controller/valve_command', '/diagnostics']
+    server = LiveViewServer(live_channels('/hoist', names), port=0, max_rate_hz=100.0).start()
+    topics = ['/hoist/rig/measurement', '/hoist/controller/valve_command']
+    try:
+        client = Client(server.url)
+        client.wait_channels(3)
+        client.subscribe(topics + ['/diagnostics'])
+        client.collect(lambda: len(server.subscriptions.watched()) == 3, 10)
+        for k in range(1, 101):                 # 100 samples at 1 kHz, then 3 diagnostics
+            for topic in topics:
+                server.log(topic, encode_joint_state(c.stamp_to_ns(k), ['x'], [float(k)]))
+        for _ in range(3):
+            server.log('/diagnostics', encode_joint_state(c.stamp_to_ns(100), [], []))
+        client.collect(lambda: len(client.frames) >= 23, 10)
+        client.collect(lambda: False, 0.5)
+        by_topic = {}
+        for topic, _, payload in client.frames:
+            by_topic.setdefault(topic, []).append(decode_joint_state(payload)[2])
+        served = [1.0] + [float(k) for k in range(10, 101, 10)]    # the first of each 10 ms
+        for topic in topics:
+            assert [v[0] for v in by_topic[topic]] == served, topic
+        assert len(by_topic['/diagnostics']) == 3
+        client.close()
     finally:
         server.stop()
 
@@ -236,7 +266,8 @@ def test_a_client_sees_every_topic_and_decodes_the_replayed_bag(tmp_path):
     client = None
     try:
         view, view_log = start([BIN / 'live_view', '--ros-args', '-r', '__ns:=/hoist',
-                                '-p', 'port:=0', '-p', 'backlog:=100000'], 'live_view')
+                                '-p', 'port:=0', '-p', 'backlog:=100000',
+                                '-p', 'max_rate_hz:=0.0'], 'live_view')
         url = _wait_url(view_log, view, 60)
         client = Client(url)
         assert client.server_info['op'] == 'serverInfo'

@@ -183,6 +183,33 @@ def design_parameters(scenario: Any) -> Dict[str, Any]:
     return out
 
 
+#: Longest wait for ``py-spy dump`` of a hung process, s.
+STACK_DUMP_TIMEOUT_S = 30.0
+
+
+def dump_stacks(proc: 'NodeProcess') -> None:
+    """Append the Python and native stacks of every thread of ``proc`` to its log.
+
+    ``py-spy dump --native`` (requirements.txt) of the live process; where py-spy is missing
+    or not permitted, the log says so instead. Never raises.
+    """
+    import shutil
+
+    exe = shutil.which('py-spy', path=str(Path(sys.executable).parent)) or shutil.which('py-spy')
+    try:
+        if exe is None:
+            text = 'py-spy not found: no stacks'
+        else:
+            run = subprocess.run([exe, 'dump', '--native', '--pid', str(proc.popen.pid)],
+                                 capture_output=True, text=True, timeout=STACK_DUMP_TIMEOUT_S)
+            text = (run.stdout + run.stderr).strip()
+        with open(proc.log_path, 'a', encoding='utf-8') as fh:
+            fh.write(f'\n--- {proc.name} did not stop on SIGINT and SIGTERM; its stacks '
+                     f'before SIGKILL ---\n{text}\n')
+    except (OSError, subprocess.SubprocessError) as exc:
+        sys.stderr.write(f'{proc.name}: no stack dump ({exc})\n')
+
+
 @dataclass
 class NodeProcess:
     """One started node process and where its output goes."""
@@ -263,7 +290,11 @@ def cpu_seconds(pid: int) -> float:
 
 
 def stop_nodes(procs: Iterable[NodeProcess], timeout_s: float = STOP_TIMEOUT_S) -> Dict[str, int]:
-    """Stop node processes: SIGINT, then SIGTERM, then SIGKILL; return their exit codes."""
+    """Stop node processes: SIGINT, then SIGTERM, then SIGKILL; return their exit codes.
+
+    A process still alive ``timeout_s`` after SIGTERM has its stacks written into its log
+    (:func:`dump_stacks`) before it is killed: where it hung is the first thing to know.
+    """
     procs = [p for p in procs]
     for p in procs:
         if p.popen.poll() is None:
@@ -279,6 +310,8 @@ def stop_nodes(procs: Iterable[NodeProcess], timeout_s: float = STOP_TIMEOUT_S) 
         if not alive:
             break
         for p in alive:
+            if sig == signal.SIGKILL:
+                dump_stacks(p)
             p.popen.send_signal(sig)
     codes = {}
     for p in procs:

@@ -1,4 +1,10 @@
-"""The graph runner's layouts and the ``realtime`` object of ``metrics.json`` (no ROS graph)."""
+"""The graph runner's layouts, the ``realtime`` object of ``metrics.json``, stopping processes.
+
+No ROS graph.
+"""
+
+import os
+import time
 
 import pytest
 
@@ -55,3 +61,28 @@ def test_the_container_gets_each_node_with_its_own_ros_args(tmp_path, monkeypatc
         str(tmp_path / 'tdo.yaml'),
         '--node', 'rig_sim', '--ros-args', '-r', '__ns:=/hoist', '--params-file',
         str(tmp_path / 'rig.yaml')]
+
+
+def test_a_node_that_ignores_sigint_and_sigterm_has_its_stacks_logged_then_is_killed(tmp_path):
+    """``stop_nodes``: SIGINT, SIGTERM, then the stacks into the log (py-spy), then SIGKILL."""
+    import sys
+
+    from hoist_control.graph import start_process, stop_nodes
+
+    script = ('import signal, sys, time\n'
+              'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+              'signal.signal(signal.SIGTERM, signal.SIG_IGN)\n'
+              'def hung_in_here():\n'
+              '    print("ready", flush=True)\n'
+              '    time.sleep(120)\n'
+              'hung_in_here()\n')
+    proc = start_process('stubborn', [sys.executable, '-c', script], tmp_path / 'stubborn.log',
+                         dict(os.environ))
+    end = time.monotonic() + 60
+    while 'ready' not in proc.log_path.read_text() and time.monotonic() < end:
+        time.sleep(0.05)
+    codes = stop_nodes([proc], timeout_s=1.0)
+    assert codes == {'stubborn': -9}
+    log = proc.log_path.read_text()
+    assert 'stubborn did not stop on SIGINT and SIGTERM; its stacks before SIGKILL' in log
+    assert 'hung_in_here' in log, log

@@ -18,6 +18,13 @@ receives to :meth:`LiveViewServer.log`; this module owns everything else:
   into those queues (a few microseconds per message, ``bench/live_view.py``) and never waits
   for a socket. A client
   that stops reading its control messages (advertisements, status) is disconnected by the SDK.
+- **At a human's rate.** ``max_rate_hz`` (default :data:`DEFAULT_MAX_RATE_HZ`) serves at most
+  that many messages a second of sample time per topic: the first message of each window of
+  ``1 / max_rate_hz`` by its stamp, so every topic serves the same samples (``/diagnostics``
+  always whole). A plot on a screen needs no more, and each message served costs the graph's
+  process the copy, the SDK's threads the sending and the client its decoding, on the rig's
+  computer when the client runs there (docs/live-view.md); the bag has every sample. 0 serves
+  every message.
 - **On demand.** :class:`Subscriptions` tracks which channels some client subscribed to (the
   SDK's listener calls it from its own thread); the node subscribes to a ROS topic only while a
   client watches its channel, so without a client the live view costs the graph nothing on the
@@ -32,6 +39,7 @@ that one cannot connect. See ``docs/live-view.md``.
 from __future__ import annotations
 
 import ipaddress
+import math
 import re
 import threading
 from dataclasses import dataclass
@@ -43,7 +51,8 @@ from hoist_msgs_py.contract import ALL_TOPICS, DIAGNOSTICS, Topic, topics_by_nam
 
 __all__ = ['LiveViewError', 'DEFAULT_PORT', 'DEFAULT_HOST', 'DEFAULT_BACKLOG', 'SUBPROTOCOL',
            'MESSAGE_ENCODING', 'SCHEMA_ENCODING', 'message_definition', 'LiveChannel',
-           'live_channels', 'port_rule', 'host_rule', 'backlog_rule', 'LogClock',
+           'DEFAULT_MAX_RATE_HZ', 'live_channels', 'port_rule', 'host_rule', 'backlog_rule',
+           'rate_rule', 'LogClock',
            'Subscriptions', 'LiveViewServer', 'foxglove_layout']
 
 #: Default port of the WebSocket server (Foxglove's and foxglove_bridge's default).
@@ -53,6 +62,8 @@ DEFAULT_HOST = '127.0.0.1'
 #: Outgoing data messages queued per client before the oldest is dropped (the SDK's default):
 #: about 0.17 s of the six 1 kHz topics.
 DEFAULT_BACKLOG = 1024
+#: Default most messages a second of sample time served per sample topic (0: every message).
+DEFAULT_MAX_RATE_HZ = 100.0
 #: WebSocket subprotocol the foxglove-sdk server speaks.
 SUBPROTOCOL = 'foxglove.sdk.v1'
 #: Message encoding of every channel: the ROS 2 CDR bytes as received.
@@ -175,6 +186,14 @@ def backlog_rule(value: Any) -> Optional[str]:
     return None
 
 
+def rate_rule(value: Any) -> Optional[str]:
+    """Rule of ``max_rate_hz``: a finite number >= 0 (0: every message); None if valid."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or value < 0:
+        return 'must be a finite number >= 0 (messages a second per topic; 0: every message)'
+    return None
+
+
 class LogClock:
     """The log time of each message: its stamp, as the bag writer logs it.
 
@@ -262,6 +281,9 @@ class LiveViewServer:
         TCP port; 0 picks a free one (see :attr:`port` after :meth:`start`).
     backlog : int
         Outgoing data messages queued per client; when full the oldest is dropped.
+    max_rate_hz : float
+        Most messages a second of sample time served per topic (stamp windows, the same
+        samples on every topic; ``/diagnostics`` always); 0: every message.
     name : str
         Server name shown to clients.
 
@@ -273,14 +295,19 @@ class LiveViewServer:
 
     def __init__(self, channels: Sequence[LiveChannel], host: str = DEFAULT_HOST,
                  port: int = DEFAULT_PORT, backlog: int = DEFAULT_BACKLOG,
+                 max_rate_hz: float = DEFAULT_MAX_RATE_HZ,
                  name: str = 'hoist live_view') -> None:
         for label, value, rule in (('host', host, host_rule), ('port', port, port_rule),
-                                   ('backlog', backlog, backlog_rule)):
+                                   ('backlog', backlog, backlog_rule),
+                                   ('max_rate_hz', max_rate_hz, rate_rule)):
             broken = rule(value)
             if broken:
                 raise LiveViewError(f'parameter {label!r} {broken} (got {value!r})')
         self.channels = list(channels)
         self.host, self.backlog, self.name = host, int(backlog), name
+        self.max_rate_hz = float(max_rate_hz)
+        self._window_ns = round(1e9 / self.max_rate_hz) if self.max_rate_hz > 0 else 0
+        self._last_window: Dict[str, int] = {}
         self._port = int(port)
         self.subscriptions = Subscriptions()
         self.clock = LogClock()
@@ -341,13 +368,18 @@ class LiveViewServer:
         log_time = self.clock.log_time(topic, data)     # the newest stamp, client or not
         if not channel.has_sinks():                     # no client subscribed: nothing to do
             return
+        if self._window_ns and topic is not DIAGNOSTICS:
+            window = log_time // self._window_ns        # the first message of each window
+            if window == self._last_window.get(resolved):
+                return
+            self._last_window[resolved] = window
         channel.log(bytes(data), log_time=log_time)
         self.forwarded[resolved] += 1
 
     def status_values(self) -> Dict[str, str]:
         """Return the server's state for ``/diagnostics`` (url, clients, counts per topic)."""
         values = {'url': self.url, 'clients': str(self.subscriptions.clients()),
-                  'backlog': str(self.backlog)}
+                  'backlog': str(self.backlog), 'max_rate_hz': repr(self.max_rate_hz)}
         values.update({f'forwarded {t}': str(n) for t, n in self.forwarded.items()})
         return values
 

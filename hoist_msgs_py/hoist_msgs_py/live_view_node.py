@@ -15,7 +15,8 @@ Example::
 Parameters (read only): ``port`` (default 8765; 0 any free port), ``host`` (default
 127.0.0.1; 0.0.0.0 serves every interface, see docs/live-view.md for the risk), ``topics``
 (contract names, default all), ``backlog`` (data messages queued per client before the oldest
-is dropped, default 1024), ``on_demand`` (default true), ``diagnostics_period_s`` (default 1).
+is dropped, default 1024), ``max_rate_hz`` (most messages a second per topic, default 100;
+0 every message), ``on_demand`` (default true), ``diagnostics_period_s`` (default 1).
 A bad value exits with status 2 and a message naming the parameter.
 """
 
@@ -26,9 +27,10 @@ from typing import Any, Dict, List, Optional, Sequence
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS
-from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, DEFAULT_PORT, LiveChannel,
-                                     LiveViewError, LiveViewServer, backlog_rule, host_rule,
-                                     live_channels, port_rule)
+from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, DEFAULT_MAX_RATE_HZ,
+                                     DEFAULT_PORT, LiveChannel, LiveViewError, LiveViewServer,
+                                     backlog_rule, host_rule, live_channels, port_rule,
+                                     rate_rule)
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
                                         finite_rule, run_node, status, warn_unknown_overrides)
 
@@ -67,6 +69,10 @@ def make_node(**kwargs: Any) -> Any:
             backlog = declare(self, 'backlog', DEFAULT_BACKLOG, 'Data messages queued per '
                               'client; when full the oldest is dropped', rule=backlog_rule,
                               constraints='>= 1', read_only=True)
+            rate = declare(self, 'max_rate_hz', DEFAULT_MAX_RATE_HZ, 'Most messages a second '
+                           'of sample time served per topic (the same samples on every topic; '
+                           '/diagnostics always); 0: every message', rule=rate_rule,
+                           constraints='>= 0', read_only=True)
             self.on_demand = declare(self, 'on_demand', True, 'Subscribe to a ROS topic only '
                                      'while a client is subscribed to its channel',
                                      read_only=True)
@@ -76,7 +82,8 @@ def make_node(**kwargs: Any) -> Any:
             warn_unknown_overrides(self)
             channels = live_channels(self.get_namespace(), list(names))
             self.server = LiveViewServer(channels, host=host, port=int(port),
-                                         backlog=int(backlog)).start()
+                                         backlog=int(backlog),
+                                         max_rate_hz=float(rate)).start()
             self._channels: Dict[str, LiveChannel] = {c.resolved: c for c in channels}
             self._subs: Dict[str, Any] = {}
             self._version = -1

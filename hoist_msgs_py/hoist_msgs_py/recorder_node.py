@@ -17,7 +17,8 @@ server right after the bag writer. This is the live view of ``hoist-experiment -
 the recorder already receives every message, so a client costs the graph no extra delivery
 (a separate viewer process is one more reader of every topic, paid by each publisher on the
 rig's thread: docs/live-view.md). A message is copied to the server only while some client is
-subscribed to its channel; the server drops the oldest messages of a slow client and never
+subscribed to its channel, and at most ``live_view.max_rate_hz`` (100) a second per topic;
+the server drops the oldest messages of a slow client and never
 waits for a socket, and a failure of the server is logged once and ends the live view, never
 the recording.
 
@@ -44,9 +45,9 @@ from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, T
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
                                         finite_rule, run_node, status)
 from hoist_msgs_py.contract import status_name
-from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, LiveViewError,
-                                     LiveViewServer, backlog_rule, host_rule, live_channels,
-                                     port_rule)
+from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, DEFAULT_MAX_RATE_HZ,
+                                     LiveViewError, LiveViewServer, backlog_rule, host_rule,
+                                     live_channels, port_rule, rate_rule)
 from hoist_msgs_py.ros_qos import qos_profile
 
 #: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
@@ -118,6 +119,11 @@ class Recorder(Node):
         p_live_backlog = declare(self, 'live_view.backlog', DEFAULT_BACKLOG, 'Live view: data '
                                  'messages queued per client; when full the oldest is dropped',
                                  rule=backlog_rule, constraints='>= 1', read_only=True)
+        p_live_rate = declare(self, 'live_view.max_rate_hz', DEFAULT_MAX_RATE_HZ, 'Live view: '
+                              'most messages a second of sample time served per topic (the '
+                              'same samples on every topic; /diagnostics always); 0: every '
+                              'message. The bag has every message whatever this is.',
+                              rule=rate_rule, constraints='>= 0', read_only=True)
 
         known = {t.name: t for t in ALL_TOPICS}
         bad = [n for n in p_topics if n not in known]
@@ -147,6 +153,7 @@ class Recorder(Node):
             self.live = LiveViewServer(live_channels(self.get_namespace(), list(p_topics)),
                                        host=p_live_host, port=int(p_live),
                                        backlog=int(p_live_backlog),
+                                       max_rate_hz=float(p_live_rate),
                                        name='hoist recorder live view').start()
         try:
             self.writer.open()
