@@ -121,6 +121,10 @@ def main() -> None:
     if facts.get('executor_gap_top'):
         print('longest waits between two callbacks (> 2 ms): '
               + '; '.join(f'{ms:.1f} ms {what}' for ms, what in facts['executor_gap_top']))
+    if 'gc_by_generation' in facts:
+        print('garbage collections while spinning: ' + ('; '.join(
+            f'generation {g}: {v["count"]} in {v["total_ms"]:.1f} ms, longest '
+            f'{v["max_ms"]:.2f} ms' for g, v in facts['gc_by_generation'].items()) or 'none'))
     print(f'load average after: {os.getloadavg()[0]:.2f}')
 
 

@@ -143,3 +143,22 @@ def test_shared_sim_time_one_clock_subscription_drives_every_node_s_clock():
         for n in (*nodes, wall, source):
             n.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_the_cpu_report_times_every_garbage_collection_by_generation():
+    import gc
+
+    from hoist_msgs_py.container import CpuAccount
+
+    account = CpuAccount()
+    account.watch_gc()
+    try:
+        gc.collect(0)
+        gc.collect()
+    finally:
+        account.unwatch_gc()
+    report = account.report()['gc']
+    assert report['0']['count'] >= 1 and report['2']['count'] >= 1, report
+    assert 0 <= report['2']['max_ms'] <= report['2']['total_ms']
+    gc.collect()                                    # no longer counted
+    assert account.report()['gc']['2']['count'] == report['2']['count']

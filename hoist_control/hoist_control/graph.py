@@ -794,6 +794,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
         facts['wall_top_by_node'] = {n: v.get('wall_top', [])
                                      for n, v in by_node['nodes'].items()}
         facts['executor_gap_top'] = by_node.get('gap_top', [])
+        facts['gc_by_generation'] = by_node.get('gc', {})
     try:
         record = read_run(bag_dir, controller, namespace=ns)
     except Exception as exc:  # the reader's own errors say what is wrong with the bag

@@ -52,7 +52,9 @@ alone). The first node's ``use_sim_time`` then governs the shared subscription.
 
 ``--cpu-report FILE`` wraps every subscription, timer and service callback with
 ``time.thread_time_ns`` accounting and writes ``{node: {'cpu_s': ..., 'calls': ...}}`` and the
-process's CPU time as JSON at exit (the benchmark's breakdown by node).
+process's CPU time as JSON at exit (the benchmark's breakdown by node), with the count and the
+total and longest wall time of the cyclic garbage collections of each generation while
+spinning.
 """
 
 from __future__ import annotations
@@ -215,6 +217,30 @@ class CpuAccount:
         self.wall_top: Dict[str, List[Tuple[float, str]]] = {}
         self.gap_top: List[Tuple[float, str]] = []
         self._t_end = 0
+        #: Cyclic garbage collections while spinning, by generation: count, total and longest
+        #: wall time (``gc.callbacks``; :meth:`watch_gc`).
+        self.gc_stats: Dict[int, Dict[str, float]] = {}
+        self._gc_t0 = 0
+
+    def watch_gc(self) -> None:
+        """Time every cyclic collection from now on (a ``gc.callbacks`` entry)."""
+        gc.callbacks.append(self._on_gc)
+
+    def unwatch_gc(self) -> None:
+        """Stop timing collections."""
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+
+    def _on_gc(self, phase: str, info: Dict[str, Any]) -> None:
+        if phase == 'start':
+            self._gc_t0 = time.perf_counter_ns()
+            return
+        ms = (time.perf_counter_ns() - self._gc_t0) * 1e-6
+        st = self.gc_stats.setdefault(int(info.get('generation', -1)),
+                                      {'count': 0, 'total_ms': 0.0, 'max_ms': 0.0})
+        st['count'] += 1
+        st['total_ms'] += ms
+        st['max_ms'] = max(st['max_ms'], ms)
 
     def wrap(self, node: Any) -> None:
         """Wrap the callbacks of ``node``'s subscriptions, timers and services (before spin)."""
@@ -267,7 +293,8 @@ class CpuAccount:
                               'max_call_s': self.max_ns[n] * 1e-9,
                               'max_call': self.max_what.get(n, ''),
                               'wall_top': self.wall_top.get(n, [])} for n in self.cpu_ns},
-                'gap_top': self.gap_top, 'process_cpu_s': time.process_time()}
+                'gap_top': self.gap_top, 'process_cpu_s': time.process_time(),
+                'gc': {str(g): v for g, v in sorted(self.gc_stats.items())}}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -341,6 +368,8 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
             gc.freeze()                 # start-up objects: never scanned again
         if gc_mode == 'off':
             gc.disable()
+        if account is not None:
+            account.watch_gc()
         try:
             code = spin(executor, built, timeout_s)
         finally:

@@ -1,0 +1,96 @@
+"""What this machine gives a real-time thread: the gaps in a busy loop that reads the clock.
+
+A thread that never sleeps and never calls the kernel is only ever off its CPU when something
+outside it takes the CPU: a thread of higher priority, an interrupt or softirq, the kernel's
+real-time throttling (``/proc/sys/kernel/sched_rt_runtime_us`` of every
+``sched_rt_period_us``: a CPU whose real-time threads used more than that is taken from them
+for the rest of the period), or, in a virtual machine, the hypervisor running something else
+on the physical CPU (the ``steal`` column of ``/proc/stat``). The rig's 1 kHz tick needs every
+millisecond, so a gap of more than 1 ms here is a late tick there, whatever the graph costs,
+and a gap of more than the watchdog's 20 ms is a fault.
+
+Runs the loop for ``--duration-s`` under ``SCHED_FIFO`` at ``--rt-priority`` (0: normal
+scheduling), with busy time capped at ``--duty`` of each 1 ms period (the rest asleep, as the
+rig's thread is, so that real-time throttling, which needs > 95 % of a CPU, stays out of the
+figure unless ``--duty 1``). Prints the gaps longer than 1 ms inside the busy parts, the
+longest ones, the steal time of the machine meanwhile, the throttling setting and the load.
+
+    .venv/bin/python bench/hiccup.py [--duration-s 30] [--rt-priority 60] [--duty 0.8]
+"""
+
+import argparse
+import os
+import time
+
+
+def steal_ticks() -> int:
+    """Return the machine's steal time so far, in USER_HZ ticks (``/proc/stat``)."""
+    with open('/proc/stat', encoding='ascii') as fh:
+        fields = fh.readline().split()
+    return int(fields[8]) if len(fields) > 8 else 0
+
+
+def read_setting(path: str) -> str:
+    """Return the stripped text of a ``/proc`` setting, or ``'?'``."""
+    try:
+        with open(path, encoding='ascii') as fh:
+            return fh.read().strip()
+    except OSError:
+        return '?'
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--duration-s', type=float, default=30.0)
+    ap.add_argument('--rt-priority', type=int, default=60)
+    ap.add_argument('--duty', type=float, default=0.8,
+                    help='busy share of each 1 ms period (1: never sleep)')
+    args = ap.parse_args()
+    if not 0 < args.duty <= 1:
+        ap.error('--duty must be in (0, 1]')
+    policy = 'normal scheduling'
+    if args.rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+            policy = f'SCHED_FIFO {args.rt_priority}'
+        except (OSError, PermissionError) as exc:
+            policy = f'normal scheduling (SCHED_FIFO refused: {exc})'
+    clock = time.perf_counter
+    busy_s, period_s = 1e-3 * args.duty, 1e-3
+    gaps = []
+    load0, steal0 = os.getloadavg()[0], steal_ticks()
+    t_end = clock() + args.duration_s
+    next_period = clock()
+    while True:
+        start = last = clock()
+        while True:                         # the busy part: nothing but the clock
+            now = clock()
+            if now - last > 1e-3:
+                gaps.append((now - last) * 1e3)
+            last = now
+            if now - start >= busy_s:
+                break
+        if now > t_end:
+            break
+        next_period += period_s
+        pause = next_period - clock()
+        if pause > 0:
+            time.sleep(pause)
+        else:
+            next_period = clock()
+    steal = steal_ticks() - steal0
+    tick_ms = 1000.0 / os.sysconf('SC_CLK_TCK')
+    gaps.sort(reverse=True)
+    print(f'{policy}, busy {args.duty:.0%} of each ms, {args.duration_s:.0f} s, {os.cpu_count()} '
+          f'cpus; real-time throttling {read_setting("/proc/sys/kernel/sched_rt_runtime_us")} '
+          f'of {read_setting("/proc/sys/kernel/sched_rt_period_us")} us; load '
+          f'{load0:.2f} -> {os.getloadavg()[0]:.2f}')
+    print(f'gaps in the busy loop: {len(gaps)} > 1 ms, {sum(g > 5 for g in gaps)} > 5 ms, '
+          f'{sum(g > 20 for g in gaps)} > 20 ms; longest (ms) '
+          f'{", ".join(f"{g:.1f}" for g in gaps[:8]) or "none"}')
+    print(f'steal time of the machine meanwhile: {steal * tick_ms:.0f} ms of CPU '
+          f'({steal * tick_ms / (args.duration_s * 1e3 * os.cpu_count()) * 100:.2f} % of all)')
+
+
+if __name__ == '__main__':
+    main()
