@@ -660,8 +660,10 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
         # -- reset: the rig publishes y[k] again and carries on
         ev['after_watchdog'] = True
         n_before = len(cmd.seen.y)
-        ev['reset_1'] = cmd.call('reset')
+        # Taken before the call: the rig resumes as it answers, and the commander's executor
+        # thread may take samples after it before this thread sees the answer (loaded machine).
         ev['reset_1_t'] = time.monotonic()
+        ev['reset_1'] = cmd.call('reset')
         cmd.wait_for(lambda: cmd.last_k() >= ESTOP_AFTER, 60.0, f'sample {ESTOP_AFTER}',
                      procs, 1)
         ev['resumed_first_k'] = cmd.seen.y[n_before][1]
