@@ -154,10 +154,13 @@ class Probe:
                                       q)
         self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
                                       self.diag.append, qos_profile(contract.DIAGNOSTICS.qos))
+        # The contract's best-effort /clock, with history to spare: at depth 1 a probe that is
+        # late on a loaded machine keeps only the newest (29 of 40 taken once in a make test
+        # beside two busy loops).
         self.node.create_subscription(
             Clock, contract.CLOCK.name,
             lambda m: self.clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
-            qos_profile(contract.CLOCK.qos))
+            qos_profile(contract.CLOCK.qos, 1000))
         self.ex = EventsExecutor(context=self.context)
         self.ex.add_node(self.node)
 

@@ -360,8 +360,9 @@ class Commander:
         self.pub = self.node.create_publisher(JointState, VALVE_COMMAND.name, q)
         self.node.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_y, q)
         self.node.create_subscription(JointState, RIG_APPLIED.name, self._on_applied, q)
+        # best effort as the contract says, with history to spare for a late commander
         self.node.create_subscription(Clock, contract.CLOCK.name, self._on_clock,
-                                      qos_profile(contract.CLOCK.qos))
+                                      qos_profile(contract.CLOCK.qos, 1000))
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS.name, self._on_diag,
                                       qos_profile(DIAGNOSTICS.qos))
         self.reset_client = self.node.create_client(Trigger, contract.RESET_FAULT_SERVICE)
