@@ -1,7 +1,8 @@
 """The live view's core: contract topics as Foxglove WebSocket channels (no rclpy import).
 
-The ``live_view`` node (:mod:`hoist_msgs_py.live_view_node`) hands every serialized message it
-receives to :meth:`LiveViewServer.log`; this module owns everything else:
+The recorder (its ``live_view.*`` parameters, :mod:`hoist_msgs_py.recorder_node`) and the
+``live_view`` node (:mod:`hoist_msgs_py.live_view_node`) hand every serialized message they
+receive to :meth:`LiveViewServer.log`; this module owns everything else:
 
 - **One channel per contract topic**, named by its resolved topic (``/hoist/rig/measurement``,
   ``/clock``, ``/diagnostics``), message encoding ``cdr`` (the bytes exactly as received),

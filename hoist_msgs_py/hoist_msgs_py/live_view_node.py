@@ -5,8 +5,11 @@ Serves every contract topic of its namespace (the sample streams, ``/clock``,
 raw CDR bytes it receives (:mod:`hoist_msgs_py.live_view` holds the channels, schemas, log
 times and the server). It subscribes to a ROS topic (``raw=True``, the contract QoS) only
 while a Foxglove client is subscribed to its channel, so an idle live view costs the graph
-nothing, and it is a node of its own, never part of the recorder: a viewer cannot slow or kill
-the recording, and a dead or slow client loses only its own old messages.
+nothing; a dead or slow client loses only its own old messages. As a process of its own it is
+one more reader of every topic it serves, which each publisher pays for on its own thread:
+beside a running rig prefer the recorder's live view (``live_view.port`` of the recorder,
+``hoist-experiment --live-view``; docs/live-view.md). This node is for a graph without a
+recorder, or a viewer kept apart from the recording.
 
 Example::
 
