@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from typing import Any, List, Optional, Sequence
+from typing import Any, Callable, List, Optional, Sequence
 
 from hoist_msgs_py import contract
 
@@ -138,12 +138,23 @@ class _StatusWatch:
     def _on_diag(self, msg: Any) -> None:
         self.seen.extend(st for st in msg.status if st.name.startswith(self._prefix))
 
-    def newest_after(self, n: int, executor: Any, wait_s: float) -> Optional[Any]:
-        """Return the newest status after the first ``n`` seen, waiting up to ``wait_s``."""
+    def newest_after(self, n: int, executor: Any, wait_s: float,
+                     prefer: Optional[Callable[[Any], bool]] = None) -> Optional[Any]:
+        """Return the newest status after the first ``n`` seen, waiting up to ``wait_s``.
+
+        With ``prefer``, wait (up to ``wait_s``) for a status it accepts and return the newest
+        such one, else the newest status: a status the node published before the request can
+        still arrive after it (seen on a loaded machine), and it does not say why.
+        """
         t_end = time.monotonic() + wait_s
-        while time.monotonic() < t_end and len(self.seen) <= n:
+        while time.monotonic() < t_end:
+            fresh = self.seen[n:]
+            if fresh and (prefer is None or any(prefer(st) for st in fresh)):
+                break
             executor.spin_once(timeout_sec=0.05)
-        return self.seen[-1] if len(self.seen) > n else None
+        fresh = self.seen[n:]
+        chosen = [st for st in fresh if prefer(st)] if prefer is not None else []
+        return (chosen or fresh or [None])[-1]
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -190,7 +201,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                   '(is it running, in this ROS_DOMAIN_ID?)', file=sys.stderr)
             return EXIT_NO_ANSWER
         if args.command != 'get' and not ok:
-            st = watch.newest_after(n_seen, executor, 3.0)
+            # the refusal's own status is not OK and names the cause
+            st = watch.newest_after(n_seen, executor, 3.0,
+                                    prefer=lambda st: st.level != st.OK)
             why = f': {st.message}' if st is not None else ''
             print(f'hoist-lifecycle: {target} refused {args.command}{why}; state '
                   f'{state.label} [{state.id}]', file=sys.stderr)
