@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -66,6 +67,27 @@ def test_controller_process_exits_non_zero_on_a_bad_parameter(tmp_path, bad, tex
                           text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert text in proc.stderr
+
+
+def _finish(proc, timeout_s: float = 20.0) -> str:
+    """Return the output of ``proc`` once it exits; one hung at shutdown fails with its stacks.
+
+    A node process hung once at shutdown on a loaded machine (open in issue 10): its Python and
+    native stacks (``py-spy dump --native``) are what is needed to find where.
+    """
+    try:
+        return proc.communicate(timeout=timeout_s)[0]
+    except subprocess.TimeoutExpired:
+        spy = Path(sys.executable).parent / 'py-spy'
+        try:
+            stacks = subprocess.run([str(spy), 'dump', '--native', '--pid', str(proc.pid)],
+                                    capture_output=True, text=True, timeout=30).stdout
+        except (OSError, subprocess.SubprocessError) as exc:
+            stacks = f'(no stacks: {exc})'
+        proc.kill()
+        out = proc.communicate()[0]
+        raise AssertionError(f'{proc.args[0]} did not stop within {timeout_s:g} s of SIGINT; '
+                             f'its stacks:\n{stacks}\n--- its output ---\n{out}') from None
 
 
 def test_lockstep_graph_of_node_processes_equals_the_offline_protocol(tmp_path):
@@ -149,7 +171,7 @@ def test_lockstep_graph_of_node_processes_equals_the_offline_protocol(tmp_path):
         rclpy.try_shutdown(context=ctx)
         for p in procs:
             p.send_signal(signal.SIGINT)
-        outs = [p.communicate(timeout=20)[0] for p in procs]
+        outs = [_finish(p) for p in procs]
     assert [p.returncode for p in procs] == [0, 0, 0], outs
     assert 'silent' not in outs[2], outs[2]
     # The offline step protocol with the same parameters.
