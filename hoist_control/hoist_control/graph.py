@@ -187,27 +187,34 @@ def design_parameters(scenario: Any) -> Dict[str, Any]:
 STACK_DUMP_TIMEOUT_S = 30.0
 
 
-def dump_stacks(proc: 'NodeProcess') -> None:
-    """Append the Python and native stacks of every thread of ``proc`` to its log.
+def process_stacks(pid: int) -> str:
+    """Return the Python and native stacks of every thread of process ``pid``.
 
-    ``py-spy dump --native`` (requirements.txt) of the live process; where py-spy is missing
-    or not permitted, the log says so instead. Never raises.
+    ``py-spy dump --native`` (requirements.txt); where py-spy is missing, not permitted or
+    too slow, the text says so instead. Never raises.
     """
     import shutil
 
     exe = shutil.which('py-spy', path=str(Path(sys.executable).parent)) or shutil.which('py-spy')
+    if exe is None:
+        return 'py-spy not found: no stacks'
     try:
-        if exe is None:
-            text = 'py-spy not found: no stacks'
-        else:
-            run = subprocess.run([exe, 'dump', '--native', '--pid', str(proc.popen.pid)],
-                                 capture_output=True, text=True, timeout=STACK_DUMP_TIMEOUT_S)
-            text = (run.stdout + run.stderr).strip()
+        run = subprocess.run([exe, 'dump', '--native', '--pid', str(pid)],
+                             capture_output=True, text=True, timeout=STACK_DUMP_TIMEOUT_S)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f'no stacks ({exc})'
+    return (run.stdout + run.stderr).strip()
+
+
+def dump_stacks(proc: 'NodeProcess') -> None:
+    """Append the stacks of every thread of ``proc`` (:func:`process_stacks`) to its log."""
+    text = process_stacks(proc.popen.pid)
+    try:
         with open(proc.log_path, 'a', encoding='utf-8') as fh:
             fh.write(f'\n--- {proc.name} did not stop on SIGINT and SIGTERM; its stacks '
                      f'before SIGKILL ---\n{text}\n')
-    except (OSError, subprocess.SubprocessError) as exc:
-        sys.stderr.write(f'{proc.name}: no stack dump ({exc})\n')
+    except OSError as exc:
+        sys.stderr.write(f'{proc.name}: no stack dump ({exc})\n{text}\n')
 
 
 @dataclass

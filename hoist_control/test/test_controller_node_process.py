@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,12 +77,9 @@ def _finish(proc, timeout_s: float = 20.0) -> str:
     try:
         return proc.communicate(timeout=timeout_s)[0]
     except subprocess.TimeoutExpired:
-        spy = Path(sys.executable).parent / 'py-spy'
-        try:
-            stacks = subprocess.run([str(spy), 'dump', '--native', '--pid', str(proc.pid)],
-                                    capture_output=True, text=True, timeout=30).stdout
-        except (OSError, subprocess.SubprocessError) as exc:
-            stacks = f'(no stacks: {exc})'
+        from hoist_control.graph import process_stacks
+
+        stacks = process_stacks(proc.pid)
         proc.kill()
         out = proc.communicate()[0]
         raise AssertionError(f'{proc.args[0]} did not stop within {timeout_s:g} s of SIGINT; '
