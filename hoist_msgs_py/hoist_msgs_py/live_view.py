@@ -53,7 +53,7 @@ from hoist_msgs_py.contract import ALL_TOPICS, DIAGNOSTICS, Topic, topics_by_nam
 __all__ = ['LiveViewError', 'DEFAULT_PORT', 'DEFAULT_HOST', 'DEFAULT_BACKLOG', 'SUBPROTOCOL',
            'MESSAGE_ENCODING', 'SCHEMA_ENCODING', 'message_definition', 'LiveChannel',
            'DEFAULT_MAX_RATE_HZ', 'live_channels', 'port_rule', 'host_rule', 'backlog_rule',
-           'rate_rule', 'LogClock',
+           'rate_rule', 'declare_server_parameters', 'LogClock',
            'Subscriptions', 'LiveViewServer', 'foxglove_layout']
 
 #: Default port of the WebSocket server (Foxglove's and foxglove_bridge's default).
@@ -193,6 +193,31 @@ def rate_rule(value: Any) -> Optional[str]:
             or not math.isfinite(value) or value < 0:
         return 'must be a finite number >= 0 (messages a second per topic; 0: every message)'
     return None
+
+
+def declare_server_parameters(node: Any, prefix: str = '') -> Dict[str, Any]:
+    """Declare the server's ``host``, ``backlog`` and ``max_rate_hz`` on ``node``.
+
+    The parameters of every node that serves a live view (the ``live_view`` node with no
+    ``prefix``, the recorder with ``'live_view.'``), described and checked in one place (read
+    only; a bad value raises :class:`hoist_msgs_py.node_runtime.ParameterRuleError` naming
+    it). Returns them as keyword arguments of :class:`LiveViewServer`.
+    """
+    from hoist_msgs_py.node_runtime import declare
+
+    host = declare(node, f'{prefix}host', DEFAULT_HOST, 'Interface the live view binds: '
+                   '127.0.0.1 this machine only; 0.0.0.0 every interface (anyone who can reach '
+                   'the port sees the rig; see docs/live-view.md)', rule=host_rule,
+                   constraints='an IP address of this machine', read_only=True)
+    backlog = declare(node, f'{prefix}backlog', DEFAULT_BACKLOG, 'Live view: data messages '
+                      'queued per client; when full the oldest is dropped', rule=backlog_rule,
+                      constraints='>= 1', read_only=True)
+    rate = declare(node, f'{prefix}max_rate_hz', DEFAULT_MAX_RATE_HZ, 'Live view: most '
+                   'messages a second of sample time served per topic (the same samples on '
+                   'every topic; /diagnostics always); 0: every message. A bag keeps every '
+                   'message whatever this is.', rule=rate_rule, constraints='>= 0',
+                   read_only=True)
+    return {'host': host, 'backlog': int(backlog), 'max_rate_hz': float(rate)}
 
 
 class LogClock:

@@ -30,10 +30,8 @@ from typing import Any, Dict, List, Optional, Sequence
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS
-from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, DEFAULT_MAX_RATE_HZ,
-                                     DEFAULT_PORT, LiveChannel, LiveViewError, LiveViewServer,
-                                     backlog_rule, host_rule, live_channels, port_rule,
-                                     rate_rule)
+from hoist_msgs_py.live_view import (DEFAULT_PORT, LiveChannel, LiveViewError, LiveViewServer,
+                                     declare_server_parameters, live_channels, port_rule)
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
                                         finite_rule, run_node, status, warn_unknown_overrides)
 
@@ -62,20 +60,10 @@ def make_node(**kwargs: Any) -> Any:
             port = declare(self, 'port', DEFAULT_PORT, 'TCP port of the WebSocket server '
                            '(0: any free port, logged)', rule=port_rule,
                            constraints='0..65535', read_only=True)
-            host = declare(self, 'host', DEFAULT_HOST, 'Interface to bind: 127.0.0.1 this '
-                           'machine only; 0.0.0.0 every interface (anyone who can reach the '
-                           'port sees the rig; see docs/live-view.md)', rule=host_rule,
-                           constraints='an IP address of this machine', read_only=True)
             names = declare(self, 'topics', [t.name for t in ALL_TOPICS],
                             'Contract topics to serve (names as in contract.py)',
                             read_only=True)
-            backlog = declare(self, 'backlog', DEFAULT_BACKLOG, 'Data messages queued per '
-                              'client; when full the oldest is dropped', rule=backlog_rule,
-                              constraints='>= 1', read_only=True)
-            rate = declare(self, 'max_rate_hz', DEFAULT_MAX_RATE_HZ, 'Most messages a second '
-                           'of sample time served per topic (the same samples on every topic; '
-                           '/diagnostics always); 0: every message', rule=rate_rule,
-                           constraints='>= 0', read_only=True)
+            server_args = declare_server_parameters(self)
             self.on_demand = declare(self, 'on_demand', True, 'Subscribe to a ROS topic only '
                                      'while a client is subscribed to its channel',
                                      read_only=True)
@@ -84,9 +72,7 @@ def make_node(**kwargs: Any) -> Any:
                              rule=finite_rule('nonnegative'), read_only=True)
             warn_unknown_overrides(self)
             channels = live_channels(self.get_namespace(), list(names))
-            self.server = LiveViewServer(channels, host=host, port=int(port),
-                                         backlog=int(backlog),
-                                         max_rate_hz=float(rate)).start()
+            self.server = LiveViewServer(channels, port=int(port), **server_args).start()
             self._channels: Dict[str, LiveChannel] = {c.resolved: c for c in channels}
             self._subs: Dict[str, Any] = {}
             self._version = -1

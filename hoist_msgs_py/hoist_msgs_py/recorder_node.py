@@ -45,9 +45,8 @@ from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, T
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
                                         finite_rule, run_node, status)
 from hoist_msgs_py.contract import status_name
-from hoist_msgs_py.live_view import (DEFAULT_BACKLOG, DEFAULT_HOST, DEFAULT_MAX_RATE_HZ,
-                                     LiveViewError, LiveViewServer, backlog_rule, host_rule,
-                                     live_channels, port_rule, rate_rule)
+from hoist_msgs_py.live_view import (LiveViewError, LiveViewServer, declare_server_parameters,
+                                     live_channels, port_rule)
 from hoist_msgs_py.ros_qos import qos_profile
 
 #: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
@@ -112,18 +111,7 @@ class Recorder(Node):
                          'Foxglove on ws://HOST:PORT (-1: no live view; 0: any free port, '
                          'logged)', rule=live_port_rule, constraints='-1 or 0..65535',
                          read_only=True)
-        p_live_host = declare(self, 'live_view.host', DEFAULT_HOST, 'Interface the live view '
-                              'binds: 127.0.0.1 this machine only; 0.0.0.0 every interface '
-                              '(see docs/live-view.md)', rule=host_rule,
-                              constraints='an IP address of this machine', read_only=True)
-        p_live_backlog = declare(self, 'live_view.backlog', DEFAULT_BACKLOG, 'Live view: data '
-                                 'messages queued per client; when full the oldest is dropped',
-                                 rule=backlog_rule, constraints='>= 1', read_only=True)
-        p_live_rate = declare(self, 'live_view.max_rate_hz', DEFAULT_MAX_RATE_HZ, 'Live view: '
-                              'most messages a second of sample time served per topic (the '
-                              'same samples on every topic; /diagnostics always); 0: every '
-                              'message. The bag has every message whatever this is.',
-                              rule=rate_rule, constraints='>= 0', read_only=True)
+        live_args = declare_server_parameters(self, 'live_view.')
 
         known = {t.name: t for t in ALL_TOPICS}
         bad = [n for n in p_topics if n not in known]
@@ -151,10 +139,8 @@ class Recorder(Node):
         self.live: Optional[LiveViewServer] = None
         if p_live >= 0:
             self.live = LiveViewServer(live_channels(self.get_namespace(), list(p_topics)),
-                                       host=p_live_host, port=int(p_live),
-                                       backlog=int(p_live_backlog),
-                                       max_rate_hz=float(p_live_rate),
-                                       name='hoist recorder live view').start()
+                                       port=int(p_live), name='hoist recorder live view',
+                                       **live_args).start()
         try:
             self.writer.open()
         except BaseException:
