@@ -190,19 +190,29 @@ STACK_DUMP_TIMEOUT_S = 30.0
 def process_stacks(pid: int) -> str:
     """Return the Python and native stacks of every thread of process ``pid``.
 
-    ``py-spy dump --native`` (requirements.txt); where py-spy is missing, not permitted or
-    too slow, the text says so instead. Never raises.
+    ``py-spy dump --native`` (requirements.txt) for the threads that run Python, then, where
+    ``gdb`` is installed, its ``thread apply all bt`` for every thread (py-spy shows neither
+    the DDS threads nor native frames it cannot unwind). Where a tool is missing, not
+    permitted or too slow, the text says so instead. Never raises.
     """
     import shutil
 
     exe = shutil.which('py-spy', path=str(Path(sys.executable).parent)) or shutil.which('py-spy')
-    if exe is None:
-        return 'py-spy not found: no stacks'
+    parts = [_tool_output([exe, 'dump', '--native', '--pid', str(pid)]) if exe
+             else 'py-spy not found: no Python stacks']
+    gdb = shutil.which('gdb')
+    if gdb is not None:
+        parts.append('--- gdb: thread apply all bt ---\n' + _tool_output(
+            [gdb, '-p', str(pid), '-batch', '-nx', '-ex', 'thread apply all bt']))
+    return '\n'.join(parts)
+
+
+def _tool_output(cmd: List[str]) -> str:
+    """Return what ``cmd`` printed, or why it could not run (never raises)."""
     try:
-        run = subprocess.run([exe, 'dump', '--native', '--pid', str(pid)],
-                             capture_output=True, text=True, timeout=STACK_DUMP_TIMEOUT_S)
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=STACK_DUMP_TIMEOUT_S)
     except (OSError, subprocess.SubprocessError) as exc:
-        return f'no stacks ({exc})'
+        return f'no stacks from {Path(cmd[0]).name} ({exc})'
     return (run.stdout + run.stderr).strip()
 
 

@@ -353,6 +353,10 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
                                 refuse=(ParameterRuleError, BagWriteError, LiveViewError))
         except ContainerError as exc:
             refuse_and_exit('hoist_container', str(exc), EXIT_BAD_ARGUMENTS)
+        except Exception:
+            if rclpy.ok():
+                raise
+            return EXIT_OK              # SIGINT while building: rclpy shut the context down
         if sim_time == 'shared':
             share_sim_time(built)
         if rt_priority > 0:

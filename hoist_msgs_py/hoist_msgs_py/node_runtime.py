@@ -724,8 +724,9 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
     ``<label>: <message>`` on stderr and the process exits :data:`EXIT_BAD_PARAMETER` at once);
     spin it (:func:`spin`, ``timeout_s`` at a time) on the executor its ``executor_name`` names
     (``events`` if it has none) until the context shuts down or the node sets ``exit_code``;
-    ``KeyboardInterrupt`` and ``ExternalShutdownException`` end it cleanly; ``finally``:
-    ``destroy_node`` and ``rclpy.try_shutdown``.
+    ``KeyboardInterrupt`` and ``ExternalShutdownException`` end it cleanly, and so does SIGINT
+    or SIGTERM while the node is still being built (its next rclpy call raises on the shut-down
+    context: exit 0, no traceback); ``finally``: ``destroy_node`` and ``rclpy.try_shutdown``.
 
     Returns
     -------
@@ -747,6 +748,10 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
             node = factory()
         except refuse as exc:
             refuse_and_exit(label, str(exc), EXIT_BAD_PARAMETER)
+        except Exception:
+            if rclpy.ok():
+                raise
+            return EXIT_OK              # SIGINT while building: rclpy shut the context down
         executor = make_executor(getattr(node, 'executor_name', 'events'), node.context)
         executor.add_node(node)
         try:

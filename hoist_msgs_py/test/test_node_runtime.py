@@ -159,3 +159,42 @@ def test_container_refuses_an_rt_priority_out_of_range(capsys):
     with pytest.raises(SystemExit) as info:
         main(['--rt-priority', '100', '--node', 'tdo'])
     assert info.value.code == 2 and '--rt-priority must be in [0, 99]' in capsys.readouterr().err
+
+
+_EARLY_SIGINT = """
+import os, signal, sys, time
+import rclpy
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from hoist_msgs_py.node_runtime import run_node
+
+def factory():
+    node = Node('early')
+    if sys.argv[1] == 'sigint':
+        os.kill(os.getpid(), signal.SIGINT)     # as a user's Ctrl-C while the node builds
+        end = time.monotonic() + 20
+        while rclpy.ok() and time.monotonic() < end:
+            time.sleep(0.01)
+    else:
+        raise RuntimeError('a build error of the node itself')
+    node.create_publisher(JointState, 'x', 10)  # raises: the context is shut down
+    return node
+
+sys.exit(run_node('early', factory))
+"""
+
+
+@pytest.mark.parametrize('case', ['sigint', 'error'])
+def test_run_node_ends_cleanly_on_sigint_while_the_node_builds(case):
+    # Five node processes started together on a loaded machine took seconds to build; a
+    # SIGINT then made create_publisher raise on the shut-down context and the process died
+    # with a traceback (exit 1). A real build error must still surface.
+    import subprocess
+    import sys
+    env = dict(os.environ, ROS_DOMAIN_ID='72', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    run = subprocess.run([sys.executable, '-c', _EARLY_SIGINT, case], env=env,
+                         capture_output=True, text=True, timeout=60)
+    if case == 'sigint':
+        assert run.returncode == 0 and 'Traceback' not in run.stderr, run.stderr
+    else:
+        assert run.returncode == 1 and 'a build error of the node itself' in run.stderr
