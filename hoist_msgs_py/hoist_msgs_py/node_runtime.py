@@ -38,9 +38,12 @@ importable without ROS.
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
 import math
 import signal
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+import sys
+from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -54,13 +57,19 @@ __all__ = [
     'log_irregular_sample', 'read_record', 'SampleIntake', 'SamplePublisher',
     'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array', 'StatusSlot',
     'make_executor', 'realtime_scheduling', 'quiet_sigint', 'quiet_at_shutdown', 'spin',
-    'run_node',
+    'TEARDOWN_TIMEOUT_S', 'EXIT_TEARDOWN_HUNG', 'teardown_deadline', 'run_node',
 ]
 
 #: Exit status of a node that ran to its end (or was stopped by SIGINT / SIGTERM).
 EXIT_OK = 0
 #: Exit status of a node whose parameters were refused at start.
 EXIT_BAD_PARAMETER = 2
+#: Exit status of a process whose teardown did not end within :data:`TEARDOWN_TIMEOUT_S`
+#: (:func:`teardown_deadline`; ``faulthandler`` exits 1, as an uncaught exception does).
+EXIT_TEARDOWN_HUNG = 1
+#: Longest a process's teardown (``destroy_node``, ``rclpy.try_shutdown``) may take, in s;
+#: below the graph runner's 10 s between SIGINT and SIGTERM.
+TEARDOWN_TIMEOUT_S = 8.0
 #: Executors a node can run on (parameter ``executor``).
 EXECUTORS = ('events', 'single_threaded')
 
@@ -714,6 +723,26 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optiona
     return None
 
 
+@contextlib.contextmanager
+def teardown_deadline(timeout_s: float = TEARDOWN_TIMEOUT_S) -> Iterator[None]:
+    """Bound the teardown in the block: past ``timeout_s``, print every stack and exit 1.
+
+    A node process hung at shutdown about once in twenty loaded test runs: its main thread
+    stayed inside ``Node.destroy_node``'s native call, holding the GIL, so neither SIGINT nor
+    SIGTERM could end it (Python signal handlers run only between bytecodes) and no Python
+    thread could time it out. ``faulthandler``'s watchdog is a C thread that needs no GIL: it
+    writes ``Timeout (0:00:08)!`` and every thread's Python stack to stderr, then calls
+    ``_exit(1)`` (:data:`EXIT_TEARDOWN_HUNG`). Whatever the block finished before (a recorder
+    closes its bag first in its ``destroy_node``) is kept; a normal teardown cancels the timer.
+    """
+    sys.stderr.flush()
+    faulthandler.dump_traceback_later(timeout_s, exit=True, file=sys.stderr)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
 def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str]] = None,
              *, refuse: Tuple[type, ...] = (ParameterRuleError,),
              timeout_s: float = 0.1) -> int:
@@ -726,7 +755,8 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
     (``events`` if it has none) until the context shuts down or the node sets ``exit_code``;
     ``KeyboardInterrupt`` and ``ExternalShutdownException`` end it cleanly, and so does SIGINT
     or SIGTERM while the node is still being built (its next rclpy call raises on the shut-down
-    context: exit 0, no traceback); ``finally``: ``destroy_node`` and ``rclpy.try_shutdown``.
+    context: exit 0, no traceback); ``finally``: ``destroy_node`` and ``rclpy.try_shutdown``,
+    bounded by :func:`teardown_deadline` (a hung teardown exits 1 with every stack printed).
 
     Returns
     -------
@@ -762,8 +792,9 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        with teardown_deadline():
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     code = getattr(node, 'exit_code', None)
     return EXIT_OK if code is None else int(code)

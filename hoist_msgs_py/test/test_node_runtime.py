@@ -198,3 +198,30 @@ def test_run_node_ends_cleanly_on_sigint_while_the_node_builds(case):
         assert run.returncode == 0 and 'Traceback' not in run.stderr, run.stderr
     else:
         assert run.returncode == 1 and 'a build error of the node itself' in run.stderr
+
+
+_TEARDOWN = """
+import sys, time
+from hoist_msgs_py.node_runtime import teardown_deadline
+with teardown_deadline(0.5):
+    if sys.argv[1] == 'hung':
+        sum(range(10 ** 12))    # one native call that keeps the GIL, as the hung destroy_node
+time.sleep(1.0)                 # the timer was cancelled: nothing fires after the block
+print('ended')
+"""
+
+
+@pytest.mark.parametrize('case', ['hung', 'normal'])
+def test_teardown_deadline_ends_a_teardown_stuck_in_native_code(case):
+    import subprocess
+    import sys
+    import time
+    t0 = time.monotonic()
+    run = subprocess.run([sys.executable, '-c', _TEARDOWN, case], capture_output=True,
+                         text=True, timeout=120)
+    if case == 'hung':
+        assert run.returncode == 1, run.stderr
+        assert run.stderr.startswith('Timeout (0:00:00.500000)!'), run.stderr
+        assert 'ended' not in run.stdout and time.monotonic() - t0 < 60
+    else:
+        assert run.returncode == 0 and run.stdout == 'ended\n', run.stderr
