@@ -735,8 +735,13 @@ def teardown_deadline(timeout_s: float = TEARDOWN_TIMEOUT_S) -> Iterator[None]:
     ``_exit(1)`` (:data:`EXIT_TEARDOWN_HUNG`). Whatever the block finished before (a recorder
     closes its bag first in its ``destroy_node``) is kept; a normal teardown cancels the timer.
     """
-    sys.stderr.flush()
-    faulthandler.dump_traceback_later(timeout_s, exit=True, file=sys.stderr)
+    out = sys.stderr
+    try:
+        out.fileno()
+    except (AttributeError, OSError, ValueError):   # a replaced stderr (pytest's capture)
+        out = sys.__stderr__
+    out.flush()
+    faulthandler.dump_traceback_later(timeout_s, exit=True, file=out)
     try:
         yield
     finally:
