@@ -24,7 +24,9 @@ suite tests the rig alone. Nothing here spells a topic name: everything comes fr
 The lock-step sessions run the rig's watchdog at :data:`LOCKSTEP_WATCHDOG_S` (250 ms), the
 realtime ones at the 20 ms default, their processes under ``SCHED_RR`` once up where permitted
 (:func:`realtime_scheduling`). A safe state the script did not cause fails the session at the
-step that met it, with the rig's fault text (:class:`UnexpectedSafeState`); every fault the
+step that met it, with the rig's fault text (:class:`UnexpectedSafeState`), except one: a
+realtime watchdog trip right after the loop stood still for a host hiccup's time
+(:class:`HostStall`) runs the session once more, with a warning; every fault the
 script causes it resets itself (the last, the limit fault, ends the session). Timing checks
 take their figures from the outside: the bag's stamps name the samples, the commander's
 receive times time them.
@@ -40,6 +42,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
@@ -103,6 +106,12 @@ ONE_RT_CPU = False
 RT_DRIVE_V = (10.0, -10.0)
 #: Tension-difference limit of the realtime session (N); the differential drive crosses it.
 RT_TENSION_DIFF_LIMIT_N = 1200.0
+#: A realtime watchdog trip that follows a standstill of the loop of this range, s (no
+#: measurement received by the commander, which answers each at once, for at least the first
+#: and at most the second) is the host's (:class:`HostStall`): this VM takes the CPU from a
+#: SCHED_RR thread for 8-36 ms under load (bench/hiccup.py, docs/timing.md). Longer is no host
+#: hiccup but a blocked loop (a DDS call that waits 1 s): that fails at once.
+HOST_STALL_S = (0.010, 0.100)
 
 
 def normal_v(k: int) -> Tuple[float, float]:
@@ -226,6 +235,25 @@ def realtime_scheduling(pids: Sequence[int], on: bool = True, priority: int = RT
 
 class UnexpectedSafeState(AssertionError):
     """The rig went to the safe state where the script did not make it (the cause named)."""
+
+
+class HostStall(UnexpectedSafeState):
+    """An unexpected watchdog trip after the loop stood still for a host hiccup's time.
+
+    The commander answers each measurement at once, so a gap in the measurements it received
+    (:func:`loop_standstill_s`) of :data:`HOST_STALL_S` before the trip means the rig, or the
+    commander, did not run: the watchdog was right to trip, and the trip says nothing of the
+    rig's code. A realtime session that ends so is run once more (:func:`_session`); the second
+    must pass, and the first one's cause is reported as a warning.
+    """
+
+
+def loop_standstill_s(receipts: Sequence[float], t_end: float, window_s: float = 0.1) -> float:
+    """Return the longest gap, s, between the measurement receipts that end in the
+    ``window_s`` up to ``t_end`` (the last one to ``t_end`` included); inf if none came."""
+    before = [t for t in receipts if t <= t_end - window_s]
+    times = before[-1:] + [t for t in receipts if t_end - window_s < t <= t_end] + [t_end]
+    return max(b - a for a, b in zip(times, times[1:])) if len(times) > 1 else math.inf
 
 
 class Proc:
@@ -482,9 +510,15 @@ class Commander:
                 last = (f'; the commander sent its last command before it (stamped '
                         f'{sent[-1][1]}) {(t_start - sent[-1][0]) * 1e3:.1f} ms before it '
                         'received the 0 V record' if sent else '')
-                raise UnexpectedSafeState(
-                    f'unexpected safe state at sample {k} while waiting for {what} (load '
-                    f'{os.getloadavg()[0]:.2f}): {self.fault_cause(t_start, procs[:1])}{last}')
+                cause = self.fault_cause(t_start, procs[:1])
+                text = (f'unexpected safe state at sample {k} while waiting for {what} (load '
+                        f'{os.getloadavg()[0]:.2f}): {cause}{last}')
+                gap = loop_standstill_s([r[0] for r in self.seen.y], t_start)
+                if 'watchdog' in cause and HOST_STALL_S[0] <= gap <= HOST_STALL_S[1]:
+                    raise HostStall(f'{text}; before it the commander received no measurement '
+                                    f'for {gap * 1e3:.1f} ms (it answers each at once): the '
+                                    'loop stood still on this host')
+                raise UnexpectedSafeState(text)
             time.sleep(0.005)
 
     def fault_cause(self, after_t: float, procs: Sequence['Proc'] = ()) -> str:
@@ -794,7 +828,8 @@ def rig(request: Any) -> str:
 
 
 #: Each session runs once: its Run, or the AssertionError that ended it (re-raised for every
-#: check that needs the session, never retried).
+#: check that needs the session, never retried), except that a realtime session a host stall
+#: ended (:class:`HostStall`) is run once more.
 _CACHE: Dict[Tuple[str, str], Any] = {}
 
 
@@ -802,10 +837,17 @@ def _session(rig: str, timing: str, tmp_path_factory: Any) -> Run:
     key = (rig, timing)
     if key not in _CACHE:
         script = run_lockstep if timing == 'lockstep' else run_realtime
-        try:
-            _CACHE[key] = script(rig, tmp_path_factory.mktemp(f'{rig}_{timing}'))
-        except AssertionError as exc:
-            _CACHE[key] = exc
+        for attempt in (1, 2):
+            try:
+                _CACHE[key] = script(rig, tmp_path_factory.mktemp(f'{rig}_{timing}'))
+            except HostStall as exc:
+                _CACHE[key] = exc
+                if attempt == 1 and timing == 'realtime':
+                    warnings.warn(f'the {timing} session of {rig} is run again: {exc}')
+                    continue
+            except AssertionError as exc:
+                _CACHE[key] = exc
+            break
     if isinstance(_CACHE[key], AssertionError):
         pytest.fail(f'the {timing} session of {rig} failed: {_CACHE[key]}', pytrace=False)
     return _CACHE[key]

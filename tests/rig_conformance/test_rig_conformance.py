@@ -19,7 +19,8 @@ from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASURE
 from .conftest import (BAD_FROM, BAD_KINDS, BAD_TO, BIN, CLAMP_FROM, CLAMP_TO, CLAMP_V, DOMAIN,
                        END_AT, EXTERNAL_TARGET, LOCKSTEP_WATCHDOG_S, NAN_FROM, NAN_TO, NS,
                        RT_BAD_AT, RT_DRIVE_V, RT_SILENT_AT, RT_TENSION_DIFF_LIMIT_N,
-                       RT_WARMUP_SAMPLES, RT_WATCHDOG_S, WATCHDOG_AT, normal_v, read_bag,
+                       RT_WARMUP_SAMPLES, RT_WATCHDOG_S, WATCHDOG_AT, Commander, HostStall,
+                       Seen, UnexpectedSafeState, loop_standstill_s, normal_v, read_bag,
                        rig_params, rig_statuses, ros_env, status_values, write_params)
 
 I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
@@ -623,3 +624,47 @@ def test_an_unexpected_safe_state_fails_the_wait_and_names_its_cause():
     cmd.wait_for(lambda: True, 5.0, 'sample 500', expected=0)            # met: no check
     with pytest.raises(AssertionError, match='timed out'):
         cmd.wait_for(lambda: False, 0.05, 'sample 500', expected=1)     # the one expected
+
+
+def _tripped_commander(gap_s: float, cause: str) -> Commander:
+    """A commander (no rclpy) that saw 1 kHz measurements, each answered, then a gap of
+    ``gap_s`` before the rig's first 0 V record, whose fault text is ``cause``."""
+    cmd = Commander.__new__(Commander)
+    cmd.seen = Seen()
+    t = 100.0
+    for k in range(100):
+        cmd.seen.y.append((t, k, np.zeros(len(RIG_MEASUREMENT.channels))))
+        cmd.seen.sent.append((t + 1e-4, k, (0.0, 0.0)))
+        t += DT
+    t_safe = t - DT + gap_s
+    for k, safe in ((98, 0.0), (99, 1.0)):
+        a = np.zeros(len(RIG_APPLIED.channels))
+        a[I_SAFE] = safe
+        cmd.seen.applied.append((t_safe if safe else t - 2 * DT, k, a))
+    cmd.fault_cause = lambda after_t, procs=(): cause
+    return cmd
+
+
+@pytest.mark.parametrize('gap_s, cause, host', [
+    (0.022, 'watchdog: no fresh command for 23.8 ms', True),
+    (0.001, 'watchdog: no fresh command for 23.8 ms', False),   # the commander was silent
+    (0.022, 'limit: tension difference 1300 N', False),         # not the watchdog
+    (0.5, 'watchdog: no fresh command for 501 ms', False),      # a blocked loop, no hiccup
+])
+def test_an_unexpected_safe_state_is_put_on_the_host_only_after_a_hiccup(gap_s, cause, host):
+    """Only a watchdog trip right after a 10-100 ms standstill of the measurements is a
+    HostStall (the realtime session is then run once more); every other unexpected safe state
+    fails the session as it is."""
+    cmd = _tripped_commander(gap_s, cause)
+    with pytest.raises(UnexpectedSafeState) as err:
+        cmd.wait_for(lambda: False, 5.0, 'sample 1300')
+    assert isinstance(err.value, HostStall) is host, str(err.value)
+    assert cause in str(err.value)
+
+
+def test_loop_standstill_is_the_longest_gap_before_the_trip():
+    receipts = [1.0 + i * DT for i in range(50)] + [1.0 + 49 * DT + 0.03]
+    assert loop_standstill_s(receipts, receipts[-1] + 0.0005) == pytest.approx(0.03)
+    assert loop_standstill_s(receipts, receipts[-1] + 0.05) == pytest.approx(0.05)
+    assert loop_standstill_s([1.0], 1.5) == pytest.approx(0.5)      # none in the window
+    assert loop_standstill_s([], 5.0) == math.inf
