@@ -518,7 +518,9 @@ class Commander:
                     raise HostStall(f'{text}; before it the commander received no measurement '
                                     f'for {gap * 1e3:.1f} ms (it answers each at once): the '
                                     'loop stood still on this host')
-                raise UnexpectedSafeState(text)
+                raise UnexpectedSafeState(f'{text}; the longest gap between the measurements '
+                                          f'the commander received before it: '
+                                          f'{gap * 1e3:.1f} ms')
             time.sleep(0.005)
 
     def fault_cause(self, after_t: float, procs: Sequence['Proc'] = ()) -> str:
