@@ -248,6 +248,26 @@ class HostStall(UnexpectedSafeState):
     """
 
 
+def thread_cpu_s(pid: str = 'self') -> Dict[int, Tuple[str, float]]:
+    """Return ``{tid: (name, user + system CPU s)}`` of every thread of ``pid`` (``/proc``)."""
+    out: Dict[int, Tuple[str, float]] = {}
+    tick = os.sysconf('SC_CLK_TCK')
+    try:
+        tids = os.listdir(f'/proc/{pid}/task')
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f'/proc/{pid}/task/{tid}/stat', encoding='ascii') as fh:
+                text = fh.read()
+        except OSError:
+            continue
+        name = text[text.index('(') + 1:text.rindex(')')]
+        fields = text[text.rindex(')') + 2:].split()
+        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
 def loop_standstill_s(receipts: Sequence[float], t_end: float, window_s: float = 0.1) -> float:
     """Return the longest gap, s, between the measurement receipts that end in the
     ``window_s`` up to ``t_end`` (the last one to ``t_end`` included); inf if none came."""
@@ -414,8 +434,18 @@ class Commander:
             os.setpriority(os.PRIO_PROCESS, self._main_tid, PRIORITY_NICE)
         except OSError:
             pass
+        self._cpu0 = thread_cpu_s()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
+
+    def busiest_threads(self, n: int = 4) -> str:
+        """Return the ``n`` threads of this process that used the most CPU since it began."""
+        now = thread_cpu_s()
+        cpu0 = getattr(self, '_cpu0', {})
+        used = sorted(((cpu - cpu0.get(tid, (name, 0.0))[1], name, tid)
+                       for tid, (name, cpu) in now.items()), reverse=True)[:n]
+        py = {t.native_id: t.name for t in threading.enumerate()}
+        return ', '.join(f'{py.get(tid, name)} ({tid}) {cpu:.2f} s' for cpu, name, tid in used)
 
     def _spin(self) -> None:
         try:                                   # this thread only (Linux: a thread is a task)
@@ -517,10 +547,12 @@ class Commander:
                 if 'watchdog' in cause and HOST_STALL_S[0] <= gap <= HOST_STALL_S[1]:
                     raise HostStall(f'{text}; before it the commander received no measurement '
                                     f'for {gap * 1e3:.1f} ms (it answers each at once): the '
-                                    'loop stood still on this host')
+                                    'loop stood still on this host (the busiest threads of '
+                                    f"the commander's process: {self.busiest_threads()})")
                 raise UnexpectedSafeState(f'{text}; the longest gap between the measurements '
                                           f'the commander received before it: '
-                                          f'{gap * 1e3:.1f} ms')
+                                          f'{gap * 1e3:.1f} ms; the busiest threads of the '
+                                          f"commander's process: {self.busiest_threads()}")
             time.sleep(0.005)
 
     def fault_cause(self, after_t: float, procs: Sequence['Proc'] = ()) -> str:
