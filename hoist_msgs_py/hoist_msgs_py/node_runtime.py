@@ -727,7 +727,7 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optiona
 def teardown_deadline(timeout_s: float = TEARDOWN_TIMEOUT_S) -> Iterator[None]:
     """Bound the teardown in the block: past ``timeout_s``, print every stack and exit 1.
 
-    A node process hung at shutdown about once in twenty loaded test runs: its main thread
+    A node process hung at shutdown twice in the loaded test runs of issue 10: its main thread
     stayed inside ``Node.destroy_node``'s native call, holding the GIL, so neither SIGINT nor
     SIGTERM could end it (Python signal handlers run only between bytecodes) and no Python
     thread could time it out. ``faulthandler``'s watchdog is a C thread that needs no GIL: it
