@@ -381,10 +381,14 @@ class Seen:
 
 
 class Commander:
-    """An rclpy node in the test process: answers each measurement with ``policy(k)``.
+    """An rclpy node in the test process: answers the newest measurement with ``policy(k)``.
 
     ``policy(k)`` returns a list of commands (each two floats) to publish, stamped k, in
-    order; an empty list leaves the sample unanswered.
+    order; an empty list leaves the sample unanswered. Measurements that queued up behind the
+    one taken are taken with it and recorded, and only the newest is answered, as a controller
+    does: answers to the older ones would reach the rig stale. (Once, on a quiet machine, the
+    commander answered every measurement 21 samples late and later 114: the rig refused them
+    as stale, rightly, and its watchdog tripped.)
     """
 
     def __init__(self, domain: int) -> None:
@@ -406,7 +410,8 @@ class Commander:
         self.bad_at: Callable[[int], bool] = lambda k: False
         q = qos_profile(contract.SAMPLE_QOS)
         self.pub = self.node.create_publisher(JointState, VALVE_COMMAND.name, q)
-        self.node.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_y, q)
+        self._y_sub = self.node.create_subscription(JointState, RIG_MEASUREMENT.name,
+                                                    self._on_y, q)
         self.node.create_subscription(JointState, RIG_APPLIED.name, self._on_applied, q)
         # best effort as the contract says, with history to spare for a late commander
         self.node.create_subscription(Clock, contract.CLOCK.name, self._on_clock,
@@ -460,16 +465,32 @@ class Commander:
                     return
                 raise
 
+    def _queued_measurements(self) -> List[Any]:
+        """Take the measurements that arrived behind the one being handled (oldest first)."""
+        out = []
+        with self._y_sub.handle:
+            while True:
+                taken = self._y_sub.handle.take_message(self._y_sub.msg_type, False)
+                if taken is None:
+                    return out
+                out.append(taken[0])
+
     def _on_y(self, msg: Any) -> None:
         from hoist_msgs_py.records import RecordError, from_msg, to_msg
         now = time.monotonic()
-        try:
-            stamp_ns, y = from_msg(RIG_MEASUREMENT, msg)
-        except RecordError as exc:
-            self.seen.malformed.append(str(exc))
+        newest = None
+        for m in [msg] + self._queued_measurements():
+            try:
+                stamp_ns, y = from_msg(RIG_MEASUREMENT, m)
+            except RecordError as exc:
+                self.seen.malformed.append(str(exc))
+                continue
+            k = contract.ns_to_sample(stamp_ns)
+            self.seen.y.append((now, k, y))
+            newest = stamp_ns, k
+        if newest is None:
             return
-        k = contract.ns_to_sample(stamp_ns)
-        self.seen.y.append((now, k, y))
+        stamp_ns, k = newest
         if self.bad_at(k):
             for kind, bad in bad_commands(stamp_ns):
                 self.pub.publish(bad)
