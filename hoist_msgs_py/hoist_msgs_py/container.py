@@ -328,7 +328,7 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     The talker idiom of :func:`hoist_msgs_py.node_runtime.run_node`, for several nodes:
     UDP instead of shared memory, ``rclpy.init``, build, spin until a node sets ``exit_code``
     or the context shuts down, ``finally`` destroy every node (last built first) and
-    ``rclpy.try_shutdown``, bounded by :func:`~hoist_msgs_py.node_runtime.teardown_deadline`.
+    ``rclpy.try_shutdown`` (:func:`~hoist_msgs_py.node_runtime.shut_down`).
     ``rt_priority`` > 0: ``SCHED_FIFO`` for the executor thread; ``sim_time`` ``'shared'``: one
     ``/clock`` subscription (:func:`share_sim_time`).
     """
@@ -339,8 +339,8 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     from hoist_msgs_py.bag_writer import BagWriteError
     from hoist_msgs_py.live_view import LiveViewError
     from hoist_msgs_py.node_runtime import (EXIT_OK, ParameterRuleError, make_executor,
-                                            quiet_sigint, realtime_scheduling, spin,
-                                            teardown_deadline)
+                                            quiet_sigint, realtime_scheduling, shut_down,
+                                            spin)
     from hoist_msgs_py.process import refuse_and_exit
 
     quiet_sigint()
@@ -386,10 +386,7 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        with teardown_deadline():
-            for node in reversed(built):
-                node.destroy_node()
-            rclpy.try_shutdown()
+        shut_down(list(reversed(built)))
         if account is not None and cpu_report:
             with open(cpu_report, 'w', encoding='utf-8') as fh:
                 json.dump(account.report(), fh, indent=1)

@@ -57,7 +57,8 @@ __all__ = [
     'log_irregular_sample', 'read_record', 'SampleIntake', 'SamplePublisher',
     'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array', 'StatusSlot',
     'make_executor', 'realtime_scheduling', 'quiet_sigint', 'quiet_at_shutdown', 'spin',
-    'TEARDOWN_TIMEOUT_S', 'EXIT_TEARDOWN_HUNG', 'teardown_deadline', 'run_node',
+    'TEARDOWN_TIMEOUT_S', 'EXIT_TEARDOWN_HUNG', 'teardown_deadline', 'shut_down',
+    'run_node',
 ]
 
 #: Exit status of a node that ran to its end (or was stopped by SIGINT / SIGTERM).
@@ -748,6 +749,21 @@ def teardown_deadline(timeout_s: float = TEARDOWN_TIMEOUT_S) -> Iterator[None]:
         faulthandler.cancel_dump_traceback_later()
 
 
+def shut_down(nodes: Sequence[Any]) -> None:
+    """End a node process: destroy ``nodes`` in order, then shut rclpy down.
+
+    ``destroy_node`` of each, then ``rclpy.try_shutdown``, the whole bounded by
+    :func:`teardown_deadline`. :func:`run_node` and
+    :func:`hoist_msgs_py.container.run_container` both end so.
+    """
+    import rclpy
+
+    with teardown_deadline():
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
 def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str]] = None,
              *, refuse: Tuple[type, ...] = (ParameterRuleError,),
              timeout_s: float = 0.1) -> int:
@@ -760,8 +776,8 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
     (``events`` if it has none) until the context shuts down or the node sets ``exit_code``;
     ``KeyboardInterrupt`` and ``ExternalShutdownException`` end it cleanly, and so does SIGINT
     or SIGTERM while the node is still being built (its next rclpy call raises on the shut-down
-    context: exit 0, no traceback); ``finally``: ``destroy_node`` and ``rclpy.try_shutdown``,
-    bounded by :func:`teardown_deadline` (a hung teardown exits 1 with every stack printed).
+    context: exit 0, no traceback); ``finally``: :func:`shut_down` (``destroy_node`` and
+    ``rclpy.try_shutdown``, a hung teardown exits 1 with every stack printed).
 
     Returns
     -------
@@ -797,9 +813,6 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        with teardown_deadline():
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
+        shut_down([node] if node is not None else [])
     code = getattr(node, 'exit_code', None)
     return EXIT_OK if code is None else int(code)

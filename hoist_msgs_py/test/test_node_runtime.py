@@ -219,8 +219,9 @@ def test_teardown_deadline_ends_a_teardown_stuck_in_native_code(case):
     t0 = time.monotonic()
     run = subprocess.run([sys.executable, '-c', _TEARDOWN, case], capture_output=True,
                          text=True, timeout=120)
+    from hoist_msgs_py.node_runtime import EXIT_TEARDOWN_HUNG
     if case == 'hung':
-        assert run.returncode == 1, run.stderr
+        assert run.returncode == EXIT_TEARDOWN_HUNG, run.stderr
         assert run.stderr.startswith('Timeout (0:00:00.500000)!'), run.stderr
         assert 'ended' not in run.stdout and time.monotonic() - t0 < 60
     else:

@@ -107,7 +107,7 @@ RT_DRIVE_V = (10.0, -10.0)
 #: Tension-difference limit of the realtime session (N); the differential drive crosses it.
 RT_TENSION_DIFF_LIMIT_N = 1200.0
 #: A realtime watchdog trip that follows a standstill of the loop of this range, s (no
-#: measurement received by the commander, which answers each at once, for at least the first
+#: measurement received by the commander, which takes each at once, for at least the first
 #: and at most the second) is the host's (:class:`HostStall`): this VM takes the CPU from a
 #: SCHED_RR thread for 8-36 ms under load (bench/hiccup.py, docs/timing.md). Longer is no host
 #: hiccup but a blocked loop (a DDS call that waits 1 s): that fails at once.
@@ -240,7 +240,7 @@ class UnexpectedSafeState(AssertionError):
 class HostStall(UnexpectedSafeState):
     """An unexpected watchdog trip after the loop stood still for a host hiccup's time.
 
-    The commander answers each measurement at once, so a gap in the measurements it received
+    The commander takes each measurement at once, so a gap in the measurements it received
     (:func:`loop_standstill_s`) of :data:`HOST_STALL_S` before the trip means the rig, or the
     commander, did not run: the watchdog was right to trip, and the trip says nothing of the
     rig's code. A realtime session that ends so is run once more (:func:`_session`); the second
@@ -567,7 +567,7 @@ class Commander:
                 gap = loop_standstill_s([r[0] for r in self.seen.y], t_start)
                 if 'watchdog' in cause and HOST_STALL_S[0] <= gap <= HOST_STALL_S[1]:
                     raise HostStall(f'{text}; before it the commander received no measurement '
-                                    f'for {gap * 1e3:.1f} ms (it answers each at once): the '
+                                    f'for {gap * 1e3:.1f} ms (it takes each at once): the '
                                     'loop stood still on this host (the busiest threads of '
                                     f"the commander's process: {self.busiest_threads()})")
                 raise UnexpectedSafeState(f'{text}; the longest gap between the measurements '
