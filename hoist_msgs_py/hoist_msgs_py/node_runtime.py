@@ -58,7 +58,7 @@ __all__ = [
     'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array', 'StatusSlot',
     'make_executor', 'realtime_scheduling', 'quiet_sigint', 'quiet_at_shutdown', 'spin',
     'TEARDOWN_TIMEOUT_S', 'EXIT_TEARDOWN_HUNG', 'teardown_deadline', 'shut_down',
-    'run_node',
+    'USAGE', 'check_command_line', 'run_node',
 ]
 
 #: Exit status of a node that ran to its end (or was stopped by SIGINT / SIGTERM).
@@ -764,11 +764,53 @@ def shut_down(nodes: Sequence[Any]) -> None:
         rclpy.try_shutdown()
 
 
+#: What ``<node> --help`` prints (``{label}``: the executable's name).
+USAGE = """usage: {label} [--ros-args [-p NAME:=VALUE]... [--params-file FILE] [-r FROM:=TO]...]
+
+A ROS 2 node of the hoist project; it takes no flags of its own. Its parameters are
+set as ROS arguments; each one is declared with its description and rule (docs/nodes.md,
+docs/real-rig.md and docs/bags.md list them); a value that breaks its rule is refused at
+start, exit 2.
+"""
+
+
+def check_command_line(label: str, args: Optional[Sequence[str]] = None) -> Optional[int]:
+    """Look at a node's command line before anything starts; return an exit status or None.
+
+    A node takes ROS arguments only (after ``--ros-args``). ``-h`` / ``--help`` prints
+    :data:`USAGE` and returns :data:`EXIT_OK`; any other argument outside ``--ros-args``
+    is refused, naming it, with :data:`EXIT_BAD_PARAMETER` (a mistyped flag must not start
+    a rig that ignores it); ``None``: the line is fine, start the node.
+
+    Parameters
+    ----------
+    label : str
+        The executable's name, e.g. ``'rig_sim'``.
+    args : sequence of str, optional
+        The command line, ``argv[0]`` first; ``sys.argv`` if None.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if args is None else args)
+    extra = remove_ros_args(argv)[1:]
+    if not extra:
+        return None
+    if any(a in ('-h', '--help') for a in extra):
+        print(USAGE.format(label=label), end='', flush=True)
+        return EXIT_OK
+    print(f'{label}: unrecognised arguments: {" ".join(extra)} (a node takes ROS arguments '
+          f'only: {label} --ros-args -p NAME:=VALUE; --help shows the usage)',
+          file=sys.stderr, flush=True)
+    return EXIT_BAD_PARAMETER
+
+
 def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str]] = None,
              *, refuse: Tuple[type, ...] = (ParameterRuleError,),
-             timeout_s: float = 0.1) -> int:
+             timeout_s: float = 0.1, own_flags: bool = False) -> int:
     """Run one node as a process in the Jazzy talker idiom; return the exit status.
 
+    :func:`check_command_line` first (``--help``, or a flag outside ``--ros-args`` refused
+    with exit 2; skipped with ``own_flags`` for an executable that parsed its own flags);
     :func:`hoist_msgs_py.dds_transport.configure` (UDP, not shared memory); ``rclpy.init``;
     build the node with ``factory()`` (an exception of ``refuse`` is printed as
     ``<label>: <message>`` on stderr and the process exits :data:`EXIT_BAD_PARAMETER` at once);
@@ -790,6 +832,10 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
     from hoist_msgs_py import dds_transport
     from hoist_msgs_py.process import refuse_and_exit
 
+    if not own_flags:
+        verdict = check_command_line(label, args)
+        if verdict is not None:
+            return verdict
     quiet_sigint()                      # SIGINT: leave the loop below, no traceback
     dds_transport.configure()           # UDP, never shared memory (a dead reader stalls it)
     rclpy.init(args=args)

@@ -299,7 +299,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return EXIT_BAD_INPUT
     replayed = [t for t in topics if t is not CLOCK]
     return run_node('hoist-replay', lambda: make_replay_node(args, probe, replayed), argv,
-                    refuse=(BagError, ReplayError))
+                    refuse=(BagError, ReplayError), own_flags=True)
 
 
 def replay(source: BagSource, topics: Sequence[Topic], pubs: Dict[Topic, object],

@@ -180,7 +180,7 @@ def factory():
     node.create_publisher(JointState, 'x', 10)  # raises: the context is shut down
     return node
 
-sys.exit(run_node('early', factory))
+sys.exit(run_node('early', factory, ['early']))
 """
 
 
@@ -226,3 +226,33 @@ def test_teardown_deadline_ends_a_teardown_stuck_in_native_code(case):
         assert 'ended' not in run.stdout and time.monotonic() - t0 < 60
     else:
         assert run.returncode == 0 and run.stdout == 'ended\n', run.stderr
+
+
+@pytest.mark.parametrize('argv, code, out, err', [
+    (['tdo'], None, '', ''),
+    (['tdo', '--ros-args', '-p', 'x:=1', '-r', '__ns:=/a'], None, '', ''),
+    (['tdo', '--help'], 0, 'usage: tdo [--ros-args', ''),
+    (['tdo', '-h', '--ros-args', '-p', 'x:=1'], 0, 'usage: tdo', ''),
+    (['tdo', '--rate', '5'], 2, '', 'tdo: unrecognised arguments: --rate 5 (a node takes ROS'),
+    (['tdo', '--ros-args', '-p', 'x:=1', '--', 'extra'], 2, '', 'arguments: extra'),
+])
+def test_check_command_line_answers_help_and_refuses_stray_flags(argv, code, out, err, capsys):
+    from hoist_msgs_py.node_runtime import check_command_line
+    assert check_command_line('tdo', argv) == code
+    got = capsys.readouterr()
+    assert got.out.startswith(out) and (err in got.err if err else got.err == '')
+
+
+@pytest.mark.parametrize('flag, code, stream, text', [
+    ('--help', 0, 'stdout', 'usage: rig_sim [--ros-args'),
+    ('--profile', 2, 'stderr', 'rig_sim: unrecognised arguments: --profile'),
+])
+def test_a_node_given_a_flag_answers_without_starting(flag, code, stream, text):
+    # rig_sim --help used to start a simulated rig that ignored the flag
+    import subprocess
+    import sys
+    env = dict(os.environ, ROS_DOMAIN_ID='72', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    run = subprocess.run([os.path.join(os.path.dirname(sys.executable), 'rig_sim'), flag],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert run.returncode == code and text in getattr(run, stream), run
+    assert '[INFO]' not in run.stderr + run.stdout     # no node started, no rig announced
