@@ -12,12 +12,16 @@ callbacks. Targets: composed >= 3000 steps/s, processes >= 1000 steps/s (real ti
 
     .venv/bin/python bench/graph_lockstep.py [--controllers pi,mdobc] [--executors events]
         [--transports udp,middleware] [--layouts composed,processes] [--recorder process]
+        [--intra-process on,off] [--repeat 3]
 
 ``--transports``: ``udp`` is the project's DDS transport (hoist_msgs_py.dds_transport),
 ``middleware`` rmw_fastrtps's own (shared memory and UDP, with the stall after a dead peer of
 docs/real-rig.md): what UDP costs per step. ``--publication-modes``: ``sync`` is rmw_fastrtps's
 default, ``async`` sets ``RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS`` for every process
-(Fast DDS asynchronous publication, docs/timing.md).
+(Fast DDS asynchronous publication, docs/timing.md). ``--intra-process on,off`` runs the
+composed cases with the container's intra-process delivery and without (docs/architecture.md);
+``--repeat N`` runs every case N times in turn and prints the medians and the on/off ratio of
+each pair.
 """
 
 import argparse
@@ -48,7 +52,14 @@ def main() -> None:
     ap.add_argument('--publication-modes', default='sync', help="'sync', 'async' or both")
     ap.add_argument('--clock-period', type=int, default=1,
                     help='rig publishes /clock every n samples (1: the contract)')
+    ap.add_argument('--intra-process', default='on',
+                    help="the container's --intra-process: 'on', 'off' or both ('on,off')")
+    ap.add_argument('--repeat', type=int, default=1,
+                    help='run the whole set of cases this many times, in turn (A B A B ...)')
     args = ap.parse_args()
+    ipc_modes = args.intra_process.split(',')
+    if not set(ipc_modes) <= {'on', 'off'}:
+        ap.error(f'--intra-process: {args.intra_process!r} is not on, off or on,off')
     scenario = load_named_scenario(args.scenario)
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     env = dict(os.environ)
@@ -60,12 +71,14 @@ def main() -> None:
     print(f'{"layout":<10} {"transport":<10} {"publish":<7} {"controller":<10} '
           f'{"executor":<16} {"steps":>6} {"steps/s":>8} {"publish":>8} '
           f'{"wait":>8} {"apply":>8} {"backend":>8} {"lat p50":>8} {"lat p99":>8}  (us, ms)')
-    runs = [(lay, tr, pm, ex, ctrl, st) for lay in args.layouts.split(',')
+    runs = [(lay, tr, pm, ex, ctrl, st, ipc) for lay in args.layouts.split(',')
             for tr in args.transports.split(',')
             for pm in args.publication_modes.split(',')
             for ex in args.executors.split(',') for ctrl in args.controllers.split(',')
-            for st in args.sim_time.split(',')]
-    for layout, transport, mode, ex, ctrl, sim_time in runs:
+            for st in args.sim_time.split(',')
+            for ipc in (ipc_modes if lay == 'composed' else ['-'])] * max(1, args.repeat)
+    figures = {}
+    for layout, transport, mode, ex, ctrl, sim_time, ipc in runs:
         env['HOIST_DDS_TRANSPORT'] = transport
         env.pop('RMW_FASTRTPS_PUBLICATION_MODE', None)
         if mode == 'async':
@@ -79,7 +92,8 @@ def main() -> None:
                                      rig_overrides={'clock_period_samples':
                                                     args.clock_period},
                                      layout=layout, recorder=args.recorder, gc_mode=args.gc,
-                                     cpu_by_node=layout == 'composed', sim_time=sim_time)
+                                     cpu_by_node=layout == 'composed', sim_time=sim_time,
+                                     intra_process=ipc != 'off')
             st = facts['rig_status']
             f = {k: float(st.get(k, 'nan')) for k in (
                 'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
@@ -91,7 +105,11 @@ def main() -> None:
                   f'{f["step_apply_us"]:>8.1f} {f["step_backend_us"]:>8.1f} '
                   f'{f["latency_p50_ms"]:>8.3f} {f["latency_p99_ms"]:>8.3f}  '
                   f'(total {time.monotonic() - t0:.1f} s incl. start-up'
-                  f'{", sim time " + sim_time if layout == "composed" else ""})')
+                  f'{", sim time " + sim_time if layout == "composed" else ""}'
+                  f'{", intra-process " + ipc if layout == "composed" else ""})')
+            case = (layout, transport, mode, ctrl, ex, sim_time, ipc)
+            cpu = facts.get('cpu_us_per_step', {})
+            figures.setdefault(case, []).append((f['steps_per_s'], sum(cpu.values())))
             print('    CPU per step, us (while running): ' + ', '.join(
                 f'{n} {c:.0f}' for n, c in facts.get('cpu_us_per_step', {}).items()))
             if 'cpu_us_per_step_by_node' in facts:
@@ -100,6 +118,19 @@ def main() -> None:
                           f'{n} {c:.0f}' for n, c in facts['cpu_us_per_step_by_node'].items()))
             print(f'    load average now: {os.getloadavg()[0]:.2f}')
     print(f'load average after: {os.getloadavg()[0]:.2f}')
+    print('median over the repeats: steps/s, CPU us per step (all processes)')
+    for case, runs_ in figures.items():
+        sps = sorted(r[0] for r in runs_)
+        cpu = sorted(r[1] for r in runs_)
+        print(f'    {" ".join(case)}: {sps[len(sps) // 2]:.0f} steps/s '
+              f'({sps[0]:.0f}-{sps[-1]:.0f}), {cpu[len(cpu) // 2]:.0f} us CPU per step')
+    for case in figures:
+        if case[-1] == 'on' and case[:-1] + ('off',) in figures:
+            pairs = zip(figures[case], figures[case[:-1] + ('off',)])
+            ratios = sorted(a[0] / b[0] for a, b in pairs)
+            each = ', '.join(f'{r:.2f}' for r in ratios)
+            print(f'    intra-process on/off, steps/s, {" ".join(case[:-1])}: '
+                  f'{ratios[len(ratios) // 2]:.2f} (pair by pair {each})')
 
 
 if __name__ == '__main__':

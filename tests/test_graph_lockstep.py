@@ -6,6 +6,8 @@ controller runs again as five node processes, and its bag must hold the same mes
 log time, bytes) as the composed one, /diagnostics aside.
 """
 
+import time
+
 import numpy as np
 import pytest
 
@@ -161,3 +163,109 @@ def test_the_rig_starts_only_once_the_recorder_matched_every_recorded_topic(grap
         log = (out / 'logs' / name / 'container.log').read_text()
         assert 'rig/start: released' in log, log[-2000:]
         assert log.index('rig/start: released') < log.index('running lockstep'), log[-2000:]
+
+
+def test_intra_process_off_gives_the_same_bags_for_every_controller(graph_run, tmp_path_factory,
+                                                                    new_domain_id):
+    """The composed run again with ``--intra-process off`` (every message through Fast DDS):
+    the six bags hold the same messages (topic, log time, bytes), /diagnostics aside."""
+    import os
+
+    from hoist_control.graph import run_graph
+    from hoist_control.registry import CONTROLLERS
+
+    scenario, out_on, _, _ = graph_run
+    out_off = tmp_path_factory.mktemp('graph_intra_off')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    run_graph(scenario, list(CONTROLLERS), out_off, progress=False, env=env,
+              layout='composed', intra_process=False)
+    for controller in CONTROLLERS:
+        a = _messages(out_on / 'bags' / controller)
+        b = _messages(out_off / 'bags' / controller)
+        assert sorted(a) == sorted(b), controller
+        for name in a:
+            if name != contract.DIAGNOSTICS.name:
+                assert a[name] == b[name], (controller, name)
+
+
+class _TopicCounter:
+    """Every contract topic of a namespace counted by a node of this (another) process."""
+
+    def __init__(self, domain_id, namespace='/hoist'):
+        import threading
+
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.experimental import EventsExecutor
+
+        from hoist_msgs_py.recorder_node import message_class
+        from hoist_msgs_py.ros_qos import qos_profile
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('outside_counter', namespace=namespace,
+                                      context=self.context)
+        self.counts = {}
+        for name, topic in contract.topics_by_name(namespace).items():
+            self.counts[name] = 0
+            self.node.create_subscription(message_class(topic.msg_type), name,
+                                          self._counter(name), qos_profile(topic.qos, 10000),
+                                          raw=True)
+        self.ex = EventsExecutor(context=self.context)
+        self.ex.add_node(self.node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _counter(self, name):
+        def count(_):
+            self.counts[name] += 1
+        return count
+
+    def _spin(self):
+        from rclpy.task import Future
+        never = Future()
+        while not self._stop.is_set():
+            self.ex.spin_until_future_complete(never, timeout_sec=0.05)
+
+    def close(self, linger_s=1.0):
+        import rclpy
+        time.sleep(linger_s)            # the last messages on their way
+        self._stop.set()
+        self.thread.join(10)
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def test_a_reader_in_another_process_gets_every_message_with_intra_process_on(
+        tmp_path, tiny_scenario, new_domain_id):
+    """A composed lock-step run with intra-process delivery on, and a node of this process
+    subscribed to every contract topic: it counts every message of every topic the bag holds
+    (the container sends over DDS what a reader elsewhere needs). The rig waits for one more
+    measurement subscriber than the graph has, this counter."""
+    import os
+
+    from hoist_control.graph import run_one
+
+    domain = new_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    counter = _TopicCounter(domain)
+    try:
+        run_one('mdobc', tiny_scenario, tmp_path, env=env, progress=False,
+                rig_overrides={'start.measurement_subscribers': 5, 'start.settle_s': 1.0})
+    finally:
+        counter.close()
+    bag = _messages(tmp_path / 'bags' / 'mdobc')
+    clock, diagnostics = contract.CLOCK.name, contract.DIAGNOSTICS.name
+    for name, msgs in bag.items():
+        if name not in (clock, diagnostics):
+            assert counter.counts[name] == len(msgs) > 0, name
+    # /clock is best effort: a loaded reader may lose some, none comes twice. Statuses go out
+    # before the counter has matched, and the bag leaves out the recorder's own.
+    assert 0 < counter.counts[clock] <= len(bag[clock])
+    assert counter.counts[diagnostics] > 0
+    for topic in RECORD_TOPICS:
+        assert counter.counts[resolved_name(topic)] == 750, topic.name

@@ -632,14 +632,15 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             niceness: Optional[Mapping[str, int]] = None, gains: Any = None,
             layout: str = 'composed', recorder: str = 'container', gc_mode: str = 'freeze',
             cpu_by_node: bool = False, rig: str = 'rig_sim', rt_priority: int = 0,
-            sim_time: str = 'shared', live_view_port: Optional[int] = None
-            ) -> Tuple[Any, float, Dict[str, Any]]:
+            sim_time: str = 'shared', live_view_port: Optional[int] = None,
+            intra_process: bool = True) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
     ``layout`` (:data:`LAYOUTS`) and ``recorder`` (:data:`RECORDER_PLACES`) say which nodes
     share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc`` and
     ``rt_priority`` its ``--rt-priority`` (composed only; 0: normal scheduling) and
-    ``sim_time`` its ``--sim-time`` (``'shared'``: one ``/clock`` subscription per container);
+    ``sim_time`` its ``--sim-time`` (``'shared'``: one ``/clock`` subscription per container)
+    and ``intra_process`` its ``--intra-process`` (on: no DDS between the nodes it holds);
     ``live_view_port``: the recorder serves the live view on ``ws://127.0.0.1:PORT`` while it
     records (its ``live_view.port``; None: no live view);
     ``cpu_by_node`` has the container account its callbacks' CPU time by node
@@ -691,7 +692,8 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     exes = {name: (package, exe) for name, package, exe in NODES}
     exes['rig'] = ('hoist_plant', rig)
     cpu_file = gdir / 'cpu_by_node.json'
-    options = ['--executor', executor, '--gc', gc_mode, '--sim-time', sim_time] + (
+    options = ['--executor', executor, '--gc', gc_mode, '--sim-time', sim_time,
+               '--intra-process', 'on' if intra_process else 'off'] + (
         ['--cpu-report', str(cpu_file)] if cpu_by_node else []) + (
         ['--rt-priority', str(rt_priority)] if rt_priority else [])
     procs: List[NodeProcess] = []

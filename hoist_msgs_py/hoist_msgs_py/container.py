@@ -5,13 +5,16 @@ service: the node list and each node's ``--ros-args`` are given on the command l
 gets exactly the arguments it would get as its own process (params files, remaps, namespace),
 and all of them are added to ONE executor that the process owns and spins a timeout at a time
 (:func:`hoist_msgs_py.node_runtime.spin`, never ``spin()`` without one). The nodes do not
-know they share a process; they are wired by the same topics (Fast DDS delivers inside a
-process without its transports).
+know they share a process; they are wired by the same topics. ``--intra-process on`` (the
+default) hands the messages between them over without DDS
+(:class:`hoist_msgs_py.intra_process.IntraProcess`, as rclcpp's intra-process manager does);
+DDS still carries them to readers in other processes. ``off``: Fast DDS delivers inside the
+process as it does between processes.
 
 .. code-block:: text
 
     hoist_container [--executor events|single_threaded] [--gc default|freeze|off]
-                    [--rt-priority N] [--cpu-report FILE]
+                    [--rt-priority N] [--intra-process on|off] [--cpu-report FILE]
                     --node tdo --ros-args -r __ns:=/hoist --params-file tdo.yaml
                     --node controller --ros-args -r __ns:=/hoist --params-file ctrl.yaml
                     --node rig_sim --ros-args -r __ns:=/hoist --params-file rig.yaml
@@ -314,6 +317,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--rt-priority', type=int, default=0, metavar='N',
                         help='run the executor thread under SCHED_FIFO at priority N (1-99; '
                         'default 0: normal scheduling); a warning if not permitted')
+    parser.add_argument('--intra-process', choices=('on', 'off'), default='on',
+                        help='deliver messages between the nodes of this process without DDS '
+                        '(on, the default) or through DDS as separate processes do (off)')
     parser.add_argument('--cpu-report', default=None, metavar='FILE',
                         help="write the CPU time of each node's callbacks to FILE (JSON)")
     return parser
@@ -322,7 +328,8 @@ def _parser() -> argparse.ArgumentParser:
 def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str = 'events',
                   gc_mode: str = 'freeze', timeout_s: float = 0.1,
                   cpu_report: Optional[str] = None, args: Optional[Sequence[str]] = None,
-                  rt_priority: int = 0, sim_time: str = 'shared') -> int:
+                  rt_priority: int = 0, sim_time: str = 'shared',
+                  intra_process: bool = True) -> int:
     """Build ``nodes`` in this process, spin them on one executor; return the exit status.
 
     The talker idiom of :func:`hoist_msgs_py.node_runtime.run_node`, for several nodes:
@@ -330,13 +337,16 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     or the context shuts down, ``finally`` destroy every node (last built first) and
     ``rclpy.try_shutdown`` (:func:`~hoist_msgs_py.node_runtime.shut_down`).
     ``rt_priority`` > 0: ``SCHED_FIFO`` for the executor thread; ``sim_time`` ``'shared'``: one
-    ``/clock`` subscription (:func:`share_sim_time`).
+    ``/clock`` subscription (:func:`share_sim_time`); ``intra_process``: messages between the
+    nodes go through :class:`hoist_msgs_py.intra_process.IntraProcess`, DDS only to readers in
+    other processes.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
     from hoist_msgs_py import dds_transport
     from hoist_msgs_py.bag_writer import BagWriteError
+    from hoist_msgs_py.intra_process import IntraProcess
     from hoist_msgs_py.live_view import LiveViewError
     from hoist_msgs_py.node_runtime import (EXIT_OK, ParameterRuleError, make_executor,
                                             quiet_sigint, realtime_scheduling, shut_down,
@@ -369,6 +379,7 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
             if account is not None:
                 account.wrap(node)
             executor.add_node(node)
+        intra = IntraProcess(executor, built).attach() if intra_process else None
         if gc_mode != 'default':
             gc.collect()
             gc.freeze()                 # start-up objects: never scanned again
@@ -377,9 +388,12 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
         if account is not None:
             account.watch_gc()
         try:
-            code = spin(executor, built, timeout_s)
+            code = spin(executor, built, timeout_s,
+                        until=intra.failed if intra is not None else None)
         finally:
             gc.enable()
+            if intra is not None:
+                intra.detach()
             for node in built:
                 executor.remove_node(node)
             executor.shutdown()
@@ -410,7 +424,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not 0 <= opts.rt_priority <= 99:
         parser.error(f'--rt-priority must be in [0, 99] (got {opts.rt_priority})')
     return run_container(nodes, opts.executor, opts.gc, opts.spin_timeout_s, opts.cpu_report,
-                         rt_priority=opts.rt_priority, sim_time=opts.sim_time)
+                         rt_priority=opts.rt_priority, sim_time=opts.sim_time,
+                         intra_process=opts.intra_process == 'on')
 
 
 if __name__ == '__main__':

@@ -452,18 +452,19 @@ class SamplePublisher:
     (``get_subscription_count`` and the like).
     """
 
-    __slots__ = ('topic', 'publisher', 'codec', '_publish', '_encode')
+    __slots__ = ('topic', 'publisher', 'codec', '_encode')
 
     def __init__(self, publisher: Any, topic: Topic) -> None:
         self.topic = topic
         self.publisher = publisher
         self.codec = RecordCodec(topic)
-        self._publish = publisher.publish
         self._encode = self.codec.encode
 
     def publish(self, stamp_ns: int, values: Any) -> None:
         """Publish one record (``values`` in contract order, float64)."""
-        self._publish(self._encode(stamp_ns, values))
+        # publisher.publish looked up at each call: the container may take it over
+        # (hoist_msgs_py.intra_process).
+        self.publisher.publish(self._encode(stamp_ns, values))
 
     def get_subscription_count(self) -> int:
         """Return the matched subscriptions (rclpy's ``Publisher.get_subscription_count``)."""
@@ -680,7 +681,8 @@ def quiet_at_shutdown(node: Any, callback: Callable[..., Any]) -> Callable[..., 
     return wrapped
 
 
-def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optional[int]:
+def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1,
+         until: Any = None) -> Optional[int]:
     """Spin ``executor`` until the context shuts down or a node sets ``exit_code``.
 
     Spins ``timeout_s`` at a time in a loop; returns the ``exit_code`` of the first node of
@@ -694,7 +696,9 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optiona
     it returns, where ``spin_once`` came back to Python after each callback (in a composed
     process, 30 times a sample: about a quarter of its CPU, docs/timing.md). Other executors
     get ``spin_once(timeout_s)``. Only the nodes that have an ``exit_code`` attribute when the
-    loop starts are asked.
+    loop starts are asked. ``until`` (an ``rclpy.task.Future``): once it is done, its result
+    is returned or its exception raised (the intra-process delivery's failure,
+    :attr:`hoist_msgs_py.intra_process.IntraProcess.failed`).
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -702,14 +706,13 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optiona
 
     context = executor.context
     ok = context.ok
+    done = Future() if until is None else until
     if isinstance(executor, SingleThreadedExecutor):
         def spin_for(seconds: float) -> None:
             executor.spin_once(timeout_sec=seconds)
     else:
-        never = Future()
-
         def spin_for(seconds: float) -> None:
-            executor.spin_until_future_complete(never, timeout_sec=seconds)
+            executor.spin_until_future_complete(done, timeout_sec=seconds)
     enders = [node for node in nodes if hasattr(node, 'exit_code')]
     try:
         while ok():
@@ -717,6 +720,8 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1) -> Optiona
                 code = node.exit_code
                 if code is not None:
                     return int(code)
+            if done.done():
+                return done.result()
             spin_for(timeout_s)
     except (RuntimeError, ExternalShutdownException):
         if rclpy.ok(context=context):

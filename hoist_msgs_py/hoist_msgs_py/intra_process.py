@@ -1,0 +1,313 @@
+"""Intra-process delivery between the nodes of one process (``hoist_container``).
+
+rclcpp's component container hands a message from a publisher to the subscriptions of the
+same process without the middleware (its intra-process manager); rclpy has no such thing, so
+every message between two composed nodes goes through Fast DDS and back through the executor.
+:class:`IntraProcess` adds it from outside the nodes, which do not know about it:
+
+- :meth:`IntraProcess.attach` pairs every publisher of the nodes with the subscriptions of the
+  same nodes on the same topic and type whose QoS DDS would match (``qos_check_compatible``);
+  publishers with ``transient_local`` durability, subscriptions whose callback takes the
+  message info, and entities created after :meth:`attach` stay on DDS only.
+- A paired publisher's ``publish`` (called on the executor thread) puts the message into a
+  keep-last queue per local subscription (the subscription's history depth; keep-all:
+  unbounded) and schedules one drain on the executor (``Executor.create_task``): deliveries
+  are queued, never run inside ``publish``, so no callback re-enters another, and the
+  executor's other work runs between two rounds of deliveries, as with rclcpp's waitables.
+- DDS still carries what readers in other processes need: the publisher also publishes to
+  DDS whenever its matched subscriptions (``get_subscription_count``, checked at every
+  publish) are not exactly its local ones. The local subscriptions then receive that copy too;
+  each drops the DDS copy of a message it was already handed (:class:`EchoFilter`), and still
+  takes every message of a publisher in another process.
+- A publish from a thread other than the executor's goes over DDS as before.
+
+A subscription is handed what it would get from DDS: the serialized bytes for ``raw=True``,
+else a message of its own (deserialized from the publisher's bytes, or from the message
+serialized once per publish). :meth:`IntraProcess.detach` restores every publisher and
+subscription. See docs/architecture.md (Intra-process delivery).
+"""
+
+from __future__ import annotations
+
+import collections
+import inspect
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Callable, Deque, Dict, List, Sequence, Tuple
+
+__all__ = ['EchoFilter', 'LocalSubscription', 'Route', 'IntraProcess', 'local_pairs']
+
+#: DDS copies a local subscription looks for at least (messages published to both paths); its
+#: history depth where that is more.
+ECHO_WINDOW = 64
+
+
+class EchoFilter:
+    """The DDS copies a subscription must drop: the messages it was handed intra-process.
+
+    :meth:`expect` notes a message delivered intra-process that also went to DDS;
+    :meth:`is_echo` is true (once) for the DDS copy of a noted message. At most ``window`` are
+    kept (a DDS copy lost on the way ages out).
+    """
+
+    __slots__ = ('_expected',)
+
+    def __init__(self, window: int = ECHO_WINDOW) -> None:
+        self._expected: Deque[Any] = collections.deque(maxlen=window)
+
+    def expect(self, msg: Any) -> None:
+        """Note ``msg`` (bytes or a message): its DDS copy is to be dropped."""
+        self._expected.append(msg)
+
+    def is_echo(self, msg: Any) -> bool:
+        """Return True, and forget it, if ``msg`` equals a noted message."""
+        expected = self._expected
+        if not expected:
+            return False
+        for i, m in enumerate(expected):
+            if m == msg:
+                del expected[i]
+                return True
+        return False
+
+    def __len__(self) -> int:
+        return len(self._expected)
+
+
+@dataclass(eq=False)
+class LocalSubscription:
+    """One subscription fed intra-process: its queue, its callback and its DDS echo filter."""
+
+    subscription: Any
+    deliver: Callable[[Any], Any]
+    raw: bool
+    msg_type: type
+    queue: Deque[Any]
+    echoes: EchoFilter = field(default_factory=EchoFilter)
+    #: Messages lost to the keep-last queue (published faster than the executor drained).
+    dropped: int = 0
+    delivered: int = 0
+
+
+@dataclass(eq=False)
+class Route:
+    """One publisher and the local subscriptions it feeds."""
+
+    publisher: Any
+    original_publish: Callable[[Any], None]
+    count_matched: Callable[[], int]
+    msg_type: type
+    subs: List[LocalSubscription]
+    #: Messages this publisher also sent over DDS (readers in other processes).
+    to_dds: int = 0
+    published: int = 0
+
+
+def _message_only(callback: Callable[..., Any]) -> bool:
+    """Return True if ``callback`` takes the message alone (not the message info too)."""
+    try:
+        inspect.signature(callback).bind(object())
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _is_transient_local(qos: Any) -> bool:
+    from rclpy.qos import DurabilityPolicy
+    return qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+
+
+def local_pairs(nodes: Sequence[Any]) -> List[Tuple[Any, List[Any]]]:
+    """Return ``(publisher, [subscription, ...])`` of ``nodes`` that DDS would match.
+
+    Same resolved topic and type, compatible QoS (``rclpy.qos.qos_check_compatible``), a
+    volatile publisher and a subscription whose callback takes the message alone. A publisher
+    without a local subscription is left out.
+    """
+    from rclpy.qos import QoSCompatibility, qos_check_compatible
+
+    subs_by_topic: Dict[str, List[Any]] = collections.defaultdict(list)
+    for node in nodes:
+        for sub in node.subscriptions:
+            if _message_only(sub.callback):
+                subs_by_topic[sub.topic_name].append(sub)
+    pairs = []
+    for node in nodes:
+        for pub in node.publishers:
+            if _is_transient_local(pub.qos_profile):
+                continue
+            subs = [s for s in subs_by_topic.get(pub.topic_name, ())
+                    if s.msg_type is pub.msg_type and qos_check_compatible(
+                        pub.qos_profile, s.qos_profile)[0] != QoSCompatibility.ERROR]
+            if subs:
+                pairs.append((pub, subs))
+    return pairs
+
+
+class IntraProcess:
+    """Intra-process delivery for the nodes of one executor (see the module docstring).
+
+    Parameters
+    ----------
+    executor : rclpy executor
+        The executor the nodes spin on; deliveries run as its tasks.
+    nodes : sequence of rclpy.node.Node
+        The nodes, all on ``executor``; their entities are paired at :meth:`attach`.
+    """
+
+    def __init__(self, executor: Any, nodes: Sequence[Any]) -> None:
+        self.executor = executor
+        self.nodes = list(nodes)
+        self.routes: List[Route] = []
+        self.subs: List[LocalSubscription] = []
+        self._pending: Deque[LocalSubscription] = collections.deque()
+        self._scheduled = False
+        self._thread = threading.get_ident()
+        self._restore: List[Callable[[], None]] = []
+        #: Completed with the first exception a delivered callback raised (a task of the
+        #: events executor must not raise): :func:`hoist_msgs_py.node_runtime.spin` waits on
+        #: it and raises it, as the executor raises a callback's exception.
+        self.failed: Any = None
+
+    # ------------------------------------------------------------------ set-up
+    def attach(self, settle_s: float = 2.0) -> 'IntraProcess':
+        """Pair the publishers and subscriptions and take over their paths; return self.
+
+        Waits up to ``settle_s`` for DDS to match each paired publisher with its local
+        subscriptions, so that a matched count above the local ones means a reader elsewhere.
+        Call from the thread that spins the executor, before it spins.
+        """
+        import time
+
+        from rclpy.serialization import deserialize_message, serialize_message
+        from rclpy.task import Future
+
+        self.failed = Future()
+        self._serialize, self._deserialize = serialize_message, deserialize_message
+        self._thread = threading.get_ident()
+        local: Dict[int, LocalSubscription] = {}
+        for pub, subs in local_pairs(self.nodes):
+            entries = []
+            for sub in subs:
+                entry = local.get(id(sub))
+                if entry is None:
+                    depth = sub.qos_profile.depth if self._keep_last(sub.qos_profile) else None
+                    entry = LocalSubscription(sub, sub.callback, bool(sub.raw), sub.msg_type,
+                                              collections.deque(maxlen=depth or None),
+                                              EchoFilter(max(ECHO_WINDOW, depth or 0)))
+                    local[id(sub)] = entry
+                entries.append(entry)
+            route = Route(pub, pub.publish, pub.get_subscription_count, pub.msg_type, entries)
+            self.routes.append(route)
+        self.subs = list(local.values())
+        deadline = time.monotonic() + settle_s
+        while (any(r.count_matched() < len(r.subs) for r in self.routes)
+               and time.monotonic() < deadline):
+            time.sleep(0.01)
+        for route in self.routes:
+            self._take_publisher(route)
+        for entry in self.subs:
+            self._take_subscription(entry)
+        return self
+
+    @staticmethod
+    def _keep_last(qos: Any) -> bool:
+        from rclpy.qos import HistoryPolicy
+        return qos.history != HistoryPolicy.KEEP_ALL
+
+    def _take_publisher(self, route: Route) -> None:
+        pub = route.publisher
+        original, count = route.original_publish, route.count_matched
+        subs, n_local = route.subs, len(route.subs)
+        thread, pending, serialize = self._thread, self._pending, self._serialize
+        get_ident = threading.get_ident
+
+        def publish(msg: Any) -> None:
+            if get_ident() != thread:
+                original(msg)
+                return
+            route.published += 1
+            to_dds = count() != n_local
+            if to_dds:
+                original(msg)
+                route.to_dds += 1
+            data = msg if isinstance(msg, bytes) else None
+            for entry in subs:
+                if entry.raw:
+                    if data is None:
+                        data = serialize(msg)
+                    item = data
+                else:
+                    if data is None:
+                        data = serialize(msg)
+                    item = self._deserialize(data, entry.msg_type)
+                if to_dds:
+                    entry.echoes.expect(item)
+                queue = entry.queue
+                if queue.maxlen is not None and len(queue) == queue.maxlen:
+                    entry.dropped += 1
+                queue.append(item)
+                pending.append(entry)
+            if not self._scheduled:
+                self._scheduled = True
+                self.executor.create_task(self._drain)
+
+        pub.publish = publish
+        self._restore.append(lambda: vars(pub).pop('publish', None))
+
+    def _take_subscription(self, entry: LocalSubscription) -> None:
+        sub = entry.subscription
+        deliver, echoes = entry.deliver, entry.echoes
+
+        def from_dds(msg: Any) -> Any:
+            if echoes.is_echo(msg):
+                return None
+            return deliver(msg)
+
+        sub.callback = from_dds
+        self._restore.append(lambda: setattr(sub, 'callback', deliver))
+
+    def detach(self) -> int:
+        """Restore every publisher and subscription; return the deliveries left undone."""
+        for restore in reversed(self._restore):
+            restore()
+        self._restore.clear()
+        left = sum(len(e.queue) for e in self.subs)
+        for entry in self.subs:
+            entry.queue.clear()
+        self._pending.clear()
+        return left
+
+    # ------------------------------------------------------------------ delivery
+    def _drain(self) -> None:
+        """Deliver the messages queued before this round; later ones go to the next round."""
+        self._scheduled = False
+        pending = self._pending
+        n = len(pending)
+        try:
+            for _ in range(n):
+                entry = pending.popleft()
+                queue = entry.queue
+                if not queue:
+                    continue            # its message was pushed out of the keep-last queue
+                msg = queue.popleft()
+                entry.delivered += 1
+                entry.deliver(msg)
+        except BaseException as exc:  # noqa: BLE001 - a task must not raise: spin re-raises
+            if not self.failed.done():
+                self.failed.set_exception(exc)
+
+    def stats(self) -> Dict[str, Any]:
+        """Return counts by topic: published, also sent to DDS, delivered and dropped."""
+        out: Dict[str, Any] = {}
+        for route in self.routes:
+            st = out.setdefault(route.publisher.topic_name,
+                                {'published': 0, 'to_dds': 0, 'delivered': 0, 'dropped': 0})
+            st['published'] += route.published
+            st['to_dds'] += route.to_dds
+        for entry in self.subs:
+            st = out.setdefault(entry.subscription.topic_name,
+                                {'published': 0, 'to_dds': 0, 'delivered': 0, 'dropped': 0})
+            st['delivered'] += entry.delivered
+            st['dropped'] += entry.dropped
+        return out
