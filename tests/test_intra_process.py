@@ -192,3 +192,19 @@ def test_an_exception_in_a_delivered_callback_is_raised_by_spin_and_detach_resto
         spin(g.executor, [g.pub_node, g.sub_node], 0.05, until=g.intra.failed)
     g.intra.detach()
     assert g.sub.callback is original_callback and 'publish' not in vars(g.pub)
+
+
+@pytest.mark.parametrize('stamp_ns', [0, 1, 999_999_999, 1_000_000_000, 123_456_789_012, -1,
+                                      -1_500_000_000])
+def test_the_clock_reader_gives_what_deserialize_message_gives(stamp_ns):
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from hoist_msgs_py.cdr import encode_clock
+    from hoist_msgs_py.intra_process import _converter
+
+    read = _converter(Clock, deserialize_message)
+    data = encode_clock(stamp_ns)
+    assert read(data) == deserialize_message(data, Clock)
+    big_endian = b'\x00\x00\x00\x00' + data[4:8][::-1] + data[8:12][::-1]
+    assert read(big_endian) == deserialize_message(big_endian, Clock)

@@ -37,6 +37,9 @@ from typing import Any, Callable, Deque, Dict, List, Sequence, Tuple
 
 __all__ = ['EchoFilter', 'LocalSubscription', 'Route', 'IntraProcess', 'local_pairs']
 
+#: Rounds of deliveries one executor task runs before it hands the executor back (a lock-step
+#: sample is three: measurement, estimates, command).
+ROUNDS_PER_TASK = 8
 #: DDS copies a local subscription looks for at least (messages published to both paths); its
 #: history depth where that is more.
 ECHO_WINDOW = 64
@@ -101,6 +104,34 @@ class Route:
     #: Messages this publisher also sent over DDS (readers in other processes).
     to_dds: int = 0
     published: int = 0
+
+
+def _clock_from_cdr(msg_type: type, deserialize: Callable[[bytes, type], Any]
+                    ) -> Callable[[bytes], Any]:
+    """Return a reader of a little-endian CDR ``rosgraph_msgs/Clock``: a message of its own.
+
+    A few times faster than ``deserialize_message`` (the rig publishes ``/clock`` at every
+    sample); any other layout goes to ``deserialize``.
+    """
+    from hoist_msgs_py.cdr import ENCAPSULATION_LE, cdr_stamp_ns
+
+    def read(data: bytes) -> Any:
+        if len(data) != 12 or data[:4] != ENCAPSULATION_LE:
+            return deserialize(data, msg_type)
+        msg = msg_type()
+        msg.clock.sec, msg.clock.nanosec = divmod(cdr_stamp_ns(data), 1_000_000_000)
+        return msg
+    return read
+
+
+def _converter(msg_type: type, deserialize: Callable[[bytes, type], Any]
+               ) -> Callable[[bytes], Any]:
+    """Return how the serialized message becomes a message of its own for a subscription."""
+    from rosgraph_msgs.msg import Clock
+
+    if msg_type is Clock:
+        return _clock_from_cdr(msg_type, deserialize)
+    return lambda data: deserialize(data, msg_type)
 
 
 def _message_only(callback: Callable[..., Any]) -> bool:
@@ -221,6 +252,7 @@ class IntraProcess:
         subs, n_local = route.subs, len(route.subs)
         thread, pending, serialize = self._thread, self._pending, self._serialize
         get_ident = threading.get_ident
+        convert = {id(e): _converter(e.msg_type, self._deserialize) for e in subs if not e.raw}
 
         def publish(msg: Any) -> None:
             if get_ident() != thread:
@@ -231,20 +263,13 @@ class IntraProcess:
             if to_dds:
                 original(msg)
                 route.to_dds += 1
-            data = msg if isinstance(msg, bytes) else None
+            data = msg if type(msg) is bytes else serialize(msg)
             for entry in subs:
-                if entry.raw:
-                    if data is None:
-                        data = serialize(msg)
-                    item = data
-                else:
-                    if data is None:
-                        data = serialize(msg)
-                    item = self._deserialize(data, entry.msg_type)
+                item = data if entry.raw else convert[id(entry)](data)
                 if to_dds:
                     entry.echoes.expect(item)
                 queue = entry.queue
-                if queue.maxlen is not None and len(queue) == queue.maxlen:
+                if len(queue) == queue.maxlen:
                     entry.dropped += 1
                 queue.append(item)
                 pending.append(entry)
@@ -280,22 +305,33 @@ class IntraProcess:
 
     # ------------------------------------------------------------------ delivery
     def _drain(self) -> None:
-        """Deliver the messages queued before this round; later ones go to the next round."""
-        self._scheduled = False
+        """Deliver the queued messages, round by round, at most :data:`ROUNDS_PER_TASK` rounds.
+
+        A round delivers what was queued before it; what its callbacks publish goes to the next
+        round, or to the next task once this one has run its rounds (the executor's other
+        callbacks run in between).
+        """
         pending = self._pending
-        n = len(pending)
         try:
-            for _ in range(n):
-                entry = pending.popleft()
-                queue = entry.queue
-                if not queue:
-                    continue            # its message was pushed out of the keep-last queue
-                msg = queue.popleft()
-                entry.delivered += 1
-                entry.deliver(msg)
+            for _ in range(ROUNDS_PER_TASK):
+                n = len(pending)
+                if not n:
+                    break
+                for _ in range(n):
+                    entry = pending.popleft()
+                    queue = entry.queue
+                    if not queue:
+                        continue        # its message was pushed out of the keep-last queue
+                    entry.delivered += 1
+                    entry.deliver(queue.popleft())
         except BaseException as exc:  # noqa: BLE001 - a task must not raise: spin re-raises
             if not self.failed.done():
                 self.failed.set_exception(exc)
+            return
+        if pending:
+            self.executor.create_task(self._drain)
+        else:
+            self._scheduled = False
 
     def stats(self) -> Dict[str, Any]:
         """Return counts by topic: published, also sent to DDS, delivered and dropped."""

@@ -3,6 +3,11 @@
 Subscribes to each topic of :data:`hoist_msgs_py.contract.ALL_TOPICS` (relative names in the
 node's namespace, ``/clock`` and ``/diagnostics`` absolute) with ``raw=True`` and hands the
 serialized bytes to :class:`hoist_msgs_py.bag_writer.BagWriter`, which writes them unchanged.
+They are handed over a sample at a time: a callback only keeps the message, and the batch goes
+to the writer once the sample's valve command has come (the command is out by then), every
+``FLUSH_PERIOD_S`` (50 ms) of wall time and at the end, so the bag's writes never stand
+between a measurement and its command. A ``kill -9`` loses that batch as well as the writer's
+open chunk.
 SIGINT and SIGTERM close the bag cleanly (summary, index, ``metadata.yaml``); the message counts
 per topic are logged then and published on ``/diagnostics`` while recording, with the number of
 publishers each recording subscription has matched (``publishers <topic>``) and the topics
@@ -34,9 +39,10 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from hoist_msgs_py.bag_writer import BagWriteError, BagWriter, WriterParams
@@ -51,6 +57,11 @@ from hoist_msgs_py.ros_qos import qos_profile
 
 #: Subscriber-side history depth of every topic: slack if the recorder is briefly late.
 RECORDER_DEPTH = 1000
+#: Longest a received message waits in the recorder's batch, s of wall time (the batch is
+#: written once the sample's command has been received, or at this period).
+FLUSH_PERIOD_S = 0.05
+#: Messages after which the batch is written whatever else (a graph without a controller).
+BATCH_MAX = 64
 #: How often the recorder looks at its subscriptions' match counts, s (a change is published).
 MATCH_POLL_S = 0.1
 
@@ -149,21 +160,22 @@ class Recorder(Node):
         self._fqn = self.get_fully_qualified_name()
         self._fqn_bytes = self._fqn.encode()
         self._t0 = time.monotonic()
+        self._batch: List[Tuple[Topic, bytes]] = []
         self._subs = {topic.name: self.create_subscription(
             message_class(topic.msg_type), self.writer.resolved[topic],
             self._make_callback(topic), qos_profile(topic.qos, RECORDER_DEPTH), raw=True)
             for topic in self._topics}
         self._diag_pub = None
         self._matched: Dict[str, int] = {}
+        # Wall-clock timers: with use_sim_time the node's clock stands still until the rig
+        # publishes /clock, and the graph runner waits for the status before it lets the rig
+        # start.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(FLUSH_PERIOD_S, self.flush, clock=steady)
         if p_diag > 0:
             from diagnostic_msgs.msg import DiagnosticArray
             self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                    qos_profile(DIAGNOSTICS.qos))
-            # Wall-clock timers: with use_sim_time the node's clock stands still until the rig
-            # publishes /clock, and the graph runner waits for this status before it lets the
-            # rig start.
-            from rclpy.clock import Clock, ClockType
-            steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.create_timer(float(p_diag), self._publish_status, clock=steady)
             self.create_timer(MATCH_POLL_S, self._on_match_poll, clock=steady)
         self.get_logger().info(f'recording {len(self._topics)} topics of '
@@ -171,25 +183,32 @@ class Recorder(Node):
                                + (f'; live view on {self.live.url}' if self.live else ''))
 
     def _make_callback(self, topic: Topic):
-        write = self.writer.write
-        resolved = self.writer.resolved[topic]
-        if topic is DIAGNOSTICS:
-            def on_diagnostics(data: bytes) -> None:
-                if not self._is_own_status(data):
-                    write(topic, data)
-                if self.live is not None:
-                    self._to_live(resolved, data)
-            return on_diagnostics
-        if self.live is None:
-            def on_message(data: bytes) -> None:
-                write(topic, data)
-            return on_message
+        # Messages wait in a batch until the sample's command has been recorded (the command
+        # is out then) or a flush timer fires: the bag's writes stay out of the way between a
+        # measurement and its command.
+        append = self._batch.append
+        if topic is contract.VALVE_COMMAND:
+            def on_command(data: bytes) -> None:
+                append((topic, data))
+                self.flush()
+            return on_command
 
-        def on_message_live(data: bytes) -> None:
-            write(topic, data)
+        def on_message(data: bytes) -> None:
+            append((topic, data))
+            if len(self._batch) >= BATCH_MAX:
+                self.flush()
+        return on_message
+
+    def flush(self) -> None:
+        """Write the batch of received messages to the bag (and hand them to the live view)."""
+        batch = self._batch[:]
+        self._batch.clear()
+        write = self.writer.write
+        for topic, data in batch:
+            if topic is not DIAGNOSTICS or not self._is_own_status(data):
+                write(topic, data)
             if self.live is not None:
-                self._to_live(resolved, data)
-        return on_message_live
+                self._to_live(self.writer.resolved[topic], data)
 
     def _to_live(self, resolved: str, data: bytes) -> None:
         """Hand one message to the live view; a failure ends the live view, not the node."""
@@ -260,6 +279,8 @@ class Recorder(Node):
 
     def destroy_node(self) -> None:
         """Stop the live view, close the bag (summary, index, metadata.yaml), log the counts."""
+        if self.writer.is_open:
+            self.flush()
         self._stop_live()
         if self.writer.is_open:
             self.writer.close()

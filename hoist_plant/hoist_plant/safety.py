@@ -33,6 +33,7 @@ The supervisor's rules (see ``docs/timing.md``):
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
@@ -98,15 +99,33 @@ def clamp_command(u_v: Sequence[float], voltage_max_v: float) -> Tuple[np.ndarra
         If the command is not two finite values (callers reject those first).
     """
     u = np.asarray(u_v, dtype=np.float64)
-    if u.shape != (2,) or not np.all(np.isfinite(u)):
+    if u.shape != (2,):
         raise ValueError(f'a valve command is two finite voltages, got {u_v!r}')
-    c = np.clip(u, -voltage_max_v, voltage_max_v)
-    return c, bool(np.any(c != u))
+    a, b = u.tolist()           # two floats: numpy's clip costs more than it clips here
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f'a valve command is two finite voltages, got {u_v!r}')
+    ca = min(max(a, -voltage_max_v), voltage_max_v)
+    cb = min(max(b, -voltage_max_v), voltage_max_v)
+    return np.array((ca, cb)), ca != a or cb != b
+
+
+@functools.lru_cache(maxsize=16)
+def _channel_bounds(limits: SafetyLimits) -> np.ndarray:
+    """Return the largest admissible |y_j| of every measurement channel (inf: no limit)."""
+    bound = np.full(len(RIG_MEASUREMENT.channels), np.inf)
+    bound[list(Y_TENSION)] = limits.tension_max_n
+    bound[list(Y_CHAMBER + Y_LOAD)] = limits.pressure_max_pa
+    bound[list(Y_POSITION)] = limits.stroke_max_m
+    return bound
 
 
 def limit_violation(y: np.ndarray, limits: SafetyLimits) -> Optional[str]:
     """Return why measurement ``y`` (RIG_MEASUREMENT order) is beyond a limit, or None."""
     y = np.asarray(y, dtype=np.float64)
+    # One vector test for the usual case (a NaN fails it too); the channel is named below.
+    if (np.abs(y) <= _channel_bounds(limits)).all() and abs(
+            y[Y_TENSION[0]] - y[Y_TENSION[1]]) <= limits.tension_difference_max_n:
+        return None
     if not np.all(np.isfinite(y)):
         bad = [RIG_MEASUREMENT.channels[j].name for j in np.flatnonzero(~np.isfinite(y))]
         return f'measurement not finite: {", ".join(bad)}'
@@ -242,7 +261,7 @@ class SafetySupervisor:
         """
         self.counters.commands += 1
         u = np.asarray(u_v, dtype=np.float64)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
+        if u.shape != (2,) or not all(map(math.isfinite, u.tolist())):
             self.counters.rejected_nonfinite += 1
             return self._refuse('non-finite')
         if now_k is not None and stamp_k > now_k:
