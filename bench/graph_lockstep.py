@@ -7,8 +7,9 @@ recorder where ``--recorder`` says; ``processes``: one process per node), and pr
 layout, controller and executor, the rig's steps
 per second (from its first command to the end, start-up excluded) and where a step's time goes
 as the rig sees it (publish y[k] + /clock, wait for the command, apply, backend step), plus the
-sample-to-command latency, the CPU per step of each process and, composed, of each node's
-callbacks. Targets: composed >= 3000 steps/s, processes >= 1000 steps/s (real time at 1 kHz).
+sample-to-command latency, the CPU per step of each process and (composed, with
+``--cpu-by-node``) of each node's callbacks. Targets: composed >= 3000 steps/s, processes
+>= 1000 steps/s (real time at 1 kHz).
 
     .venv/bin/python bench/graph_lockstep.py [--controllers pi,mdobc] [--executors events]
         [--transports udp,middleware] [--layouts composed,processes] [--recorder process]
@@ -54,6 +55,9 @@ def main() -> None:
                     help='rig publishes /clock every n samples (1: the contract)')
     ap.add_argument('--intra-process', default='on',
                     help="the container's --intra-process: 'on', 'off' or both ('on,off')")
+    ap.add_argument('--cpu-by-node', action='store_true',
+                    help="composed: account every callback's CPU time by node (the "
+                    "container's --cpu-report; it costs the step a few us per callback)")
     ap.add_argument('--repeat', type=int, default=1,
                     help='run the whole set of cases this many times, in turn (A B A B ...)')
     args = ap.parse_args()
@@ -92,7 +96,8 @@ def main() -> None:
                                      rig_overrides={'clock_period_samples':
                                                     args.clock_period},
                                      layout=layout, recorder=args.recorder, gc_mode=args.gc,
-                                     cpu_by_node=layout == 'composed', sim_time=sim_time,
+                                     cpu_by_node=args.cpu_by_node and layout == 'composed',
+                                     sim_time=sim_time,
                                      intra_process=ipc != 'off')
             st = facts['rig_status']
             f = {k: float(st.get(k, 'nan')) for k in (

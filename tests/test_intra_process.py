@@ -208,3 +208,38 @@ def test_the_clock_reader_gives_what_deserialize_message_gives(stamp_ns):
     assert read(data) == deserialize_message(data, Clock)
     big_endian = b'\x00\x00\x00\x00' + data[4:8][::-1] + data[8:12][::-1]
     assert read(big_endian) == deserialize_message(big_endian, Clock)
+
+
+def test_what_a_callback_publishes_is_delivered_after_it_returns_without_a_task(rcl):
+    """The nodes' own callbacks (here a timer made before attach) deliver what they published
+    once they return; an exception of a delivered callback comes out of spin."""
+    from hoist_msgs_py.node_runtime import spin
+
+    g = _Graph(rcl)
+    fired = []
+
+    def tick():
+        if len(fired) < 3:
+            fired.append(1)
+            g.inside_publish = True
+            g.pub.publish(g.String(data=str(len(fired))))
+            g.inside_publish = False
+    g.pub_node.create_timer(0.002, tick)
+    tasks = []
+
+    class Counting:
+        def create_task(self, fn):
+            tasks.append(fn)
+            return g.executor.create_task(fn)
+    g.intra.executor = Counting()
+    g.intra.attach()
+    assert g.spin(lambda: len(g.got) >= 3)
+    assert [m.data for m in g.got] == ['1', '2', '3'] and tasks == []
+    assert g.intra.routes[0].to_dds == 0
+
+    def boom(msg):
+        raise ValueError('bad delivery')
+    g.intra.subs[0].deliver = boom
+    fired.clear()
+    with pytest.raises(ValueError, match='bad delivery'):
+        spin(g.executor, [g.pub_node, g.sub_node], 0.05, until=g.intra.failed)

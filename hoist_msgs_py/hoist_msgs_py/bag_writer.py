@@ -284,16 +284,29 @@ class BagWriter:
         data : bytes
             The CDR message exactly as received.
         """
-        if not self.is_open:
+        self._queue(topic, data)
+        self._release()
+
+    def write_many(self, items: Iterable[Tuple[Topic, bytes]]) -> None:
+        """Queue ``(topic, data)`` pairs as :meth:`write` does, then release once.
+
+        The bag is the same as from one :meth:`write` per pair: the reorder buffer writes in
+        ``(stamp, topic order, arrival)`` order either way.
+        """
+        queue = self._queue
+        for topic, data in items:
+            queue(topic, data)
+        self._release()
+
+    def _queue(self, topic: Topic, data: bytes) -> None:
+        if self._writer is None or self._closed:
             raise BagWriteError(f'bag {str(self.path)!r} is not open')
         name = topic.name
         if name not in self._conns:
             raise BagWriteError(f'topic {name!r} is not recorded in this bag')
         self.received[name] += 1
-        try:
-            stamp = header_stamp_ns(data)
-        except BagWriteError:
-            stamp = -1                                  # too short: recorded as it came
+        # Too short for a stamp: recorded as it came (-1: at the newest sample time).
+        stamp = cdr_stamp_ns(data) if len(data) >= 12 else -1
         if topic is DIAGNOSTICS:
             if not 0 <= stamp <= self._newest_ns + 1_000_000_000:
                 stamp = self._newest_ns
@@ -310,7 +323,6 @@ class BagWriter:
                 self._arrival[name] = self._clock()
         self._seq += 1
         heapq.heappush(self._heap, (stamp, self._order[name], self._seq, name, data))
-        self._release()
 
     def _release(self) -> None:
         heap = self._heap

@@ -11,9 +11,12 @@ every message between two composed nodes goes through Fast DDS and back through 
   message info, and entities created after :meth:`attach` stay on DDS only.
 - A paired publisher's ``publish`` (called on the executor thread) puts the message into a
   keep-last queue per local subscription (the subscription's history depth; keep-all:
-  unbounded) and schedules one drain on the executor (``Executor.create_task``): deliveries
-  are queued, never run inside ``publish``, so no callback re-enters another, and the
-  executor's other work runs between two rounds of deliveries, as with rclcpp's waitables.
+  unbounded). Deliveries are queued, never run inside ``publish``, so no callback re-enters
+  another: once the executor's callback that published has returned, its messages are
+  delivered in rounds (a round delivers what was queued before it, in publish order), up to
+  :data:`ROUNDS_PER_TASK`; what is left, and what was published outside the nodes'
+  callbacks, goes to an executor task (``Executor.create_task``), so the executor's other
+  work runs in between, as it does around rclcpp's waitables.
 - DDS still carries what readers in other processes need: the publisher also publishes to
   DDS whenever its matched subscriptions (``get_subscription_count``, checked at every
   publish) are not exactly its local ones. The local subscriptions then receive that copy too;
@@ -37,9 +40,9 @@ from typing import Any, Callable, Deque, Dict, List, Sequence, Tuple
 
 __all__ = ['EchoFilter', 'LocalSubscription', 'Route', 'IntraProcess', 'local_pairs']
 
-#: Rounds of deliveries one executor task runs before it hands the executor back (a lock-step
-#: sample is three: measurement, estimates, command).
-ROUNDS_PER_TASK = 8
+#: Rounds of deliveries one executor task runs before it hands the executor back (a sample is
+#: three: measurement, estimates, command; in lock-step the command starts the next sample).
+ROUNDS_PER_TASK = 32
 #: DDS copies a local subscription looks for at least (messages published to both paths); its
 #: history depth where that is more.
 ECHO_WINDOW = 64
@@ -193,6 +196,9 @@ class IntraProcess:
         self.subs: List[LocalSubscription] = []
         self._pending: Deque[LocalSubscription] = collections.deque()
         self._scheduled = False
+        #: Callbacks of the nodes (or rounds of deliveries) running now: a publish inside one
+        #: is delivered when the outermost returns.
+        self._running = 0
         self._thread = threading.get_ident()
         self._restore: List[Callable[[], None]] = []
         #: Completed with the first exception a delivered callback raised (a task of the
@@ -239,6 +245,7 @@ class IntraProcess:
             self._take_publisher(route)
         for entry in self.subs:
             self._take_subscription(entry)
+        self._wrap_callbacks()
         return self
 
     @staticmethod
@@ -273,8 +280,8 @@ class IntraProcess:
                     entry.dropped += 1
                 queue.append(item)
                 pending.append(entry)
-            if not self._scheduled:
-                self._scheduled = True
+            if not self._running and not self._scheduled:
+                self._scheduled = True          # a publish outside the nodes' callbacks
                 self.executor.create_task(self._drain)
 
         pub.publish = publish
@@ -292,6 +299,30 @@ class IntraProcess:
         sub.callback = from_dds
         self._restore.append(lambda: setattr(sub, 'callback', deliver))
 
+    def _wrap_callbacks(self) -> None:
+        # Every callback the executor runs for the nodes delivers, once it has returned, what
+        # it published (the rounds of _deliver): no task is needed for that.
+        for node in self.nodes:
+            for entity in (*node.subscriptions, *node.timers, *node.services):
+                inner = entity.callback
+                entity.callback = self._then_deliver(inner)
+                self._restore.append(lambda e=entity, cb=inner: setattr(e, 'callback', cb))
+
+    def _then_deliver(self, callback: Callable[..., Any]) -> Callable[..., Any]:
+        pending = self._pending
+
+        def then_deliver(*args: Any) -> Any:
+            self._running += 1
+            try:
+                result = callback(*args)
+            finally:
+                self._running -= 1
+            if pending and not self._running:
+                self._deliver()
+            return result
+        then_deliver.__wrapped__ = callback     # type: ignore[attr-defined]
+        return then_deliver
+
     def detach(self) -> int:
         """Restore every publisher and subscription; return the deliveries left undone."""
         for restore in reversed(self._restore):
@@ -304,14 +335,17 @@ class IntraProcess:
         return left
 
     # ------------------------------------------------------------------ delivery
-    def _drain(self) -> None:
-        """Deliver the queued messages, round by round, at most :data:`ROUNDS_PER_TASK` rounds.
+    def _deliver(self) -> None:
+        """Deliver the queued messages round by round, at most :data:`ROUNDS_PER_TASK` rounds.
 
-        A round delivers what was queued before it; what its callbacks publish goes to the next
-        round, or to the next task once this one has run its rounds (the executor's other
-        callbacks run in between).
+        Runs after a callback of the executor has returned (never inside ``publish``). A round
+        delivers what was queued before it; what its callbacks publish goes to the next round,
+        and what is left after the last round to an executor task (the executor's other
+        callbacks run in between). A delivered callback's exception propagates, as from the
+        callback the executor ran.
         """
         pending = self._pending
+        self._running += 1
         try:
             for _ in range(ROUNDS_PER_TASK):
                 n = len(pending)
@@ -324,14 +358,20 @@ class IntraProcess:
                         continue        # its message was pushed out of the keep-last queue
                     entry.delivered += 1
                     entry.deliver(queue.popleft())
-        except BaseException as exc:  # noqa: BLE001 - a task must not raise: spin re-raises
+        finally:
+            self._running -= 1
+        if pending and not self._scheduled:
+            self._scheduled = True
+            self.executor.create_task(self._drain)
+
+    def _drain(self) -> None:
+        """Deliver what is left over, as an executor task (which must not raise: ``failed``)."""
+        self._scheduled = False
+        try:
+            self._deliver()
+        except BaseException as exc:  # noqa: BLE001 - spin re-raises it
             if not self.failed.done():
                 self.failed.set_exception(exc)
-            return
-        if pending:
-            self.executor.create_task(self._drain)
-        else:
-            self._scheduled = False
 
     def stats(self) -> Dict[str, Any]:
         """Return counts by topic: published, also sent to DDS, delivered and dropped."""

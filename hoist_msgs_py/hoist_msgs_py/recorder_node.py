@@ -203,11 +203,10 @@ class Recorder(Node):
         """Write the batch of received messages to the bag (and hand them to the live view)."""
         batch = self._batch[:]
         self._batch.clear()
-        write = self.writer.write
-        for topic, data in batch:
-            if topic is not DIAGNOSTICS or not self._is_own_status(data):
-                write(topic, data)
-            if self.live is not None:
+        self.writer.write_many([(t, d) for t, d in batch
+                                if t is not DIAGNOSTICS or not self._is_own_status(d)])
+        if self.live is not None:
+            for topic, data in batch:
                 self._to_live(self.writer.resolved[topic], data)
 
     def _to_live(self, resolved: str, data: bytes) -> None:

@@ -96,6 +96,25 @@ def test_arrival_order_does_not_change_the_bag_bytes(tmp_path):
     assert files[0] == files[1] == files[2]
 
 
+def test_write_many_gives_the_bag_of_one_write_a_message(tmp_path):
+    """Batches of any size (the recorder's, a sample at a time) give the same bytes."""
+    msgs = _jitter(_messages(400), 4, 30)
+    files = []
+    for batch in (1, 6, 7, 64):
+        path = tmp_path / str(batch) / 'bag'
+        with BagWriter(path, topics=c.RECORD_TOPICS + (c.CLOCK,), label='x',
+                       params=WriterParams(chunk_span_s=0.05)) as writer:
+            if batch == 1:
+                for topic, data in msgs:
+                    writer.write(topic, data)
+            else:
+                for i in range(0, len(msgs), batch):
+                    writer.write_many(msgs[i:i + batch])
+            assert writer.received[c.CLOCK.name] == 400
+        files.append((path / 'bag.mcap').read_bytes() + (path / 'metadata.yaml').read_bytes())
+    assert files[0] == files[1] == files[2] == files[3]
+
+
 def test_chunks_close_on_sample_time_and_stay_small(tmp_path):
     with BagWriter(tmp_path / 'b', topics=c.RECORD_TOPICS + (c.CLOCK,),
                    params=WriterParams(chunk_span_s=0.1)) as writer:
