@@ -195,9 +195,8 @@ class ControllerNode(Node):
             rule=finite_rule('nonnegative'))
         core = build_controller(self.controller_name, self.design, self.gain_values, self.dt_s)
         warn_unknown_overrides(self)
-        # Load the compiled kernel now, not at the first sample (about 0.8 s here).
-        core.update(np.zeros(len(RIG_MEASUREMENT.channels)), np.zeros(2), np.zeros(2))
-        core.reset()
+        # Compile or load the kernel now, not at the first sample (docs/timing.md).
+        core.warm_up()
         log = self.get_logger()
         self._intake = SampleIntake(RIG_MEASUREMENT, self.dt_s, log, 'measurement',
                                     throttle_s=WARN_THROTTLE_S)

@@ -253,6 +253,15 @@ class Controller:
         """Forget the past (integrators, filters)."""
         self.state[:] = 0.0
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernel :meth:`update` calls.
+
+        One call on scratch arrays of the types :meth:`update` passes (a measurement and
+        estimates of zeros); the controller's state is left as it was.
+        """
+        controller_step_kernel(self.mode, np.zeros_like(self.state), self.kernel_params,
+                               np.zeros(N_Y), np.zeros(2), np.zeros(2), np.zeros(2))
+
     def update(self, y: np.ndarray, delta_hat: np.ndarray, d_hat: np.ndarray,
                samples: int = 1) -> np.ndarray:
         """Return the voltages (2,), V, for measurement ``y`` and the previous estimates.

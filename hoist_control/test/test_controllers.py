@@ -207,3 +207,29 @@ def test_after_a_gap_the_acceleration_quotient_divides_by_the_time_it_spans(desi
     assert abs(dense.state[S_APF1]) > 0
     np.testing.assert_allclose(gap.state[S_APF1:S_APF1 + 2], dense.state[S_APF1:S_APF1 + 2],
                                rtol=1e-9)
+
+
+def test_warm_up_of_each_core_leaves_its_state_and_outputs_as_they_were(design):
+    """``warm_up`` (called when a node is built) runs the kernel on scratch arrays only."""
+    plant = DesignPlant(design, DT, valve_bandwidth_hz=80.0, velocity_filter_hz=50.0)
+    plant.reset()
+    plant.state[0] += 10.0
+    ys = []
+    for _ in range(6):
+        ys.append(plant.measure())
+        plant.step(np.array([0.5, -0.5]))
+    outputs = []
+    for warm in (False, True):
+        cores = [Tdo(design, dt_s=DT), Cdo(design, dt_s=DT), make_controller('mdobc', design,
+                                                                             dt_s=DT)]
+        out = []
+        for k, y in enumerate(ys):
+            if warm and k == 3:
+                before = [c.state.copy() for c in cores]
+                for c in cores:
+                    c.warm_up()
+                assert all(np.array_equal(b, c.state) for b, c in zip(before, cores))
+            dl, dh = cores[0].update(y), cores[1].update(y)
+            out.append(np.concatenate([dl, dh, cores[2].update(y, dl, dh)]))
+        outputs.append(np.array(out))
+    assert np.array_equal(outputs[0], outputs[1])

@@ -204,6 +204,14 @@ class Cdo:
         """Forget the past: the next sample starts the observer again at zero."""
         self.state[:] = 0.0
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernel :meth:`update` calls.
+
+        One call on scratch arrays of the types :meth:`update` passes (a measurement of
+        zeros); the observer's state is left as it was.
+        """
+        cdo_step_kernel(np.zeros_like(self.state), self.kernel_params, np.zeros(N_Y), np.zeros(2))
+
     def update(self, y: np.ndarray) -> np.ndarray:
         r"""Feed measurement ``y`` of the next sample; return :math:`\hat d_h` (2,), m/s^2."""
         y = np.asarray(y, dtype=np.float64)

@@ -152,6 +152,14 @@ class Tdo:
         """Forget the past: the next sample starts the observer again at zero."""
         self.state[:] = 0.0
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernel :meth:`update` calls.
+
+        One call on scratch arrays of the types :meth:`update` passes (a measurement of
+        zeros); the observer's state is left as it was.
+        """
+        tdo_step_kernel(np.zeros_like(self.state), self.kernel_params, np.zeros(N_Y), np.zeros(2))
+
     def update(self, y: np.ndarray) -> np.ndarray:
         r"""Feed measurement ``y`` of the next sample; return :math:`\hat\Delta` (2,), N/s."""
         y = np.asarray(y, dtype=np.float64)

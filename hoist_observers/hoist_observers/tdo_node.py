@@ -13,7 +13,6 @@ import sys
 import time
 from typing import Any, Optional, Sequence
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -68,9 +67,8 @@ class ObserverNode(Node):
         self.executor_name = declare_executor(self)
         self.core = self.build_core()
         warn_unknown_overrides(self)
-        # Load the compiled kernel now, not at the first sample (about 0.8 s here).
-        self.core.update(np.zeros(len(RIG_MEASUREMENT.channels)))
-        self.core.reset()
+        # Compile or load the kernel now, not at the first sample (docs/timing.md).
+        self.core.warm_up()
         self._out_topic = out_topic
         self._intake = SampleIntake(RIG_MEASUREMENT, self.dt_s, self.get_logger(),
                                     'measurement', throttle_s=WARN_THROTTLE_S)

@@ -60,6 +60,14 @@ class RigBackend(abc.ABC):
     def close(self) -> None:
         """Release the I/O (idempotent)."""
 
+    def warm_up(self) -> None:
+        """Compile (or load) whatever :meth:`open` and :meth:`step` run, before sample 0.
+
+        The rig node calls it when it is built, before the process freezes its start-up
+        objects and the clock starts (docs/timing.md, "Before sample 0"); it must not touch
+        the I/O. Default: nothing (a backend without compiled code).
+        """
+
     def diagnostics(self) -> Dict[str, Union[int, float, str]]:
         """Return the backend's own counters for the rig's ``/diagnostics`` status.
 
@@ -92,16 +100,19 @@ class SimBackend(RigBackend):
         self._n_channels = len(RIG_MEASUREMENT.channels)
         self.hardware_id = f'simulation: {getattr(scenario, "name", "") or "scenario"}'
 
+    def warm_up(self) -> None:
+        """Compile or load the model's kernels (:meth:`hoist_plant.rig.RigModel.warm_up`)."""
+        self.rig.warm_up()
+
     def open(self) -> np.ndarray:
         """Reset the model and return y[0], with the model's kernels loaded.
 
-        The first call of a numba kernel loads it from numba's cache (about 11 ms here), which
-        would trip a 20 ms watchdog at sample 1: one throw-away step at 0 V loads it now, and a
-        second reset puts the model back at sample 0 (the reset redraws the same noise from
-        the seed, so the run is unchanged).
+        The first call of a numba kernel loads it from numba's cache, or compiles it on a cold
+        cache (seconds), which would trip a 20 ms watchdog at sample 1: :meth:`warm_up` has
+        done it when the node was built, and is called again here (at no cost then) for a
+        backend opened without it.
         """
-        self.rig.reset()
-        self.rig.step(np.zeros(2))
+        self.warm_up()
         return self._check(self.rig.reset())
 
     def step(self, u_v: np.ndarray) -> np.ndarray:

@@ -750,6 +750,20 @@ class RigModel:
         self._reset_done = True
         return self._y.copy()
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernels :meth:`reset` and :meth:`step` call.
+
+        Calls each once on scratch arrays of the dtypes and layouts those methods pass (one
+        reset and one step at 0 V from it), so that their first call in a run costs no
+        compilation; the model itself (state, noise, buffers) is left as it was.
+        """
+        state = np.zeros_like(self.state)
+        noise_row = np.zeros(N_NOISE)
+        y = np.zeros_like(self._y)
+        truth = np.zeros_like(self.truth_buffer)
+        rig_reset_kernel(state, self.params, noise_row, y, truth)
+        rig_step_kernel(state, self.params, noise_row, np.zeros_like(self._u), y, truth)
+
     def step(self, u_v: np.ndarray) -> np.ndarray:
         """Apply the valve voltages ``u_v`` (2,) over one sample and return y[k + 1]."""
         if not self._reset_done:

@@ -341,6 +341,14 @@ class RigLoop:
         self.publish_status(force=True)
         self._guard(self._check_fault)
 
+    def warm_up(self) -> None:
+        """Compile or load the compiled code the loop runs on a tick, before sample 0.
+
+        The backend's (:meth:`hoist_plant.backend.RigBackend.warm_up`); the node calls it when
+        it is built, so that no tick compiles (docs/timing.md, "Before sample 0").
+        """
+        self.backend.warm_up()
+
     def tick(self) -> None:
         """Start, check the watchdog, step in real time, report, exit (never waits)."""
         self._guard(self._tick)

@@ -209,6 +209,7 @@ class RigNode(LifecycleNode):
                                             quiet_at_shutdown(self, self._on_command))
         self._cmd_codec = RecordCodec(VALVE_COMMAND)
         self.loop = self._new_loop()
+        self.loop.warm_up()                # compiled now, not in the first tick
         self._loop_opened = False          # a loop is opened once; configure builds a new one
         self._exit_code: Optional[int] = None
         self._autostart_pending = self.autostart

@@ -119,6 +119,24 @@ def test_kernel_and_step_bit_identical_and_chunking():
     assert np.array_equal(np.array(rest), y_step[half + 1:])
 
 
+def test_warm_up_compiles_the_kernels_and_leaves_the_model_as_it_was(paper):
+    warm = RigModel(paper, seed=3)
+    warm.warm_up()                                  # before reset: allowed, changes nothing
+    assert rigmod.rig_reset_kernel.signatures and rig_step_kernel.signatures
+    cold = RigModel(paper, seed=3)
+    ys = []
+    for m in (warm, cold):
+        y = [m.reset()]
+        y += [m.step(np.array([1.0, -1.0])) for _ in range(5)]
+        if m is warm:
+            state = m.state.copy()
+            m.warm_up()                             # mid-run: state and buffers untouched
+            assert np.array_equal(m.state, state)
+        y += [m.step(np.array([1.0, -1.0])) for _ in range(5)]
+        ys.append(np.array(y))
+    assert np.array_equal(ys[0], ys[1])
+
+
 def test_seed_determinism():
     s = load_scenario(SHORT)
     a, _ = run(s, seed=1, n=500)
