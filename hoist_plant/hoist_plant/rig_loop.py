@@ -138,6 +138,14 @@ class _Series:
         self._buf = np.empty(1024, dtype=dtype)
         self._n = 0
 
+    def reserve(self, n: int) -> None:
+        """Hold ``n`` values without growing, every page touched now (not in a tick)."""
+        if n > self._buf.size:
+            buf = np.zeros(n, dtype=self._buf.dtype)
+            buf[:] = 0                              # fault the pages in before sample 0
+            buf[:self._n] = self._buf[:self._n]
+            self._buf = buf
+
     def append(self, value: float) -> None:
         if self._n == self._buf.size:
             self._buf = np.concatenate([self._buf, np.empty_like(self._buf)])
@@ -470,6 +478,9 @@ class RigLoop:
         self.dt_s = dt_s
         self.n_steps = self._profile_length()
         self.safety.max_lag_samples = self._command_window()
+        if self.n_steps is not None:        # the run's statistics, allocated before sample 0
+            self._latency_s.reserve(self.n_steps + 1)
+            self._ages.reserve(self.n_steps + 1)
 
     def _open(self) -> None:
         self._open_backend()
