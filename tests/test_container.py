@@ -162,3 +162,61 @@ def test_the_cpu_report_times_every_garbage_collection_by_generation():
     assert 0 <= report['2']['max_ms'] <= report['2']['total_ms']
     gc.collect()                                    # no longer counted
     assert account.report()['gc']['2']['count'] == report['2']['count']
+
+
+def test_the_cpu_report_counts_the_page_faults_of_the_spin_only():
+    import numpy as np
+
+    from hoist_msgs_py.container import CpuAccount
+
+    account = CpuAccount()
+    assert account.report()['page_faults'] == {}       # no spin yet: nothing counted
+    account.begin_spin()
+    fresh = np.ones(4 << 20)                           # 32 MB, every page touched
+    account.end_spin()
+    after = np.ones(4 << 20)                           # after the spin: not counted
+    faults = account.report()['page_faults']
+    assert set(faults) == {'minor', 'major', 'executor_thread_minor', 'executor_thread_major'}
+    assert faults['executor_thread_minor'] >= 1 and faults['minor'] >= faults[
+        'executor_thread_minor'] and faults['major'] >= 0, faults
+    assert account.report()['page_faults'] == faults
+    del fresh, after
+
+
+def _scheduling(pid):
+    """Return (policy, priority) of a process's main thread and its locked memory, kB."""
+    with open(f'/proc/{pid}/status') as fh:
+        vmlck = next(int(ln.split()[1]) for ln in fh if ln.startswith('VmLck:'))
+    return os.sched_getscheduler(pid), os.sched_getparam(pid).sched_priority, vmlck
+
+
+@pytest.mark.parametrize('timing, flags, want', [
+    ('realtime', [], (os.SCHED_FIFO, 50, True)),
+    ('realtime', ['--rt-priority', '0'], (os.SCHED_OTHER, 0, False)),
+    ('lockstep', [], (os.SCHED_OTHER, 0, False)),
+])
+def test_a_real_time_rig_gets_sched_fifo_50_and_locked_memory_by_default(tmp_path, timing,
+                                                                         flags, want):
+    """Default: SCHED_FIFO 50 and mlockall where a node runs in real time; 0 turns it off;
+    lock-step keeps normal scheduling. Skipped where the machine refuses them (a warning)."""
+    argv = [CONTAINER, *flags, '--node', 'rig_sim', '--ros-args', '-r', '__ns:=/rt', '-p',
+            f'timing:={timing}', '-p', 'max_steps:=600000']
+    log = tmp_path / 'container.log'
+    with open(log, 'w') as fh:
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=_env())
+    try:
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and 'activated' not in log.read_text():
+            assert p.poll() is None, log.read_text()
+            time.sleep(0.1)
+        text = log.read_text()
+        assert 'activated' in text, text
+        if want[0] == os.SCHED_FIFO and 'refused' in text:
+            pytest.skip(f'not permitted on this machine: {text}')
+        policy, priority, vmlck = _scheduling(p.pid)
+        assert (policy, priority, vmlck > 0) == want, text
+        p.send_signal(signal.SIGINT)
+        assert p.wait(30) == 0, log.read_text()
+    finally:
+        if p.poll() is None:
+            p.kill()

@@ -4,7 +4,7 @@
 
     hoist-experiment --mode offline|graph --controllers all|none,pi,... --out DIR
                      [--scenario FILE] [--seed N] [--timing lockstep|realtime]
-                     [--layout composed|processes] [--live-view PORT]
+                     [--layout composed|processes] [--live-view PORT] [--rt-priority N]
 
 ``--mode offline`` runs the closed loop in-process (:func:`hoist_control.offline.run_offline`);
 ``--mode graph`` starts the ROS node graph (:func:`hoist_control.graph.run_graph`): with
@@ -13,7 +13,11 @@ process on one executor and the recorder in its own process; with ``--layout pro
 process per node (docs/architecture.md). ``metrics.json`` names each run's layout and timing
 and, in real time, the rig's own timing figures (``realtime``). With
 ``--live-view PORT`` also has the recorder serve every topic to Foxglove on
-``ws://127.0.0.1:PORT`` (docs/live-view.md). Both write
+``ws://127.0.0.1:PORT`` (docs/live-view.md). In real time the process that holds the rig (the
+container, or the rig's own process) runs its thread under ``SCHED_FIFO`` at ``--rt-priority``
+(default 50; 0: normal scheduling) with its memory locked, where the machine permits it (a
+warning in its log where not); ``metrics.json`` records the priority that was in force
+(``realtime.rt_priority``). Lock-step runs keep normal scheduling (docs/timing.md). Both write
 ``DIR/metrics.json``, ``DIR/table3.md`` and ``DIR/figures/`` (:mod:`hoist_control.results`)
 and print the table. Exit status: 0; 2 for bad arguments; 1 if the graph could not run; 3 if
 a run was aborted (a node died or the rig went to its safe state; the results written cover
@@ -83,6 +87,16 @@ def _port(text: str) -> int:
     return value
 
 
+def _rt_priority(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f'priority must be an integer in 0..99 (got {text!r})')
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of ``hoist-experiment``."""
     parser = argparse.ArgumentParser(
@@ -103,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--layout', choices=('composed', 'processes'), default='composed',
                         help='graph mode only: the nodes in one process (composed, default) '
                         'or one process per node')
+    parser.add_argument('--rt-priority', type=_rt_priority, default=None, metavar='N',
+                        help='graph mode, real time only: SCHED_FIFO priority of the process '
+                        'that holds the rig (default 50; 0: normal scheduling)')
     parser.add_argument('--live-view', type=_port, default=None, metavar='PORT',
                         help='graph mode only: serve every topic live to Foxglove on '
                         'ws://127.0.0.1:PORT (served by the recorder; docs/live-view.md)')
@@ -149,17 +166,22 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f'--scenario: {exc}')
     if args.live_view is not None and args.mode != 'graph':
         parser.error('--live-view: only with --mode graph (the offline mode has no topics)')
+    if args.rt_priority is not None and (args.mode, args.timing) != ('graph', 'realtime'):
+        parser.error('--rt-priority: only with --mode graph --timing realtime (lock-step and '
+                     'offline runs keep normal scheduling)')
     if args.mode == 'offline':
         records, wall = run_offline_all(scenario, args.controllers, args.seed)
     else:
         from hoist_control.graph import GraphError, run_graph
 
-        live = {} if args.live_view is None else {'live_view_port': args.live_view}
+        extra = {} if args.live_view is None else {'live_view_port': args.live_view}
+        if args.rt_priority is not None:
+            extra['rt_priority'] = args.rt_priority
 
         try:
             records, wall = run_graph(scenario, list(args.controllers), args.out,
                                       seed=args.seed, timing=args.timing, progress=True,
-                                      layout=args.layout, **live)
+                                      layout=args.layout, **extra)
         except GraphError as exc:
             print(f'hoist-experiment: the graph failed: {exc}', file=sys.stderr)
             return 1

@@ -256,12 +256,14 @@ def ros_args(namespace: str, params_file: Path, extra: Sequence[str] = ()) -> Li
 
 def start_node(name: str, executable_path: str, namespace: str, params_file: Path,
                log_path: Path, env: Mapping[str, str],
-               extra_ros_args: Sequence[str] = (), niceness: int = 0) -> NodeProcess:
+               extra_ros_args: Sequence[str] = (), niceness: int = 0,
+               flags: Sequence[str] = ()) -> NodeProcess:
     """Start a node process with ``--ros-args -r __ns:=... --params-file ...``.
 
-    ``niceness`` > 0 lowers the process's scheduling priority (``os.nice``).
+    ``niceness`` > 0 lowers the process's scheduling priority (``os.nice``); ``flags`` are
+    the process's own (``--rt-priority N``: :func:`hoist_msgs_py.node_runtime.process_flags`).
     """
-    argv = [executable_path, *ros_args(namespace, params_file, extra_ros_args)]
+    argv = [executable_path, *flags, *ros_args(namespace, params_file, extra_ros_args)]
     return start_process(name, argv, log_path, env, niceness)
 
 
@@ -608,7 +610,9 @@ def realtime_summary(status: Mapping[str, str]) -> Dict[str, Any]:
     """Return the ``realtime`` object of ``metrics.json`` from the rig's last status.
 
     The rig's own measurements (ticks, command age shares, sample-to-command latency,
-    overruns, faults), as numbers; a value the status lacks is None.
+    overruns, faults) and what its process ran with (``rt_priority``: the SCHED_FIFO
+    priority the rig's thread had, 0: normal scheduling; ``memory_locked``), as numbers; a
+    value the status lacks is None.
     """
     def num(key: str, kind: type) -> Any:
         text = status.get(key)
@@ -619,8 +623,11 @@ def realtime_summary(status: Mapping[str, str]) -> Dict[str, Any]:
         return int(value) if kind is int and math.isfinite(value) else value
     keys = (('ticks', int), ('share_age_ge_1', float), ('share_age_ge_2', float),
             ('latency_p50_ms', float), ('latency_p99_ms', float), ('latency_max_ms', float),
-            ('overruns', int), ('faults', int))
-    return {key: num(key, kind) for key, kind in keys}
+            ('overruns', int), ('faults', int), ('rt_priority', int))
+    out = {key: num(key, kind) for key, kind in keys}
+    locked = status.get('memory_locked')
+    out['memory_locked'] = None if locked not in ('True', 'False') else locked == 'True'
+    return out
 
 
 def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] = None,
@@ -631,14 +638,17 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             rig_overrides: Optional[Mapping[str, Any]] = None,
             niceness: Optional[Mapping[str, int]] = None, gains: Any = None,
             layout: str = 'composed', recorder: str = 'container', gc_mode: str = 'freeze',
-            cpu_by_node: bool = False, rig: str = 'rig_sim', rt_priority: int = 0,
+            cpu_by_node: bool = False, rig: str = 'rig_sim',
+            rt_priority: Optional[int] = None,
             sim_time: str = 'shared', live_view_port: Optional[int] = None
             ) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
     ``layout`` (:data:`LAYOUTS`) and ``recorder`` (:data:`RECORDER_PLACES`) say which nodes
     share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc`` and
-    ``rt_priority`` its ``--rt-priority`` (composed only; 0: normal scheduling) and
+    ``rt_priority`` the ``--rt-priority`` of the process that holds the rig (the container,
+    or the rig's own process; None: theirs, SCHED_FIFO at 50 in real time and none in
+    lock-step; 0: normal scheduling) and
     ``sim_time`` its ``--sim-time`` (``'shared'``: one ``/clock`` subscription per container);
     ``live_view_port``: the recorder serves the live view on ``ws://127.0.0.1:PORT`` while it
     records (its ``live_view.port``; None: no live view);
@@ -691,9 +701,9 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     exes = {name: (package, exe) for name, package, exe in NODES}
     exes['rig'] = ('hoist_plant', rig)
     cpu_file = gdir / 'cpu_by_node.json'
+    rt_flags = [] if rt_priority is None else ['--rt-priority', str(int(rt_priority))]
     options = ['--executor', executor, '--gc', gc_mode, '--sim-time', sim_time] + (
-        ['--cpu-report', str(cpu_file)] if cpu_by_node else []) + (
-        ['--rt-priority', str(rt_priority)] if rt_priority else [])
+        ['--cpu-report', str(cpu_file)] if cpu_by_node else []) + rt_flags
     procs: List[NodeProcess] = []
     facts: Dict[str, Any] = {'domain_id': domain_id, 'namespace': ns, 'timing': timing,
                              'layout': layout, 'processes': {u: m for u, m in units}}
@@ -713,7 +723,8 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
                 if members == [unit]:
                     package, exe = exes[unit]
                     procs.append(start_node(unit, find_executable(package, exe, prefer), ns,
-                                            pfiles[unit], log, env, niceness=nice))
+                                            pfiles[unit], log, env, niceness=nice,
+                                            flags=rt_flags if unit == 'rig' else ()))
                 else:
                     procs.append(start_container(
                         unit, find_executable('hoist_msgs_py', 'hoist_container', prefer),
@@ -812,6 +823,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
                                      for n, v in by_node['nodes'].items()}
         facts['executor_gap_top'] = by_node.get('gap_top', [])
         facts['gc_by_generation'] = by_node.get('gc', {})
+        facts['page_faults'] = by_node.get('page_faults', {})
     try:
         record = read_run(bag_dir, controller, namespace=ns)
     except Exception as exc:  # the reader's own errors say what is wrong with the bag
@@ -928,7 +940,7 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
         ``gains`` (a :class:`hoist_control.gains.Gains` with the observers' parameters, written
         to the ``tdo``, ``cdo`` and ``controller`` params files; default ``Gains()``),
         ``layout`` ('composed' or 'processes'), ``recorder`` ('container' or 'process'),
-        ``gc_mode``, ``cpu_by_node``, ``rig`` (see :func:`run_one`),
+        ``gc_mode``, ``cpu_by_node``, ``rig``, ``rt_priority`` (see :func:`run_one`),
         ``live_view_port`` (the recorder of each run serves the live view on this port: see
         :func:`run_one`).
 

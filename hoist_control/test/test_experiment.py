@@ -17,6 +17,9 @@ def test_controller_lists():
     (['--mode', 'online', '--out', 'x'], 'online'),
     (['--seed', '-3', '--out', 'x'], 'seed'),
     (['--controllers', 'pi'], '--out'),
+    (['--mode', 'graph', '--rt-priority', '100', '--out', 'x'], 'priority must be an integer'),
+    (['--mode', 'graph', '--rt-priority', '50', '--out', 'x'], 'only with --mode graph --timing'),
+    (['--rt-priority', '50', '--timing', 'realtime', '--out', 'x'], 'only with --mode graph'),
 ])
 def test_bad_flags_get_an_argparse_error_naming_them(argv, words, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -58,8 +61,9 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
     calls = {}
 
     def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True,
-                  layout='composed'):
-        calls.update(names=names, out_dir=out_dir, seed=seed, timing=timing, layout=layout)
+                  layout='composed', **options):
+        calls.update(names=names, out_dir=out_dir, seed=seed, timing=timing, layout=layout,
+                     **options)
         records = {n: run_offline(scen, n, seed=seed) for n in names}
         for rec in records.values():         # what graph.run_one puts there
             rec.meta['metrics_extra'] = {'layout': layout, 'timing': timing,
@@ -81,6 +85,12 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
     pi = doc['controllers']['pi']
     assert pi['layout'] == 'composed' and pi['timing'] == 'lockstep'
     assert pi['realtime'] == {'ticks': 3, 'share_age_ge_1': 0.0}
+    # real time: the priority given goes to the graph runner (none given: the processes' own)
+    with pytest.warns(RuntimeWarning):
+        assert experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
+                                str(short), '--out', str(tmp_path / 'rt'), '--timing',
+                                'realtime', '--rt-priority', '0']) == 0
+    assert calls['timing'] == 'realtime' and calls['rt_priority'] == 0
 
 
 def _fake_graph(monkeypatch, run_graph):

@@ -43,6 +43,24 @@ def test_realtime_summary_reads_the_rigs_status_as_numbers():
     assert got['latency_p99_ms'] == 0.93 and got['overruns'] == 3 and got['faults'] == 0
     assert got['latency_max_ms'] != got['latency_max_ms']           # NaN stays NaN (null)
     assert realtime_summary({})['ticks'] is None
+    assert realtime_summary({})['rt_priority'] is None
+    assert realtime_summary({})['memory_locked'] is None
+    run = realtime_summary({'rt_priority': '50', 'memory_locked': 'True'})
+    assert run['rt_priority'] == 50 and run['memory_locked'] is True
+    assert realtime_summary({'rt_priority': '0', 'memory_locked': 'False'})['memory_locked'] \
+        is False
+
+
+def test_a_node_process_gets_its_process_flags_before_the_ros_args(tmp_path, monkeypatch):
+    import hoist_control.graph as graph
+
+    seen = {}
+    monkeypatch.setattr(graph, 'start_process',
+                        lambda name, argv, log, env, nice=0: seen.update(argv=argv))
+    graph.start_node('rig', '/bin/rig_sim', '/hoist', tmp_path / 'rig.yaml', tmp_path / 'r.log',
+                     {}, flags=['--rt-priority', '0'])
+    assert seen['argv'] == ['/bin/rig_sim', '--rt-priority', '0', '--ros-args', '-r',
+                            '__ns:=/hoist', '--params-file', str(tmp_path / 'rig.yaml')]
 
 
 def test_the_container_gets_each_node_with_its_own_ros_args(tmp_path, monkeypatch):

@@ -11,7 +11,7 @@ process without its transports).
 .. code-block:: text
 
     hoist_container [--executor events|single_threaded] [--gc default|freeze|off]
-                    [--rt-priority N] [--cpu-report FILE]
+                    [--rt-priority N] [--lock-memory auto|on|off] [--cpu-report FILE]
                     --node tdo --ros-args -r __ns:=/hoist --params-file tdo.yaml
                     --node controller --ros-args -r __ns:=/hoist --params-file ctrl.yaml
                     --node rig_sim --ros-args -r __ns:=/hoist --params-file rig.yaml
@@ -34,11 +34,15 @@ scanned again by a collection in the loop; ``off`` also disables the cyclic coll
 nodes spin (reference counting still frees everything that is not in a cycle); ``default``
 leaves the collector alone. See docs/timing.md for what each costs the 1 kHz tick.
 
-Real-time scheduling (``--rt-priority N``, opt-in, 1-99): once every node is built and
-before the executor is made, the process's executor thread (the one that holds the rig's tick)
-goes to ``SCHED_FIFO`` at priority N (:func:`hoist_msgs_py.node_runtime.realtime_scheduling`);
-where that is not permitted, a warning on stderr says so and the container goes on at normal
-priority. Combine with ``--gc freeze`` (the default). See docs/timing.md.
+Real-time scheduling (``--rt-priority N``, 0-99): once every node is built (and has compiled
+its kernels) and before the executor is made, the process's executor thread (the one that
+holds the rig's tick) goes to ``SCHED_FIFO`` at priority N; by default at 50
+(:data:`~hoist_msgs_py.node_runtime.DEFAULT_RT_PRIORITY`) if a node runs in real time (its
+parameter ``timing`` is ``realtime``), else not; ``--rt-priority 0`` turns it off. Memory
+locking (``--lock-memory``): ``auto`` (the default) ``mlockall``s the process where SCHED_FIFO
+is in force, ``on`` always, ``off`` never. Where either is not permitted, a warning on stderr
+says so once and the container goes on (:func:`hoist_msgs_py.node_runtime.real_time_setup`).
+Combine with ``--gc freeze`` (the default). See docs/timing.md.
 
 Sim time (``--sim-time``): every node on ``use_sim_time`` would subscribe to ``/clock`` on its
 own, and each of those deliveries is a Python callback at every sample (in lock-step the four
@@ -53,8 +57,8 @@ alone). The first node's ``use_sim_time`` then governs the shared subscription.
 ``--cpu-report FILE`` wraps every subscription, timer and service callback with
 ``time.thread_time_ns`` accounting and writes ``{node: {'cpu_s': ..., 'calls': ...}}`` and the
 process's CPU time as JSON at exit (the benchmark's breakdown by node), with the count and the
-total and longest wall time of the cyclic garbage collections of each generation while
-spinning.
+total and longest wall time of the cyclic garbage collections of each generation and the page
+faults (minor, major; of the process and of the executor thread) while spinning.
 """
 
 from __future__ import annotations
@@ -221,6 +225,28 @@ class CpuAccount:
         #: wall time (``gc.callbacks``; :meth:`watch_gc`).
         self.gc_stats: Dict[int, Dict[str, float]] = {}
         self._gc_t0 = 0
+        #: Page faults while spinning (:meth:`begin_spin` to :meth:`end_spin`).
+        self.page_faults: Dict[str, int] = {}
+        self._faults0: Tuple[int, ...] = ()
+
+    @staticmethod
+    def _faults() -> Tuple[int, ...]:
+        import resource
+
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        thread = resource.getrusage(getattr(resource, 'RUSAGE_THREAD', resource.RUSAGE_SELF))
+        return own.ru_minflt, own.ru_majflt, thread.ru_minflt, thread.ru_majflt
+
+    def begin_spin(self) -> None:
+        """Start counting page faults (``getrusage``); call on the thread that spins."""
+        self._faults0 = self._faults()
+
+    def end_spin(self) -> None:
+        """Stop counting page faults (on the same thread as :meth:`begin_spin`)."""
+        if self._faults0:
+            d = [b - a for a, b in zip(self._faults0, self._faults())]
+            self.page_faults = {'minor': d[0], 'major': d[1], 'executor_thread_minor': d[2],
+                                'executor_thread_major': d[3]}
 
     def watch_gc(self) -> None:
         """Time every cyclic collection from now on (a ``gc.callbacks`` entry)."""
@@ -294,10 +320,13 @@ class CpuAccount:
                               'max_call': self.max_what.get(n, ''),
                               'wall_top': self.wall_top.get(n, [])} for n in self.cpu_ns},
                 'gap_top': self.gap_top, 'process_cpu_s': time.process_time(),
-                'gc': {str(g): v for g, v in sorted(self.gc_stats.items())}}
+                'gc': {str(g): v for g, v in sorted(self.gc_stats.items())},
+                'page_faults': self.page_faults}
 
 
 def _parser() -> argparse.ArgumentParser:
+    from hoist_msgs_py.node_runtime import LOCK_MEMORY_MODES
+
     parser = argparse.ArgumentParser(
         prog='hoist_container', description='Run several hoist nodes in one process on one '
         'executor; each node takes its own --ros-args after --node NAME.')
@@ -311,9 +340,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--spin-timeout-s', type=float, default=0.1,
                         help="longest spin between two checks of the nodes' exit_code, s "
                         '(default 0.1)')
-    parser.add_argument('--rt-priority', type=int, default=0, metavar='N',
-                        help='run the executor thread under SCHED_FIFO at priority N (1-99; '
-                        'default 0: normal scheduling); a warning if not permitted')
+    parser.add_argument('--rt-priority', type=int, default=None, metavar='N',
+                        help='run the executor thread under SCHED_FIFO at priority N (0-99; '
+                        '0: normal scheduling; default 50 if a node runs in real time, else 0); '
+                        'a warning if not permitted')
+    parser.add_argument('--lock-memory', choices=LOCK_MEMORY_MODES, default='auto',
+                        help='mlockall the process: auto (default) where SCHED_FIFO is in '
+                        'force, on, off; a warning if not permitted')
     parser.add_argument('--cpu-report', default=None, metavar='FILE',
                         help="write the CPU time of each node's callbacks to FILE (JSON)")
     return parser
@@ -322,14 +355,16 @@ def _parser() -> argparse.ArgumentParser:
 def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str = 'events',
                   gc_mode: str = 'freeze', timeout_s: float = 0.1,
                   cpu_report: Optional[str] = None, args: Optional[Sequence[str]] = None,
-                  rt_priority: int = 0, sim_time: str = 'shared') -> int:
+                  rt_priority: Optional[int] = None, sim_time: str = 'shared',
+                  lock_memory: str = 'auto') -> int:
     """Build ``nodes`` in this process, spin them on one executor; return the exit status.
 
     The talker idiom of :func:`hoist_msgs_py.node_runtime.run_node`, for several nodes:
     UDP instead of shared memory, ``rclpy.init``, build, spin until a node sets ``exit_code``
     or the context shuts down, ``finally`` destroy every node (last built first) and
     ``rclpy.try_shutdown`` (:func:`~hoist_msgs_py.node_runtime.shut_down`).
-    ``rt_priority`` > 0: ``SCHED_FIFO`` for the executor thread; ``sim_time`` ``'shared'``: one
+    ``rt_priority`` and ``lock_memory``: :func:`hoist_msgs_py.node_runtime.real_time_setup`
+    (None: SCHED_FIFO at 50 if a node runs in real time); ``sim_time`` ``'shared'``: one
     ``/clock`` subscription (:func:`share_sim_time`).
     """
     import rclpy
@@ -339,8 +374,7 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     from hoist_msgs_py.bag_writer import BagWriteError
     from hoist_msgs_py.live_view import LiveViewError
     from hoist_msgs_py.node_runtime import (EXIT_OK, ParameterRuleError, make_executor,
-                                            quiet_sigint, realtime_scheduling, shut_down,
-                                            spin)
+                                            quiet_sigint, real_time_setup, shut_down, spin)
     from hoist_msgs_py.process import refuse_and_exit
 
     quiet_sigint()
@@ -361,9 +395,9 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
             return EXIT_OK              # SIGINT while building: rclpy shut the context down
         if sim_time == 'shared':
             share_sim_time(built)
-        if rt_priority > 0:
-            realtime_scheduling(rt_priority, lambda text: print(f'hoist_container: {text}',
-                                                                file=sys.stderr, flush=True))
+        real_time_setup(built, rt_priority, lock_memory,
+                        lambda text: print(f'hoist_container: {text}', file=sys.stderr,
+                                           flush=True))
         executor = make_executor(executor_name, rclpy.get_default_context())
         for node in built:
             if account is not None:
@@ -376,9 +410,12 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
             gc.disable()
         if account is not None:
             account.watch_gc()
+            account.begin_spin()
         try:
             code = spin(executor, built, timeout_s)
         finally:
+            if account is not None:
+                account.end_spin()
             gc.enable()
             for node in built:
                 executor.remove_node(node)
@@ -407,10 +444,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             resolve_factory(name)
         except ContainerError as exc:
             parser.error(str(exc))
-    if not 0 <= opts.rt_priority <= 99:
+    if opts.rt_priority is not None and not 0 <= opts.rt_priority <= 99:
         parser.error(f'--rt-priority must be in [0, 99] (got {opts.rt_priority})')
     return run_container(nodes, opts.executor, opts.gc, opts.spin_timeout_s, opts.cpu_report,
-                         rt_priority=opts.rt_priority, sim_time=opts.sim_time)
+                         rt_priority=opts.rt_priority, sim_time=opts.sim_time,
+                         lock_memory=opts.lock_memory)
 
 
 if __name__ == '__main__':

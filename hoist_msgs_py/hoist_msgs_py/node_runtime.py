@@ -56,7 +56,9 @@ __all__ = [
     'declare_dt', 'declare_executor', 'warn_unknown_overrides', 'SampleOrder',
     'log_irregular_sample', 'read_record', 'SampleIntake', 'SamplePublisher',
     'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array', 'StatusSlot',
-    'make_executor', 'realtime_scheduling', 'quiet_sigint', 'quiet_at_shutdown', 'spin',
+    'make_executor', 'realtime_scheduling', 'DEFAULT_RT_PRIORITY', 'LOCK_MEMORY_MODES',
+    'lock_memory', 'memory_locked', 'thread_rt_priority', 'runs_in_real_time',
+    'real_time_setup', 'freeze_start_up', 'quiet_sigint', 'quiet_at_shutdown', 'spin',
     'TEARDOWN_TIMEOUT_S', 'EXIT_TEARDOWN_HUNG', 'teardown_deadline', 'shut_down',
     'USAGE', 'check_command_line', 'run_node',
 ]
@@ -640,6 +642,108 @@ def realtime_scheduling(priority: int, warn: Callable[[str], Any]) -> bool:
     return True
 
 
+#: ``--rt-priority`` of a real-time run when none is given (ros2_control's controller manager
+#: uses 50 too); a lock-step run keeps normal scheduling unless a priority is given.
+DEFAULT_RT_PRIORITY = 50
+#: Values of ``--lock-memory``: ``auto`` locks where real-time scheduling is in force.
+LOCK_MEMORY_MODES = ('auto', 'on', 'off')
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+#: Whether :func:`lock_memory` locked this process's memory (one flag per process).
+_memory_locked = [False]
+
+
+def lock_memory(warn: Callable[[str], Any]) -> bool:
+    """Lock the process's pages in RAM, now and to come (``mlockall(MCL_CURRENT|MCL_FUTURE)``).
+
+    As ros2_control's ``lock_memory``: no page of the process is paged out or faulted in again
+    (every mapping made from now on is faulted in when it is made, not at its first touch in a
+    tick). Without the permission (``CAP_IPC_LOCK`` or an ``RLIMIT_MEMLOCK`` as large as the
+    process) the call is refused: ``warn(text)`` says so and the caller goes on; False then.
+    """
+    import ctypes
+    import os
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        failed = libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0
+        err = ctypes.get_errno()
+    except (OSError, AttributeError) as exc:
+        failed, err = True, getattr(exc, 'errno', None) or 0
+    if failed:
+        warn(f'memory locking (mlockall) refused: {os.strerror(err) if err else "no mlockall"}; '
+             'running with pageable memory (needs CAP_IPC_LOCK or `ulimit -l unlimited`)')
+        return False
+    _memory_locked[0] = True
+    return True
+
+
+def memory_locked() -> bool:
+    """Whether :func:`lock_memory` has locked this process's memory."""
+    return _memory_locked[0]
+
+
+def thread_rt_priority() -> int:
+    """Return the real-time priority of the calling thread (0: not SCHED_FIFO / SCHED_RR)."""
+    import os
+
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            return int(os.sched_getparam(0).sched_priority)
+    except (OSError, AttributeError):
+        pass
+    return 0
+
+
+def runs_in_real_time(nodes: Sequence[Any]) -> bool:
+    """Whether a node of ``nodes`` runs on the wall clock (parameter ``timing`` realtime)."""
+    return any(n.has_parameter('timing') and n.get_parameter('timing').value == 'realtime'
+               for n in nodes)
+
+
+def real_time_setup(nodes: Sequence[Any], rt_priority: Optional[int], lock: str,
+                    warn: Callable[[str], Any]) -> Dict[str, Any]:
+    """Set the process up for its loop once ``nodes`` are built; return what is in force.
+
+    ``rt_priority`` None: :data:`DEFAULT_RT_PRIORITY` if a node runs in real time
+    (:func:`runs_in_real_time`), else 0; 0: normal scheduling; N: SCHED_FIFO at N for the
+    calling thread (:func:`realtime_scheduling`). ``lock`` (:data:`LOCK_MEMORY_MODES`):
+    ``auto`` locks the memory (:func:`lock_memory`) where SCHED_FIFO was obtained, ``on``
+    always, ``off`` never. What the scheduler or the kernel refuses is said once by ``warn``
+    and the process goes on. Call it on the thread that will spin, before the executor is made
+    (its threads inherit the policy) and after every node has been built and warmed up.
+
+    Returns
+    -------
+    dict
+        ``{'rt_priority': priority obtained (0: normal), 'memory_locked': bool}``.
+    """
+    if lock not in LOCK_MEMORY_MODES:
+        raise ValueError(f'lock must be one of {", ".join(LOCK_MEMORY_MODES)}, got {lock!r}')
+    if rt_priority is None:
+        rt_priority = DEFAULT_RT_PRIORITY if runs_in_real_time(nodes) else 0
+    got = rt_priority if rt_priority > 0 and realtime_scheduling(rt_priority, warn) else 0
+    locked = (lock == 'on' or (lock == 'auto' and got > 0)) and lock_memory(warn)
+    return {'rt_priority': got, 'memory_locked': bool(locked)}
+
+
+def freeze_start_up(only_if_frozen: bool = False) -> bool:
+    """Collect, then freeze every object so far out of the cyclic collector's sight.
+
+    ``gc.collect(); gc.freeze()``: what start-up built (modules, compiled kernels, nodes) is
+    never scanned again by a collection in the loop. ``only_if_frozen``: only if the process
+    has frozen its start-up before (``gc.get_freeze_count()``), for what is built late, as the
+    rig's backend opened at its first tick; a process that leaves the collector alone
+    (``hoist_container --gc default``) is left alone. Returns whether it froze.
+    """
+    import gc
+
+    if only_if_frozen and not gc.get_freeze_count():
+        return False
+    gc.collect()
+    gc.freeze()
+    return True
+
+
 def quiet_sigint() -> None:
     """Make SIGINT end the spin loop instead of raising KeyboardInterrupt in a callback.
 
@@ -765,22 +869,72 @@ def shut_down(nodes: Sequence[Any]) -> None:
 
 
 #: What ``<node> --help`` prints (``{label}``: the executable's name).
-USAGE = """usage: {label} [--ros-args [-p NAME:=VALUE]... [--params-file FILE] [-r FROM:=TO]...]
+USAGE = """usage: {label} [--rt-priority N] [--lock-memory auto|on|off]
+       [--ros-args [-p NAME:=VALUE]... [--params-file FILE] [-r FROM:=TO]...]
 
-A ROS 2 node of the hoist project; it takes no flags of its own. Its parameters are
-set as ROS arguments; each one is declared with its description and rule (docs/nodes.md,
-docs/real-rig.md and docs/bags.md list them); a value that breaks its rule is refused at
-start, exit 2.
+A ROS 2 node of the hoist project. Its parameters are set as ROS arguments; each one is
+declared with its description and rule (docs/nodes.md, docs/real-rig.md and docs/bags.md
+list them); a value that breaks its rule is refused at start, exit 2. The process flags
+(docs/timing.md): --rt-priority N runs the node's thread under SCHED_FIFO at N (1-99; 0:
+normal scheduling; default 50 if the node runs in real time, parameter timing:=realtime,
+else 0); --lock-memory locks the process's memory (mlockall; auto, the default: where
+SCHED_FIFO is in force). Either is skipped with a warning where not permitted.
 """
+
+
+def process_flags(args: Optional[Sequence[str]] = None) -> Dict[str, Any]:
+    """Read a node process's own flags ``--rt-priority N`` and ``--lock-memory MODE``.
+
+    Returns ``{'rt_priority': int or None, 'lock': str, 'rest': [...]}`` (None and
+    ``'auto'`` if not given); ``rest`` is every other argument outside the ROS arguments
+    (``argv[0]`` dropped). ``args`` None reads ``sys.argv``.
+
+    Raises
+    ------
+    ValueError
+        Naming the flag whose value is missing or wrong.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    extra = list(remove_ros_args(list(sys.argv if args is None else args))[1:])
+    out: Dict[str, Any] = {'rt_priority': None, 'lock': 'auto', 'rest': []}
+    i = 0
+    while i < len(extra):
+        flag, sep, value = extra[i].partition('=')
+        if flag not in ('--rt-priority', '--lock-memory'):
+            out['rest'].append(extra[i])
+            i += 1
+            continue
+        if not sep:
+            if i + 1 >= len(extra):
+                raise ValueError(f'{flag} needs a value')
+            value = extra[i + 1]
+            i += 1
+        i += 1
+        if flag == '--lock-memory':
+            if value not in LOCK_MEMORY_MODES:
+                raise ValueError(f'--lock-memory must be one of {", ".join(LOCK_MEMORY_MODES)} '
+                                 f'(got {value!r})')
+            out['lock'] = value
+            continue
+        try:
+            priority = int(value)
+        except ValueError:
+            priority = -1
+        if not 0 <= priority <= 99:
+            raise ValueError(f'--rt-priority must be an integer in [0, 99] (got {value!r})')
+        out['rt_priority'] = priority
+    return out
 
 
 def check_command_line(label: str, args: Optional[Sequence[str]] = None) -> Optional[int]:
     """Look at a node's command line before anything starts; return an exit status or None.
 
-    A node takes ROS arguments only (after ``--ros-args``). ``-h`` / ``--help`` prints
-    :data:`USAGE` and returns :data:`EXIT_OK`; any other argument outside ``--ros-args``
-    is refused, naming it, with :data:`EXIT_BAD_PARAMETER` (a mistyped flag must not start
-    a rig that ignores it); ``None``: the line is fine, start the node.
+    A node takes ROS arguments (after ``--ros-args``) and the process flags of
+    :func:`process_flags` only. ``-h`` / ``--help`` prints :data:`USAGE` and returns
+    :data:`EXIT_OK`; a process flag with a bad value, or any other argument outside
+    ``--ros-args``, is refused, naming it, with :data:`EXIT_BAD_PARAMETER` (a mistyped flag
+    must not start a rig that ignores it); ``None``: the line is fine, start the node.
 
     Parameters
     ----------
@@ -798,8 +952,16 @@ def check_command_line(label: str, args: Optional[Sequence[str]] = None) -> Opti
     if any(a in ('-h', '--help') for a in extra):
         print(USAGE.format(label=label), end='', flush=True)
         return EXIT_OK
+    try:
+        extra = process_flags(argv)['rest']
+    except ValueError as exc:
+        print(f'{label}: {exc}', file=sys.stderr, flush=True)
+        return EXIT_BAD_PARAMETER
+    if not extra:
+        return None
     print(f'{label}: unrecognised arguments: {" ".join(extra)} (a node takes ROS arguments '
-          f'only: {label} --ros-args -p NAME:=VALUE; --help shows the usage)',
+          f'and --rt-priority / --lock-memory only: {label} --ros-args -p NAME:=VALUE; '
+          '--help shows the usage)',
           file=sys.stderr, flush=True)
     return EXIT_BAD_PARAMETER
 
@@ -811,6 +973,9 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
 
     :func:`check_command_line` first (``--help``, or a flag outside ``--ros-args`` refused
     with exit 2; skipped with ``own_flags`` for an executable that parsed its own flags);
+    the process flags ``--rt-priority`` / ``--lock-memory`` (:func:`process_flags`) are
+    applied once the node is built (:func:`real_time_setup`), and the start-up objects frozen
+    (:func:`freeze_start_up`) before the executor spins;
     :func:`hoist_msgs_py.dds_transport.configure` (UDP, not shared memory); ``rclpy.init``;
     build the node with ``factory()`` (an exception of ``refuse`` is printed as
     ``<label>: <message>`` on stderr and the process exits :data:`EXIT_BAD_PARAMETER` at once);
@@ -832,10 +997,12 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
     from hoist_msgs_py import dds_transport
     from hoist_msgs_py.process import refuse_and_exit
 
+    flags: Dict[str, Any] = {'rt_priority': None, 'lock': 'auto'}
     if not own_flags:
         verdict = check_command_line(label, args)
         if verdict is not None:
             return verdict
+        flags = process_flags(args)
     quiet_sigint()                      # SIGINT: leave the loop below, no traceback
     dds_transport.configure()           # UDP, never shared memory (a dead reader stalls it)
     rclpy.init(args=args)
@@ -849,8 +1016,11 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
             if rclpy.ok():
                 raise
             return EXIT_OK              # SIGINT while building: rclpy shut the context down
+        real_time_setup([node], flags['rt_priority'], flags['lock'],
+                        lambda text: print(f'{label}: {text}', file=sys.stderr, flush=True))
         executor = make_executor(getattr(node, 'executor_name', 'events'), node.context)
         executor.add_node(node)
+        freeze_start_up()               # start-up objects: never scanned again
         try:
             spin(executor, [node], timeout_s)
         finally:

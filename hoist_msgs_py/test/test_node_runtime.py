@@ -154,6 +154,100 @@ def test_realtime_scheduling_refused_warns_and_goes_on(monkeypatch):
     assert 'SCHED_FIFO, priority 10' in said[0] and 'normal priority' in said[0]
 
 
+def test_lock_memory_refused_warns_and_goes_on(monkeypatch):
+    import ctypes
+    import errno
+
+    from hoist_msgs_py import node_runtime
+
+    class Libc:
+        def mlockall(self, flags):
+            assert flags == 3                       # MCL_CURRENT | MCL_FUTURE
+            return -1
+    monkeypatch.setattr(ctypes, 'CDLL', lambda *a, **k: Libc())
+    monkeypatch.setattr(ctypes, 'get_errno', lambda: errno.ENOMEM)
+    said = []
+    assert node_runtime.lock_memory(said.append) is False
+    assert len(said) == 1 and 'mlockall' in said[0] and 'Cannot allocate memory' in said[0]
+    assert node_runtime.memory_locked() is False
+
+
+class _Node:
+    def __init__(self, timing=None):
+        self.timing = timing
+
+    def has_parameter(self, name):
+        return name == 'timing' and self.timing is not None
+
+    def get_parameter(self, name):
+        import types
+        return types.SimpleNamespace(value=self.timing)
+
+
+@pytest.mark.parametrize('timing, asked, fifo_ok, lock, want_fifo, want_lock, got', [
+    ('realtime', None, True, 'auto', 50, True, {'rt_priority': 50, 'memory_locked': True}),
+    ('lockstep', None, True, 'auto', None, False, {'rt_priority': 0, 'memory_locked': False}),
+    (None, None, True, 'auto', None, False, {'rt_priority': 0, 'memory_locked': False}),
+    ('realtime', 0, True, 'auto', None, False, {'rt_priority': 0, 'memory_locked': False}),
+    ('lockstep', 30, True, 'auto', 30, True, {'rt_priority': 30, 'memory_locked': True}),
+    ('realtime', None, False, 'auto', 50, False, {'rt_priority': 0, 'memory_locked': False}),
+    ('realtime', None, False, 'on', 50, True, {'rt_priority': 0, 'memory_locked': True}),
+    ('realtime', None, True, 'off', 50, False, {'rt_priority': 50, 'memory_locked': False}),
+])
+def test_real_time_setup_defaults_to_50_in_real_time_and_reports_what_it_got(
+        monkeypatch, timing, asked, fifo_ok, lock, want_fifo, want_lock, got):
+    from hoist_msgs_py import node_runtime
+
+    calls = {}
+    monkeypatch.setattr(node_runtime, 'realtime_scheduling',
+                        lambda prio, warn: calls.update(fifo=prio) or fifo_ok)
+    monkeypatch.setattr(node_runtime, 'lock_memory',
+                        lambda warn: calls.update(lock=True) or True)
+    nodes = [_Node(), _Node(timing)]
+    assert node_runtime.real_time_setup(nodes, asked, lock, print) == got
+    assert calls.get('fifo') == want_fifo and calls.get('lock', False) is want_lock
+
+
+def test_thread_rt_priority_reads_the_calling_thread():
+    import threading
+
+    from hoist_msgs_py.node_runtime import thread_rt_priority
+
+    assert thread_rt_priority() == 0
+    seen = []
+
+    def fifo():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(7))
+        except OSError:
+            seen.append(None)
+            return
+        seen.append(thread_rt_priority())
+    t = threading.Thread(target=fifo)
+    t.start()
+    t.join()
+    if seen == [None]:
+        pytest.skip('SCHED_FIFO not permitted here')
+    assert seen == [7] and thread_rt_priority() == 0    # this thread is left as it was
+
+
+def test_freeze_start_up_freezes_late_objects_only_where_the_process_froze_before():
+    import gc
+
+    from hoist_msgs_py.node_runtime import freeze_start_up
+
+    gc.unfreeze()                                   # whatever the session froze: back
+    try:
+        assert freeze_start_up(only_if_frozen=True) is False and gc.get_freeze_count() == 0
+        assert freeze_start_up() is True
+        frozen = gc.get_freeze_count()
+        late = [[i] for i in range(1000)]           # built after the freeze
+        assert freeze_start_up(only_if_frozen=True) is True
+        assert gc.get_freeze_count() >= frozen + len(late)
+    finally:
+        gc.unfreeze()
+
+
 def test_container_refuses_an_rt_priority_out_of_range(capsys):
     from hoist_msgs_py.container import main
     with pytest.raises(SystemExit) as info:
@@ -231,7 +325,12 @@ def test_teardown_deadline_ends_a_teardown_stuck_in_native_code(case):
 @pytest.mark.parametrize('argv, code, out, err', [
     (['tdo'], None, '', ''),
     (['tdo', '--ros-args', '-p', 'x:=1', '-r', '__ns:=/a'], None, '', ''),
-    (['tdo', '--help'], 0, 'usage: tdo [--ros-args', ''),
+    (['tdo', '--help'], 0, 'usage: tdo [--rt-priority N] [--lock-memory', ''),
+    (['tdo', '--rt-priority', '50', '--lock-memory=off', '--ros-args', '-p', 'x:=1'], None, '',
+     ''),
+    (['tdo', '--rt-priority', '100'], 2, '', 'tdo: --rt-priority must be an integer in [0, 99]'),
+    (['tdo', '--rt-priority'], 2, '', 'tdo: --rt-priority needs a value'),
+    (['tdo', '--lock-memory', 'maybe'], 2, '', 'tdo: --lock-memory must be one of auto, on, off'),
     (['tdo', '-h', '--ros-args', '-p', 'x:=1'], 0, 'usage: tdo', ''),
     (['tdo', '--rate', '5'], 2, '', 'tdo: unrecognised arguments: --rate 5 (a node takes ROS'),
     (['tdo', '--ros-args', '-p', 'x:=1', '--', 'extra'], 2, '', 'arguments: extra'),
@@ -244,7 +343,7 @@ def test_check_command_line_answers_help_and_refuses_stray_flags(argv, code, out
 
 
 @pytest.mark.parametrize('flag, code, stream, text', [
-    ('--help', 0, 'stdout', 'usage: rig_sim [--ros-args'),
+    ('--help', 0, 'stdout', 'usage: rig_sim [--rt-priority N]'),
     ('--profile', 2, 'stderr', 'rig_sim: unrecognised arguments: --profile'),
 ])
 def test_a_node_given_a_flag_answers_without_starting(flag, code, stream, text):
@@ -256,3 +355,32 @@ def test_a_node_given_a_flag_answers_without_starting(flag, code, stream, text):
                          env=env, capture_output=True, text=True, timeout=60)
     assert run.returncode == code and text in getattr(run, stream), run
     assert '[INFO]' not in run.stderr + run.stdout     # no node started, no rig announced
+
+
+def test_a_node_process_takes_its_rt_priority_flag(tmp_path):
+    """``rig_sim --rt-priority 7``: its thread under SCHED_FIFO 7, memory locked (auto)."""
+    import subprocess
+    import sys
+    import time
+    env = dict(os.environ, ROS_DOMAIN_ID='72', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    log = tmp_path / 'rig.log'
+    with open(log, 'w') as fh:
+        p = subprocess.Popen([os.path.join(os.path.dirname(sys.executable), 'rig_sim'),
+                              '--rt-priority', '7', '--ros-args', '-p', 'timing:=lockstep'],
+                             stdout=fh, stderr=subprocess.STDOUT, env=env)
+    try:
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end and 'activated' not in log.read_text():
+            assert p.poll() is None, log.read_text()
+            time.sleep(0.1)
+        text = log.read_text()
+        assert 'activated' in text, text
+        if 'refused' in text:
+            pytest.skip(f'not permitted on this machine: {text}')
+        with open(f'/proc/{p.pid}/status') as fh:
+            vmlck = next(int(ln.split()[1]) for ln in fh if ln.startswith('VmLck:'))
+        assert os.sched_getscheduler(p.pid) == os.SCHED_FIFO, text
+        assert os.sched_getparam(p.pid).sched_priority == 7 and vmlck > 0, text
+    finally:
+        p.terminate()
+        p.wait(30)

@@ -60,9 +60,10 @@ from hoist_msgs_py import contract
 from hoist_msgs_py.cdr import encode_clock
 from hoist_msgs_py.contract import CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, declare_executor,
-                                        diagnostic_array, finite_rule, int_rule, one_of,
-                                        quiet_at_shutdown, sample_publisher,
-                                        sample_subscription, status)
+                                        diagnostic_array, finite_rule, freeze_start_up,
+                                        int_rule, memory_locked, one_of, quiet_at_shutdown,
+                                        sample_publisher, sample_subscription, status,
+                                        thread_rt_priority)
 from hoist_msgs_py.records import RecordCodec, RecordError, stamp_text
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_plant.backend import RigBackend, RigBackendError
@@ -291,6 +292,9 @@ class RigNode(LifecycleNode):
             self._publish_idle_status(force=True)
             return TransitionCallbackReturn.FAILURE
         self._configure_error = ''
+        # The backend was opened now (autostart: in the first tick, after the process froze
+        # its start-up): its objects join the frozen ones, as the process froze its own.
+        freeze_start_up(only_if_frozen=True)
         n = self.loop.n_steps
         self.get_logger().info(f'configured ({self.backend.hardware_id}, dt = '
                                f'{self.loop.dt_s * 1e3:g} ms, '
@@ -423,7 +427,8 @@ class RigNode(LifecycleNode):
 
     def _report(self, level: str, message: str, values: Dict[str, Any], k: int) -> None:
         values = dict(values, lifecycle_state=self.lifecycle_state,
-                      commands_while_inactive=self._ignored_inactive)
+                      commands_while_inactive=self._ignored_inactive,
+                      rt_priority=thread_rt_priority(), memory_locked=memory_locked())
         st = status(self.get_name(), contract.RIG_STATUS.task, level, message, values,
                     hardware_id=self.backend.hardware_id)
         self._pub_diag.publish(diagnostic_array(contract.stamp_to_ns(k, self.loop.dt_s),
