@@ -39,6 +39,73 @@ def read_setting(path: str) -> str:
         return '?'
 
 
+def probe(duration_s: float = 30.0, rt_priority: int = 60, duty: float = 0.8) -> dict:
+    """Run the busy loop on the calling thread; return what it saw.
+
+    The thread's scheduling is put back as it was afterwards. Returns ``policy`` (text),
+    ``gaps_ms`` (longest first), ``steal_ms`` (the machine's, meanwhile), ``load`` (before,
+    after) and the arguments.
+    """
+    if not 0 < duty <= 1:
+        raise ValueError('duty must be in (0, 1]')
+    policy = 'normal scheduling'
+    old = os.sched_getscheduler(0), os.sched_getparam(0)
+    if rt_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            policy = f'SCHED_FIFO {rt_priority}'
+        except (OSError, PermissionError) as exc:
+            policy = f'normal scheduling (SCHED_FIFO refused: {exc})'
+    clock = time.perf_counter
+    busy_s, period_s = 1e-3 * duty, 1e-3
+    gaps = []
+    load0, steal0 = os.getloadavg()[0], steal_ticks()
+    try:
+        t_end = clock() + duration_s
+        next_period = clock()
+        while True:
+            start = last = clock()
+            while True:                         # the busy part: nothing but the clock
+                now = clock()
+                if now - last > 1e-3:
+                    gaps.append((now - last) * 1e3)
+                last = now
+                if now - start >= busy_s:
+                    break
+            if now > t_end:
+                break
+            next_period += period_s
+            pause = next_period - clock()
+            if pause > 0:
+                time.sleep(pause)
+            else:
+                next_period = clock()
+    finally:
+        os.sched_setscheduler(0, *old)
+    steal = steal_ticks() - steal0
+    gaps.sort(reverse=True)
+    return {'policy': policy, 'duty': duty, 'duration_s': duration_s, 'gaps_ms': gaps,
+            'steal_ms': steal * 1000.0 / os.sysconf('SC_CLK_TCK'),
+            'load': (load0, os.getloadavg()[0])}
+
+
+def report(result: dict) -> list:
+    """Return the lines that say what :func:`probe` saw."""
+    gaps, duration_s = result['gaps_ms'], result['duration_s']
+    steal = result['steal_ms']
+    return [
+        f'{result["policy"]}, busy {result["duty"]:.0%} of each ms, {duration_s:.0f} s, '
+        f'{os.cpu_count()} cpus; real-time throttling '
+        f'{read_setting("/proc/sys/kernel/sched_rt_runtime_us")} of '
+        f'{read_setting("/proc/sys/kernel/sched_rt_period_us")} us; load '
+        f'{result["load"][0]:.2f} -> {result["load"][1]:.2f}',
+        f'gaps in the busy loop: {len(gaps)} > 1 ms, {sum(g > 5 for g in gaps)} > 5 ms, '
+        f'{sum(g > 20 for g in gaps)} > 20 ms; longest (ms) '
+        f'{", ".join(f"{g:.1f}" for g in gaps[:8]) or "none"}',
+        f'steal time of the machine meanwhile: {steal:.0f} ms of CPU '
+        f'({steal / (duration_s * 1e3 * os.cpu_count()) * 100:.2f} % of all)']
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--duration-s', type=float, default=30.0)
@@ -48,48 +115,8 @@ def main() -> None:
     args = ap.parse_args()
     if not 0 < args.duty <= 1:
         ap.error('--duty must be in (0, 1]')
-    policy = 'normal scheduling'
-    if args.rt_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
-            policy = f'SCHED_FIFO {args.rt_priority}'
-        except (OSError, PermissionError) as exc:
-            policy = f'normal scheduling (SCHED_FIFO refused: {exc})'
-    clock = time.perf_counter
-    busy_s, period_s = 1e-3 * args.duty, 1e-3
-    gaps = []
-    load0, steal0 = os.getloadavg()[0], steal_ticks()
-    t_end = clock() + args.duration_s
-    next_period = clock()
-    while True:
-        start = last = clock()
-        while True:                         # the busy part: nothing but the clock
-            now = clock()
-            if now - last > 1e-3:
-                gaps.append((now - last) * 1e3)
-            last = now
-            if now - start >= busy_s:
-                break
-        if now > t_end:
-            break
-        next_period += period_s
-        pause = next_period - clock()
-        if pause > 0:
-            time.sleep(pause)
-        else:
-            next_period = clock()
-    steal = steal_ticks() - steal0
-    tick_ms = 1000.0 / os.sysconf('SC_CLK_TCK')
-    gaps.sort(reverse=True)
-    print(f'{policy}, busy {args.duty:.0%} of each ms, {args.duration_s:.0f} s, {os.cpu_count()} '
-          f'cpus; real-time throttling {read_setting("/proc/sys/kernel/sched_rt_runtime_us")} '
-          f'of {read_setting("/proc/sys/kernel/sched_rt_period_us")} us; load '
-          f'{load0:.2f} -> {os.getloadavg()[0]:.2f}')
-    print(f'gaps in the busy loop: {len(gaps)} > 1 ms, {sum(g > 5 for g in gaps)} > 5 ms, '
-          f'{sum(g > 20 for g in gaps)} > 20 ms; longest (ms) '
-          f'{", ".join(f"{g:.1f}" for g in gaps[:8]) or "none"}')
-    print(f'steal time of the machine meanwhile: {steal * tick_ms:.0f} ms of CPU '
-          f'({steal * tick_ms / (args.duration_s * 1e3 * os.cpu_count()) * 100:.2f} % of all)')
+    for line in report(probe(args.duration_s, args.rt_priority, args.duty)):
+        print(line)
 
 
 if __name__ == '__main__':

@@ -10,22 +10,51 @@ the share of ticks whose applied command is not the one of the current sample (a
 command missed its 1 ms tick) and older than one sample (age >= 2), and tick overruns.
 Targets: p99 <= 1 ms and a late share under 0.1 %.
 
+Before each run the host check, ``bench/hiccup.py``'s probe for ``--host-check-s`` (10 s), runs
+at the run's priority, and its gaps are printed beside the run's figures: a late tick in a run
+whose host check saw gaps over 1 ms may be the host's, not the graph's. The line of
+``../shared/tools/machine_speed.py`` (beside the repository; skipped if absent) comes first.
+
     .venv/bin/python bench/realtime.py [--scenario paper|short|FILE] [--controller mdobc]
         [--layout composed|processes] [--recorder process|container] [--gc freeze|off|default]
-        [--rt-priority N]
+        [--rt-priority N] [--host-check-s 10]
 """
 
 import argparse
 import os
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+import hiccup
 from hoist_control.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, run_one,
                                  start_fake_target, stop_nodes)
 from hoist_msgs_py.contract import RIG_APPLIED
+from hoist_msgs_py.node_runtime import DEFAULT_RT_PRIORITY
 from hoist_plant.scenario import load_named_scenario
+
+#: The project's machine-speed line (beside the repository), printed beside the figures.
+MACHINE_SPEED = Path(__file__).resolve().parents[2] / 'shared' / 'tools' / 'machine_speed.py'
+
+
+def machine_speed() -> str:
+    """Return the line of ``../shared/tools/machine_speed.py``, or '' if it is absent."""
+    if not MACHINE_SPEED.is_file():
+        return ''
+    run = subprocess.run([sys.executable, str(MACHINE_SPEED)], capture_output=True, text=True,
+                         timeout=120)
+    return run.stdout.strip()
+
+
+def host_check(seconds: float, rt_priority: int) -> list:
+    """Run ``bench/hiccup.py``'s probe for ``seconds`` at ``rt_priority``; return its lines."""
+    if seconds <= 0:
+        return ['host check: skipped (--host-check-s 0)']
+    lines = hiccup.report(hiccup.probe(seconds, rt_priority))
+    return [f'host check before the run: {line}' for line in lines]
 
 
 def main() -> None:
@@ -40,8 +69,11 @@ def main() -> None:
                     help='composed: the recorder in its own process or in the container')
     ap.add_argument('--gc', default='freeze', choices=('default', 'freeze', 'off'),
                     help="the container's garbage collection")
-    ap.add_argument('--rt-priority', type=int, default=0,
-                    help='composed: SCHED_FIFO priority of the container (0: normal)')
+    ap.add_argument('--rt-priority', type=int, default=None,
+                    help='SCHED_FIFO priority of the process holding the rig (default: '
+                    f'theirs, {DEFAULT_RT_PRIORITY}; 0: normal)')
+    ap.add_argument('--host-check-s', type=float, default=10.0,
+                    help="bench/hiccup.py's probe before the run, s (0: skip)")
     ap.add_argument('--nice', default='', help='e.g. container=-10: niceness by process '
                     '(< 0 needs CAP_SYS_NICE)')
     ap.add_argument('--rig', default='rig_sim', choices=('rig_sim', 'rig_driver'),
@@ -56,9 +88,14 @@ def main() -> None:
     env = dict(os.environ)
     env.setdefault('ROS_DOMAIN_ID', '49')
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    speed = machine_speed()
+    if speed:
+        print(speed)
+    priority = DEFAULT_RT_PRIORITY if args.rt_priority is None else args.rt_priority
+    host = host_check(args.host_check_s, priority)
     print(f'scenario {scenario.name}, controller {args.controller}, executor {args.executor}, '
           f'layout {args.layout}, recorder {args.recorder}, gc {args.gc}, nice {nice}, '
-          f'rig {args.rig}, rt priority {args.rt_priority}, '
+          f'rig {args.rig}, rt priority asked {priority}, '
           f'load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus')
     with tempfile.TemporaryDirectory() as out:
         target = None
@@ -83,6 +120,10 @@ def main() -> None:
                 print(f'fake_rig_target: {len(safe)} watchdog transitions; '
                       + (text.strip().splitlines()[-1] if text.strip() else '(no output)'))
     st = facts['rig_status']
+    for line in host:
+        print(line)
+    print(f'rt priority in force (the rig\'s thread): {st.get("rt_priority")}, memory locked: '
+          f'{st.get("memory_locked")}')
     if 'aborted' in facts:
         print(f'ABORTED: {facts["aborted"]}')
     w = REALTIME_WARMUP_SAMPLES                  # lock-step warm-up ticks are left out
@@ -125,6 +166,9 @@ def main() -> None:
         print('garbage collections while spinning: ' + ('; '.join(
             f'generation {g}: {v["count"]} in {v["total_ms"]:.1f} ms, longest '
             f'{v["max_ms"]:.2f} ms' for g, v in facts['gc_by_generation'].items()) or 'none'))
+    if facts.get('page_faults'):
+        print('page faults while spinning: ' + ', '.join(
+            f'{k} {v}' for k, v in facts['page_faults'].items()))
     print(f'load average after: {os.getloadavg()[0]:.2f}')
 
 
