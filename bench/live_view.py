@@ -107,7 +107,7 @@ CASES = {
 
 
 def one_run(case: str, scenario, controller: str, timing: str, env: dict,
-            rig_overrides: dict, rt_priority: int = 0) -> dict:
+            rig_overrides: dict, rt_priority=None) -> dict:
     label, where, with_client = CASES[case]
     load0 = os.getloadavg()[0]
     port = free_port()
@@ -216,8 +216,9 @@ def main() -> None:
     ap.add_argument('--repeat', type=int, default=1, help='cycle through the cases N times')
     ap.add_argument('--command-timeout-s', type=float, default=None,
                     help='real time: rig watchdog (default: the rig default, 20 ms)')
-    ap.add_argument('--rt-priority', type=int, default=0,
-                    help="the container's --rt-priority (real time: SCHED_FIFO)")
+    ap.add_argument('--rt-priority', type=int, default=None,
+                    help="the container's --rt-priority (default: its own, SCHED_FIFO 50 in "
+                    'real time and none in lock-step; 0: normal scheduling)')
     ap.add_argument('--cases', default=','.join(CASES),
                     help=f'comma list of {", ".join(CASES)} (default all)')
     args = ap.parse_args()
