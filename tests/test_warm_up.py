@@ -83,10 +83,12 @@ def test_every_tick_kernel_is_compiled_while_the_nodes_are_built(ros_env):
     assert proc.returncode == 0 and line is not None, out
     result = json.loads(line[len('PROBE '):])
     assert result['code'] == 0, out                 # the rig ran its 40 samples to the end
+    names = {f'{m}.{n}' for m, n in TICK_KERNELS}
+    assert set(result['signed']) == names, 'the spin hook did not run: ' + out
     unsigned = [k for k, sigs in result['signed'].items() if not sigs]
     assert not unsigned, f'not compiled when the spin started: {unsigned}'
     late = [f'{name}{sig}' for ph, name, sig in result['added'] if ph == 'spin']
     assert not late, f'compiled or loaded inside the spin (a tick): {late}'
     # the hook saw the warm-ups (it can see a compilation at all)
     built = {name for ph, name, _ in result['added'] if ph == 'build'}
-    assert {f'{m}.{n}' for m, n in TICK_KERNELS} <= built, built
+    assert names <= built, built
