@@ -80,6 +80,9 @@ LAYOUTS = ('composed', 'processes')
 #: default: in its own process the recorder costs the container about as much (the UDP sends
 #: of six publishers to another process) as its own callbacks cost in the container.
 RECORDER_PLACES = ('container', 'process')
+#: The nodes on the loop's path (measurement to command): in the processes layout of a
+#: real-time run each of their processes gets the run's ``--rt-priority`` (the recorder not).
+LOOP_NODES = ('tdo', 'cdo', 'controller', 'rig')
 #: The rig executables a graph can run (node 'rig' both).
 RIGS = ('rig_sim', 'rig_driver')
 #: Name of the composed process (its log is ``OUT/logs/<controller>/container.log``).
@@ -606,6 +609,24 @@ def process_units(layout: str, recorder: str = 'container') -> List[Tuple[str, L
     return [(CONTAINER, names)]
 
 
+def process_flags_for(node: str, timing: str, rt_priority: Optional[int]) -> List[str]:
+    """Return the process flags of ``node`` run as its own process (processes layout).
+
+    Real time: the nodes of :data:`LOOP_NODES` get ``--rt-priority`` (the one given, else
+    :data:`~hoist_msgs_py.node_runtime.DEFAULT_RT_PRIORITY`: tdo, cdo and the controller have
+    no ``timing`` parameter of their own to default on), the recorder none. Lock-step: only the
+    rig, and only a priority given (None: its own default, normal scheduling).
+    """
+    from hoist_msgs_py.node_runtime import DEFAULT_RT_PRIORITY
+
+    if timing == 'realtime' and node in LOOP_NODES:
+        return ['--rt-priority', str(int(DEFAULT_RT_PRIORITY if rt_priority is None
+                                         else rt_priority))]
+    if node == 'rig' and rt_priority is not None:
+        return ['--rt-priority', str(int(rt_priority))]
+    return []
+
+
 def realtime_summary(status: Mapping[str, str]) -> Dict[str, Any]:
     """Return the ``realtime`` object of ``metrics.json`` from the rig's last status.
 
@@ -646,9 +667,10 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
 
     ``layout`` (:data:`LAYOUTS`) and ``recorder`` (:data:`RECORDER_PLACES`) say which nodes
     share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc`` and
-    ``rt_priority`` the ``--rt-priority`` of the process that holds the rig (the container,
-    or the rig's own process; None: theirs, SCHED_FIFO at 50 in real time and none in
-    lock-step; 0: normal scheduling) and
+    ``rt_priority`` the ``--rt-priority`` of the process that holds the rig (the container;
+    None: its own, SCHED_FIFO at 50 in real time and none in lock-step; 0: normal
+    scheduling), and in the processes layout of the loop's processes
+    (:func:`process_flags_for`), and
     ``sim_time`` its ``--sim-time`` (``'shared'``: one ``/clock`` subscription per container);
     ``live_view_port``: the recorder serves the live view on ``ws://127.0.0.1:PORT`` while it
     records (its ``live_view.port``; None: no live view);
@@ -724,7 +746,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
                     package, exe = exes[unit]
                     procs.append(start_node(unit, find_executable(package, exe, prefer), ns,
                                             pfiles[unit], log, env, niceness=nice,
-                                            flags=rt_flags if unit == 'rig' else ()))
+                                            flags=process_flags_for(unit, timing, rt_priority)))
                 else:
                     procs.append(start_container(
                         unit, find_executable('hoist_msgs_py', 'hoist_container', prefer),

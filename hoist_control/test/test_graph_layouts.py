@@ -104,3 +104,19 @@ def test_a_node_that_ignores_sigint_and_sigterm_has_its_stacks_logged_then_is_ki
     log = proc.log_path.read_text()
     assert 'stubborn did not stop on SIGINT and SIGTERM; its stacks before SIGKILL' in log
     assert 'hung_in_here' in log, log
+
+
+@pytest.mark.parametrize('node, timing, asked, flags', [
+    ('controller', 'realtime', None, ['--rt-priority', '50']),
+    ('rig', 'realtime', 30, ['--rt-priority', '30']),
+    ('tdo', 'realtime', 0, ['--rt-priority', '0']),
+    ('recorder', 'realtime', None, []),
+    ('recorder', 'realtime', 50, []),
+    ('controller', 'lockstep', None, []),
+    ('controller', 'lockstep', 50, []),
+    ('rig', 'lockstep', None, []),
+    ('rig', 'lockstep', 0, ['--rt-priority', '0']),
+])
+def test_the_loop_s_own_processes_get_the_real_time_priority(node, timing, asked, flags):
+    from hoist_control.graph import process_flags_for
+    assert process_flags_for(node, timing, asked) == flags
