@@ -374,7 +374,8 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     from hoist_msgs_py.bag_writer import BagWriteError
     from hoist_msgs_py.live_view import LiveViewError
     from hoist_msgs_py.node_runtime import (EXIT_OK, ParameterRuleError, make_executor,
-                                            quiet_sigint, real_time_setup, shut_down, spin)
+                                            normal_scheduling, quiet_sigint,
+                                            real_time_setup, shut_down, spin)
     from hoist_msgs_py.process import refuse_and_exit
 
     quiet_sigint()
@@ -416,6 +417,7 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
         finally:
             if account is not None:
                 account.end_spin()
+            normal_scheduling()         # tear down at normal priority (docs/timing.md)
             gc.enable()
             for node in built:
                 executor.remove_node(node)

@@ -58,7 +58,8 @@ __all__ = [
     'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array', 'StatusSlot',
     'make_executor', 'realtime_scheduling', 'DEFAULT_RT_PRIORITY', 'LOCK_MEMORY_MODES',
     'lock_memory', 'memory_locked', 'thread_rt_priority', 'runs_in_real_time',
-    'real_time_setup', 'freeze_start_up', 'quiet_sigint', 'quiet_at_shutdown', 'spin',
+    'real_time_setup', 'normal_scheduling', 'freeze_start_up', 'quiet_sigint',
+    'quiet_at_shutdown', 'spin',
     'TEARDOWN_TIMEOUT_S', 'EXIT_TEARDOWN_HUNG', 'teardown_deadline', 'shut_down',
     'USAGE', 'check_command_line', 'run_node',
 ]
@@ -694,6 +695,32 @@ def thread_rt_priority() -> int:
     return 0
 
 
+def normal_scheduling() -> int:
+    """Put every thread of this process back under normal scheduling; return how many moved.
+
+    For the teardown after a real-time spin: the executor's thread and the threads it started
+    (which inherited SCHED_FIFO) go back to ``SCHED_OTHER`` before the executor and the nodes
+    are destroyed (lowering a priority needs no permission). A composed real-time container
+    destroyed under SCHED_FIFO died in it now and then (``malloc_consolidate(): unaligned
+    fastbin chunk detected``, docs/timing.md); at normal priority it did not.
+    """
+    import os
+
+    moved = 0
+    try:
+        tids = [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                moved += 1
+        except (OSError, AttributeError):
+            pass                        # a thread that ended meanwhile
+    return moved
+
+
 def runs_in_real_time(nodes: Sequence[Any]) -> bool:
     """Whether a node of ``nodes`` runs on the wall clock (parameter ``timing`` realtime)."""
     return any(n.has_parameter('timing') and n.get_parameter('timing').value == 'realtime'
@@ -1024,6 +1051,7 @@ def run_node(label: str, factory: Callable[[], Any], args: Optional[Sequence[str
         try:
             spin(executor, [node], timeout_s)
         finally:
+            normal_scheduling()         # tear down at normal priority
             executor.remove_node(node)
             executor.shutdown()
     except (KeyboardInterrupt, ExternalShutdownException):

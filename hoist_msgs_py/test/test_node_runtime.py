@@ -231,6 +231,36 @@ def test_thread_rt_priority_reads_the_calling_thread():
     assert seen == [7] and thread_rt_priority() == 0    # this thread is left as it was
 
 
+def test_normal_scheduling_puts_every_fifo_thread_of_the_process_back():
+    import threading
+
+    from hoist_msgs_py.node_runtime import normal_scheduling, thread_rt_priority
+
+    ready, done = threading.Event(), threading.Event()
+    seen = []
+
+    def fifo():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+            seen.append(thread_rt_priority())
+        except OSError:
+            seen.append(None)
+        ready.set()
+        done.wait(10)
+        seen.append(thread_rt_priority())
+    t = threading.Thread(target=fifo)
+    t.start()
+    ready.wait(10)
+    try:
+        moved = normal_scheduling()
+    finally:
+        done.set()
+        t.join()
+    if seen[0] is None:
+        pytest.skip('SCHED_FIFO not permitted here')
+    assert seen == [5, 0] and moved >= 1
+
+
 def test_freeze_start_up_freezes_late_objects_only_where_the_process_froze_before():
     import gc
 
