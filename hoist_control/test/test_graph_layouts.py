@@ -43,6 +43,24 @@ def test_realtime_summary_reads_the_rigs_status_as_numbers():
     assert got['latency_p99_ms'] == 0.93 and got['overruns'] == 3 and got['faults'] == 0
     assert got['latency_max_ms'] != got['latency_max_ms']           # NaN stays NaN (null)
     assert realtime_summary({})['ticks'] is None
+    assert realtime_summary({})['rt_priority'] is None
+    assert realtime_summary({})['memory_locked'] is None
+    run = realtime_summary({'rt_priority': '50', 'memory_locked': 'True'})
+    assert run['rt_priority'] == 50 and run['memory_locked'] is True
+    assert realtime_summary({'rt_priority': '0', 'memory_locked': 'False'})['memory_locked'] \
+        is False
+
+
+def test_a_node_process_gets_its_process_flags_before_the_ros_args(tmp_path, monkeypatch):
+    import hoist_control.graph as graph
+
+    seen = {}
+    monkeypatch.setattr(graph, 'start_process',
+                        lambda name, argv, log, env, nice=0: seen.update(argv=argv))
+    graph.start_node('rig', '/bin/rig_sim', '/hoist', tmp_path / 'rig.yaml', tmp_path / 'r.log',
+                     {}, flags=['--rt-priority', '0'])
+    assert seen['argv'] == ['/bin/rig_sim', '--rt-priority', '0', '--ros-args', '-r',
+                            '__ns:=/hoist', '--params-file', str(tmp_path / 'rig.yaml')]
 
 
 def test_the_container_gets_each_node_with_its_own_ros_args(tmp_path, monkeypatch):
@@ -86,3 +104,19 @@ def test_a_node_that_ignores_sigint_and_sigterm_has_its_stacks_logged_then_is_ki
     log = proc.log_path.read_text()
     assert 'stubborn did not stop on SIGINT and SIGTERM; its stacks before SIGKILL' in log
     assert 'hung_in_here' in log, log
+
+
+@pytest.mark.parametrize('node, timing, asked, flags', [
+    ('controller', 'realtime', None, ['--rt-priority', '50']),
+    ('rig', 'realtime', 30, ['--rt-priority', '30']),
+    ('tdo', 'realtime', 0, ['--rt-priority', '0']),
+    ('recorder', 'realtime', None, []),
+    ('recorder', 'realtime', 50, []),
+    ('controller', 'lockstep', None, []),
+    ('controller', 'lockstep', 50, []),
+    ('rig', 'lockstep', None, []),
+    ('rig', 'lockstep', 0, ['--rt-priority', '0']),
+])
+def test_the_loop_s_own_processes_get_the_real_time_priority(node, timing, asked, flags):
+    from hoist_control.graph import process_flags_for
+    assert process_flags_for(node, timing, asked) == flags
