@@ -54,12 +54,12 @@ signed = {}
 _spin = node_runtime.spin
 
 
-def spin(executor, nodes, timeout_s=0.1):
+def spin(executor, nodes, timeout_s=0.1, **kwargs):
     for module, name in kernels:
         signed[f'{module}.{name}'] = [
             str(s) for s in getattr(importlib.import_module(module), name).signatures]
     phase[0] = 'spin'
-    return _spin(executor, nodes, timeout_s)
+    return _spin(executor, nodes, timeout_s, **kwargs)
 
 
 node_runtime.spin = spin
