@@ -98,8 +98,9 @@ def cpu_s(pid: int) -> float:
 
 
 def bench_recorder(tmp: Path, seconds: float, kill: bool) -> None:
-    env = dict(os.environ, ROS_DOMAIN_ID='59', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
+    from hoist_control.graph import pick_domain_id
+    env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id()),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
     bag = tmp / ('killed' if kill else 'recorded')
     samples = int(seconds * 1000)
     log = open(tmp / 'recorder.log', 'w')

@@ -25,7 +25,7 @@ import os
 import tempfile
 import time
 
-from hoist_control.graph import run_one
+from hoist_control.graph import pick_domain_id, run_one
 from hoist_plant.scenario import load_named_scenario
 
 
@@ -52,7 +52,7 @@ def main() -> None:
     scenario = load_named_scenario(args.scenario)
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     env = dict(os.environ)
-    env.setdefault('ROS_DOMAIN_ID', str(48))
+    env.setdefault('ROS_DOMAIN_ID', str(pick_domain_id()))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env['PYTHONUNBUFFERED'] = '1'
     print(f'scenario {scenario.name}, load average before: {os.getloadavg()[0]:.2f}, '

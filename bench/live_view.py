@@ -227,7 +227,6 @@ def main() -> None:
             ap.error(f'--cases: {case!r} is not one of {", ".join(CASES)}')
     scenario = load_named_scenario(args.scenario)
     base = dict(os.environ)
-    base.setdefault('ROS_DOMAIN_ID', '94')
     base.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env = graph_environment(base=base)
     timings = ('lockstep', 'realtime') if args.timing == 'both' else (args.timing,)

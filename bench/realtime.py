@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hoist_control.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, run_one,
-                                 start_fake_target, stop_nodes)
+from hoist_control.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, pick_domain_id,
+                                 run_one, start_fake_target, stop_nodes)
 from hoist_msgs_py.contract import RIG_APPLIED
 from hoist_plant.scenario import load_named_scenario
 
@@ -54,7 +54,7 @@ def main() -> None:
                  else {'command_timeout_s': args.command_timeout_s})
     scenario = load_named_scenario(args.scenario)
     env = dict(os.environ)
-    env.setdefault('ROS_DOMAIN_ID', '49')
+    env.setdefault('ROS_DOMAIN_ID', str(pick_domain_id()))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     print(f'scenario {scenario.name}, controller {args.controller}, executor {args.executor}, '
           f'layout {args.layout}, recorder {args.recorder}, gc {args.gc}, nice {nice}, '

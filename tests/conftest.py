@@ -1,13 +1,14 @@
 """Fixtures of the system tests: isolated ROS domains, node processes, a probe node.
 
-Every test that starts nodes gets its own ``ROS_DOMAIN_ID`` (derived from the process id and a
-counter, in [80, 84): the range of the graph tests) and ``ROS_AUTOMATIC_DISCOVERY_RANGE=
-LOCALHOST``, so parallel runs on one machine never hear each other.
+Every test that starts nodes gets its own ``ROS_DOMAIN_ID``, leased from the machine-wide
+allocator :mod:`hoist_msgs_py.domains` (a file lock per id, shared by every checkout) and held
+for the test (``ros_env``) or the session (``new_domain_id``, :data:`SESSION_DOMAINS`), and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so parallel runs on one machine never hear each
+other.
 """
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import subprocess
@@ -20,16 +21,13 @@ import numpy as np
 import pytest
 
 from hoist_msgs_py.contract import RIG_STATUS
+from hoist_msgs_py.domains import DomainLeases, allocate_domain
 
 REPO = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
-#: 80-83 here; 84-85 and 90-92 tests/test_fault_injection.py, 86-89 tests/rig_conformance.
-DOMAIN_RANGE = (80, 84)
-#: ``HOIST_TEST_DOMAINS=40-44`` moves it (an engineer running tests beside others' runs).
-if os.environ.get('HOIST_TEST_DOMAINS'):
-    _lo, _hi = os.environ['HOIST_TEST_DOMAINS'].split('-')
-    DOMAIN_RANGE = (int(_lo), int(_hi))
-_counter = itertools.count()
+#: Domain ids held for the whole session (module- and session-scoped fixtures).
+SESSION_DOMAINS = DomainLeases()
+_session_keys = iter(range(10**9))
 
 #: A ~0.75 s profile of the paper's rig (750 samples): enough for every stage, quick in CI.
 TINY_OVERRIDES = {
@@ -42,15 +40,26 @@ def pytest_configure(config: Any) -> None:
     config.addinivalue_line('markers', 'slow: a slow system test (colcon build, ~1 min)')
 
 
+def pytest_sessionfinish(session: Any, exitstatus: int) -> None:
+    SESSION_DOMAINS.release_all()
+
+
 def next_domain_id() -> int:
-    lo, hi = DOMAIN_RANGE
-    return lo + (os.getpid() + next(_counter)) % (hi - lo)
+    """Return a fresh domain id, held until the session ends."""
+    return SESSION_DOMAINS[('new_domain_id', next(_session_keys))]
 
 
 @pytest.fixture
-def ros_env(monkeypatch: pytest.MonkeyPatch) -> Dict[str, str]:
+def domain_id() -> Any:
+    """A domain id of this test alone, held until it ends."""
+    with allocate_domain() as lease:
+        yield lease.domain_id
+
+
+@pytest.fixture
+def ros_env(monkeypatch: pytest.MonkeyPatch, domain_id: int) -> Dict[str, str]:
     """Environment of an isolated ROS graph (also applied to this process)."""
-    dom = str(next_domain_id())
+    dom = str(domain_id)
     monkeypatch.setenv('ROS_DOMAIN_ID', dom)
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env = dict(os.environ)

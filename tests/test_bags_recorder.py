@@ -33,9 +33,9 @@ def _record(tmp, domain, samples, stop_signal):
 
 
 @pytest.fixture(scope='module')
-def sigint_bag(tmp_path_factory):
+def sigint_bag(tmp_path_factory, new_domain_id):
     tmp = tmp_path_factory.mktemp('sigint')
-    rc, log = _record(tmp, 50, SAMPLES, signal.SIGINT)
+    rc, log = _record(tmp, new_domain_id(), SAMPLES, signal.SIGINT)
     return tmp / 'bag', rc, log
 
 
@@ -97,8 +97,8 @@ def test_recorder_keeps_up_at_1khz_without_drops(sigint_bag):
     assert run.meta['missing_samples'] == 0
 
 
-def test_sigterm_closes_the_bag_cleanly(tmp_path):
-    rc, log = _record(tmp_path, 51, 300, signal.SIGTERM)
+def test_sigterm_closes_the_bag_cleanly(tmp_path, domain_id):
+    rc, log = _record(tmp_path, domain_id, 300, signal.SIGTERM)
     assert rc == 0, log
     assert (tmp_path / 'bag' / 'metadata.yaml').is_file(), log
     from mcap.reader import make_reader
@@ -106,8 +106,8 @@ def test_sigterm_closes_the_bag_cleanly(tmp_path):
         assert make_reader(f).get_summary().statistics.message_count >= 6 * 300
 
 
-def test_kill_9_mid_run_loses_under_10_percent(tmp_path):
-    procs = Procs(ros_env(52), tmp_path)
+def test_kill_9_mid_run_loses_under_10_percent(tmp_path, domain_id):
+    procs = Procs(ros_env(domain_id), tmp_path)
     try:
         rec = procs.recorder(tmp_path / 'bag')
         graph = procs.fake_graph(4000)
@@ -134,10 +134,10 @@ def test_kill_9_mid_run_loses_under_10_percent(tmp_path):
     print(f'kill -9 after {published} samples: recovered {recovered}')
 
 
-def test_recorder_refuses_a_non_empty_output_and_bad_parameters(tmp_path):
+def test_recorder_refuses_a_non_empty_output_and_bad_parameters(tmp_path, domain_id):
     (tmp_path / 'old').mkdir()
     (tmp_path / 'old' / 'keep.txt').write_text('precious')
-    procs = Procs(ros_env(53), tmp_path)
+    procs = Procs(ros_env(domain_id), tmp_path)
     try:
         p = procs.recorder(tmp_path / 'old', name='old')
         assert p.wait(20) == 2

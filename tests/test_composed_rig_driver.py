@@ -12,8 +12,6 @@ import signal
 import time
 from pathlib import Path
 
-#: This module's domain (40-46 are the composition tests').
-DOMAIN_ID = 40
 #: The target's watchdog, s (the fake target's default).
 TARGET_TIMEOUT_S = 0.1
 #: What a loaded machine may add to it: the target's own tick loop is a Python process too.
@@ -31,14 +29,15 @@ def _wait_for_text(path: Path, text: str, alive, timeout_s: float) -> bool:
     return False
 
 
-def test_kill_9_of_the_composed_process_puts_the_target_at_0_v_within_its_watchdog(tmp_path):
+def test_kill_9_of_the_composed_process_puts_the_target_at_0_v_within_its_watchdog(tmp_path,
+                                                                                   domain_id):
     from hoist_control.graph import (find_executable, graph_environment, node_parameters,
                                      start_container, start_fake_target, stop_nodes,
                                      write_params_file)
     from hoist_msgs_py import contract
     from hoist_plant.scenario import load_scenario
 
-    env = graph_environment(DOMAIN_ID, base={k: v for k, v in os.environ.items()
+    env = graph_environment(domain_id, base={k: v for k, v in os.environ.items()
                                              if k != 'ROS_DOMAIN_ID'})
     scenario = load_scenario()                       # 30 s: the kill comes long before its end
     ns = contract.DEFAULT_NAMESPACE

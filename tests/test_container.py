@@ -13,8 +13,6 @@ from hoist_msgs_py.container import (NODE_FACTORIES, ContainerError, resolve_fac
                                      split_node_args)
 
 CONTAINER = str(Path(sys.executable).parent / 'hoist_container')
-#: This module's domain (40-46 are the composition tests').
-DOMAIN_ID = 41
 
 
 def test_split_gives_each_node_the_arguments_after_its_name():
@@ -53,24 +51,25 @@ def test_resolve_names_what_is_wrong(spec, words):
         resolve_factory(spec)
 
 
-def _env():
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID),
+def _env(domain_id):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
     return env
 
 
-def test_a_bad_node_name_or_parameter_is_refused_with_exit_2(tmp_path):
-    p = subprocess.run([CONTAINER, '--node', 'rig_simm'], env=_env(), capture_output=True,
+def test_a_bad_node_name_or_parameter_is_refused_with_exit_2(tmp_path, domain_id):
+    p = subprocess.run([CONTAINER, '--node', 'rig_simm'], env=_env(domain_id), capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2 and "unknown node 'rig_simm'" in p.stderr, p.stderr
     p = subprocess.run([CONTAINER, '--node', 'cdo', '--node', 'tdo', '--ros-args', '-p',
-                        'dt_s:=-1.0'], env=_env(), capture_output=True, text=True, timeout=120)
+                        'dt_s:=-1.0'], env=_env(domain_id), capture_output=True, text=True,
+                       timeout=120)
     out = p.stdout + p.stderr
     assert p.returncode == 2, out
     assert 'hoist_container: tdo: ' in out and 'dt_s' in out, out
 
 
-def test_two_recorders_in_two_namespaces_take_their_own_ros_args(tmp_path):
+def test_two_recorders_in_two_namespaces_take_their_own_ros_args(tmp_path, domain_id):
     """Each node gets only its own arguments (namespace, parameters); SIGINT closes both bags
     and the process exits 0."""
     bags = {ns: tmp_path / ns for ns in ('a', 'b')}
@@ -80,7 +79,7 @@ def test_two_recorders_in_two_namespaces_take_their_own_ros_args(tmp_path):
                  f'output:={bag}', '-p', f'label:=run_{ns}']
     log = tmp_path / 'container.log'
     with open(log, 'w') as fh:
-        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=_env())
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=_env(domain_id))
     try:
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and log.read_text().count('recording ') < 2:
@@ -98,7 +97,7 @@ def test_two_recorders_in_two_namespaces_take_their_own_ros_args(tmp_path):
         assert f'run_{ns}' in meta and f'/{ns}/rig/measurement' in meta, meta
 
 
-def test_shared_sim_time_one_clock_subscription_drives_every_node_s_clock():
+def test_shared_sim_time_one_clock_subscription_drives_every_node_s_clock(domain_id):
     """``share_sim_time``: one ``/clock`` subscription per process, every clock follows it."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -112,7 +111,7 @@ def test_shared_sim_time_one_clock_subscription_drives_every_node_s_clock():
         return [s for n in nodes for s in n.subscriptions if s.topic_name == '/clock']
 
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID + 1)
+    rclpy.init(context=context, domain_id=domain_id)
     sim = [Parameter('use_sim_time', value=True)]
     nodes = [Node(f'n{i}', context=context, parameter_overrides=sim) for i in range(3)]
     wall = Node('wall', context=context)

@@ -28,10 +28,6 @@ import pytest
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
 
-#: ROS_DOMAIN_IDs of these tests: DOMAIN_ID and DOMAIN_ID + 1 (see tests/conftest.py), and
-#: PEER_DOMAIN_ID + 0..2 for the other peers.
-DOMAIN_ID = 84
-PEER_DOMAIN_ID = 90
 #: The rig's watchdog in this run, s (lock-step graph runs default to 2 s, see graph.py). Not
 #: the rig's 20 ms: in lock-step the controller answers each sample as fast as it can, and on a
 #: loaded 2-core machine one answer took 128 ms, which a 100 ms watchdog took for a death.
@@ -249,7 +245,8 @@ def kill_one(tmp_path: Path, domain: int, params: dict, victim: str, rig_wait_s:
     return listener, procs, t_kill, rig_rc, codes
 
 
-def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path, monkeypatch):
+def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path, monkeypatch,
+                                                                       domain_id):
     """The graph's processes started here (as run_graph starts them), the controller killed."""
     from hoist_control.graph import node_parameters
 
@@ -259,7 +256,7 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
     params['rig']['command_timeout_s'] = WATCHDOG_S
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     # the rig exits on its own fault
-    listener, procs, t_kill, rig_rc, codes = kill_one(tmp_path, DOMAIN_ID, params,
+    listener, procs, t_kill, rig_rc, codes = kill_one(tmp_path, domain_id, params,
                                                       'controller', 10.0)
     codes['controller'] = procs['controller'].popen.returncode
     logs = {n: p.tail(5) for n, p in procs.items()}
@@ -271,22 +268,23 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
     check_watchdog_timing(listener, bag_dir, t_kill)
 
 
-def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, monkeypatch):
+def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, monkeypatch,
+                                                                    domain_id):
     """What hoist-experiment --mode graph runs per controller reports the abort and why."""
     from hoist_control.graph import GraphError, graph_environment, run_one
 
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(DOMAIN_ID + 1))
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     scenario, _ = long_scenario()
     out = tmp_path / 'run'
     controller_params = out / 'graph' / 'pi' / 'controller.yaml'
-    listener = Listener(DOMAIN_ID + 1)
+    listener = Listener(domain_id)
     result: dict = {}
 
     def run() -> None:
         try:
             result['value'] = run_one('pi', scenario, out, timing='lockstep', progress=False,
-                                      env=graph_environment(DOMAIN_ID + 1),
+                                      env=graph_environment(domain_id),
                                       rig_overrides={'command_timeout_s': WATCHDOG_S},
                                       layout='processes')   # one node to kill
         except GraphError as exc:
@@ -346,7 +344,7 @@ def test_the_watchdog_timing_check_fails_a_rig_that_ignores_its_setting():
 
 
 @pytest.mark.parametrize('victim', ['tdo', 'cdo', 'recorder'])
-def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypatch):
+def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypatch, domain_id):
     """kill -9 of a reader of the rig's samples other than the controller: the run goes on.
 
     Over Fast DDS's shared-memory transport a reader killed at the wrong moment held its port's
@@ -358,7 +356,7 @@ def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypat
     from hoist_control.graph import node_parameters
 
     scenario, path = long_scenario()
-    domain = PEER_DOMAIN_ID + ['tdo', 'cdo', 'recorder'].index(victim)
+    domain = domain_id
     params = node_parameters('mdobc', scenario, path, tmp_path / 'bag', None, 'lockstep',
                              max_steps=KILL_AT + 2500)
     params['rig']['command_timeout_s'] = WATCHDOG_S

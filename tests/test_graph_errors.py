@@ -25,7 +25,16 @@ def test_domain_and_discovery_kept_or_set(monkeypatch):
               'FASTDDS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS', 'ROS_STATIC_PEERS'):
         monkeypatch.delenv(k, raising=False)
     env = graph_environment()
-    assert 100 <= int(env['ROS_DOMAIN_ID']) < 200
+    picked = int(env['ROS_DOMAIN_ID'])
+    # leased from the machine-wide allocator, and held: its lock file cannot be taken
+    import fcntl
+
+    from hoist_msgs_py.domains import DOMAIN_IDS, lock_dir
+    assert picked in DOMAIN_IDS
+    with open(lock_dir() / f'domain-{picked}.lock', 'rb') as fh:
+        with pytest.raises(BlockingIOError):
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    assert int(graph_environment()['ROS_DOMAIN_ID']) == picked     # one lease per runner
     # LOCALHOST, spelled as the packaged UDP loopback profile (no shared memory).
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
     assert env['FASTRTPS_DEFAULT_PROFILES_FILE'].endswith('localhost_udp.xml')

@@ -5,7 +5,7 @@ the server's frames and drop-oldest behaviour with a real WebSocket client. The 
 replays the fixture bag (``hoist-replay``) into a ``live_view`` process and checks, with a client
 speaking the Foxglove WebSocket protocol, that every contract topic is advertised with its
 ``ros2msg`` schema and that the decoded messages equal the bag's, stamp for stamp. Own ROS
-domain 93, localhost discovery.
+domain (the ``domain_id`` fixture), localhost discovery.
 """
 
 from __future__ import annotations
@@ -31,8 +31,6 @@ from hoist_msgs_py.live_view import (SUBPROTOCOL, LiveViewError, LiveViewServer,
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / 'bags' / 'fixtures' / 'tiny'
 BIN = Path(sys.executable).parent
-#: This module's ROS domain (93-95: the live view's range).
-DOMAIN_ID = 93
 
 
 def _mcap_schemas(path: Path) -> dict:
@@ -234,9 +232,9 @@ def test_max_rate_serves_the_same_samples_of_every_topic_and_every_diagnostics()
         server.stop()
 
 
-def _ros_env() -> dict:
+def _ros_env(domain_id: int) -> dict:
     env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
     return env
 
@@ -252,8 +250,8 @@ def _wait_url(log: Path, proc: subprocess.Popen, timeout_s: float) -> str:
     raise AssertionError(f'live_view did not log its url in {timeout_s} s:\n{log.read_text()}')
 
 
-def test_a_client_sees_every_topic_and_decodes_the_replayed_bag(tmp_path):
-    env = _ros_env()
+def test_a_client_sees_every_topic_and_decodes_the_replayed_bag(tmp_path, domain_id):
+    env = _ros_env(domain_id)
     procs = []
 
     def start(argv, name):
@@ -366,7 +364,8 @@ def test_bad_live_view_flags_are_named(argv, words, capsys):
     assert words in capsys.readouterr().err
 
 
-def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_scenario):
+def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_scenario,
+                                                               domain_id):
     """``run_graph(..., live_view_port=P)``: the recorder's live view equals its bag, composed."""
     import socket
     import threading
@@ -376,7 +375,8 @@ def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_sc
     with socket.socket() as s:                  # a free port (the graph binds it right after)
         s.bind(('127.0.0.1', 0))
         port = s.getsockname()[1]
-    base = dict(os.environ, ROS_DOMAIN_ID='95', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    base = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
+                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     env = graph_environment(base=base)
     box, stop = {}, threading.Event()
 
@@ -440,8 +440,9 @@ def test_a_port_in_use_is_an_error_naming_host_and_port():
     ('topics:=[rig/nope]', "live_view: parameter topics: unknown ['rig/nope']"),
     ('backlog:=many', "live_view: parameter 'backlog' must be of type integer"),
 ])
-def test_the_node_refuses_a_bad_parameter_with_status_2(param, message):
-    proc = subprocess.run([str(BIN / 'live_view'), '--ros-args', '-p', param], env=_ros_env(),
+def test_the_node_refuses_a_bad_parameter_with_status_2(param, message, domain_id):
+    proc = subprocess.run([str(BIN / 'live_view'), '--ros-args', '-p', param],
+                          env=_ros_env(domain_id),
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert message in proc.stderr

@@ -85,8 +85,9 @@ def _replay_and_listen(tmp_path, domain, bag, *flags, expect):
         listener.close()
 
 
-def test_replay_keeps_the_recorded_timing_scaled_by_rate_and_publishes_clock(tmp_path, bag):
-    y, clock = _replay_and_listen(tmp_path, 55, bag, '--rate', '2', expect=1000)
+def test_replay_keeps_the_recorded_timing_scaled_by_rate_and_publishes_clock(tmp_path, bag,
+                                                                             domain_id):
+    y, clock = _replay_and_listen(tmp_path, domain_id, bag, '--rate', '2', expect=1000)
     assert [s for _, s, _ in y] == [c.stamp_to_ns(k) for k in range(1000)]
     assert [k for _, _, k in y] == list(range(1000))
     recv = np.array([t for t, _, _ in y])
@@ -98,8 +99,8 @@ def test_replay_keeps_the_recorded_timing_scaled_by_rate_and_publishes_clock(tmp
     assert set(clock) <= {c.stamp_to_ns(k) for k in range(1000)}
 
 
-def test_replay_start_offset_and_topic_choice(tmp_path, bag):
-    y, clock = _replay_and_listen(tmp_path, 56, bag, '--rate', '4', '--start-offset', '0.5',
+def test_replay_start_offset_and_topic_choice(tmp_path, bag, domain_id):
+    y, clock = _replay_and_listen(tmp_path, domain_id, bag, '--rate', '4', '--start-offset', '0.5',
                                   '--topics', 'rig/measurement', expect=500)
     assert len(y) == 500 and y[0][1] == c.stamp_to_ns(500)
     assert min(clock) >= c.stamp_to_ns(500)
@@ -210,7 +211,7 @@ def _design():
     return DesignModel.from_scenario_dict(default_design())
 
 
-def test_rerun_the_tdo_with_another_lambda_on_a_recorded_run(tmp_path, bag):
+def test_rerun_the_tdo_with_another_lambda_on_a_recorded_run(tmp_path, bag, domain_id):
     """The README workflow: replay y and u, run tdo with lambda 0.02 s, record, analyse.
 
     The new estimates are exactly what the TDO core with lambda 0.02 s computes from the
@@ -218,7 +219,7 @@ def test_rerun_the_tdo_with_another_lambda_on_a_recorded_run(tmp_path, bag):
     """
     from hoist_observers.tdo import Tdo, TdoParams
 
-    new, log = _rerun(tmp_path, 57, bag, ['-p', 'lambda_s:=[0.02, 0.02]'], 'tdo',
+    new, log = _rerun(tmp_path, domain_id, bag, ['-p', 'lambda_s:=[0.02, 0.02]'], 'tdo',
                       ['rig/measurement', 'rig/applied_voltage'],
                       ['rig/measurement', 'rig/applied_voltage', 'tdo/estimate'])
     old_run, new_run = read_run(bag), read_run(new)
@@ -239,10 +240,12 @@ def test_rerun_the_tdo_with_another_lambda_on_a_recorded_run(tmp_path, bag):
     assert metrics['tdo_bc']['peak_n'] == metrics['rerun_tdo']['peak_n']
 
 
-def test_rerun_the_cdo_on_a_recorded_run_gives_what_its_core_computes(tmp_path, bag):
+def test_rerun_the_cdo_on_a_recorded_run_gives_what_its_core_computes(tmp_path, bag,
+                                                                      domain_id):
     from hoist_observers.cdo import Cdo, CdoParams
 
-    new, log = _rerun(tmp_path, 58, bag, [], 'cdo', ['rig/measurement', 'rig/applied_voltage'],
+    new, log = _rerun(tmp_path, domain_id, bag, [], 'cdo',
+                      ['rig/measurement', 'rig/applied_voltage'],
                       ['rig/measurement', 'cdo/estimate'])
     old_run, new_run = read_run(bag), read_run(new)
     est = new_run.series[c.CDO_ESTIMATE.name]
@@ -252,11 +255,11 @@ def test_rerun_the_cdo_on_a_recorded_run_gives_what_its_core_computes(tmp_path, 
     np.testing.assert_array_equal(est.values, np.array([core.update(row) for row in y.values]))
 
 
-def test_rerun_the_controller_on_recorded_samples_and_estimates(tmp_path, bag):
+def test_rerun_the_controller_on_recorded_samples_and_estimates(tmp_path, bag, domain_id):
     """MDOBC on the bag's y[k] and its recorded estimates of k-1: u[k] as the core gives it."""
     from hoist_control.controllers import make_controller
 
-    new, log = _rerun(tmp_path, 54, bag, ['-p', 'controller:=mdobc'], 'controller',
+    new, log = _rerun(tmp_path, domain_id, bag, ['-p', 'controller:=mdobc'], 'controller',
                       ['rig/measurement', 'tdo/estimate', 'cdo/estimate'],
                       ['rig/measurement', 'controller/valve_command'])
     old_run, new_run = read_run(bag), read_run(new)

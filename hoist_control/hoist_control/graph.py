@@ -44,6 +44,7 @@ import yaml
 
 from hoist_msgs_py import contract, dds_transport
 from hoist_msgs_py.contract import SCENARIO_METADATA_KEY, SCENARIO_NAME_METADATA_KEY
+from hoist_msgs_py.domains import DomainLeases
 
 #: The environment variables by which a process joins the graph's DDS domain.
 DDS_ENV = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', dds_transport.PROFILE_ENV,
@@ -84,20 +85,22 @@ RECORDER_PLACES = ('container', 'process')
 RIGS = ('rig_sim', 'rig_driver')
 #: Name of the composed process (its log is ``OUT/logs/<controller>/container.log``).
 CONTAINER = 'container'
-#: Default domain ids are picked in [DOMAIN_BASE, DOMAIN_BASE + DOMAIN_SPAN).
-DOMAIN_BASE = 100
-DOMAIN_SPAN = 100
 
 
 class GraphError(RuntimeError):
     """A graph run failed: a node died, the graph never connected, or the bag is unusable."""
 
 
-def pick_domain_id() -> int:
-    """Return ``ROS_DOMAIN_ID`` from the environment, else one derived from the process id.
+#: The domain this runner leased for itself (held until the process ends).
+_RUNNER_DOMAIN = DomainLeases()
 
-    The derived id lies in [100, 200), away from the small ids people use by hand; with
-    localhost-only discovery two runs on one machine collide only if their ids match.
+
+def pick_domain_id() -> int:
+    """Return ``ROS_DOMAIN_ID`` from the environment, else one leased for this process.
+
+    The lease comes from the machine-wide allocator (:mod:`hoist_msgs_py.domains`: a file lock
+    per id, shared with every checkout's tests and runners) and is held until the process
+    ends, so no other graph on this machine gets the id meanwhile.
     """
     text = os.environ.get('ROS_DOMAIN_ID', '').strip()
     if text:
@@ -108,7 +111,7 @@ def pick_domain_id() -> int:
         if not 0 <= value <= 232:
             raise GraphError(f'ROS_DOMAIN_ID={value} is outside 0..232')
         return value
-    return DOMAIN_BASE + os.getpid() % DOMAIN_SPAN
+    return _RUNNER_DOMAIN['graph']
 
 
 def graph_environment(domain_id: Optional[int] = None,

@@ -1,4 +1,4 @@
-"""Process helpers of the bag system tests (own ROS domains 50-59, localhost discovery)."""
+"""Process helpers of the bag system tests (own ROS domains, localhost discovery)."""
 
 import os
 import signal
@@ -13,8 +13,8 @@ FAKE_GRAPH = HERE / 'fake_graph.py'
 
 
 def ros_env(domain_id: int) -> dict:
-    """Return an environment isolated on ``domain_id`` (50-59: the bag tests' range)."""
-    assert 50 <= domain_id <= 59, domain_id
+    """Return an environment isolated on ``domain_id`` (leased by the caller from
+    :func:`hoist_msgs_py.domains.allocate_domain`: the tests' ``domain_id`` fixture)."""
     env = dict(os.environ)
     env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')

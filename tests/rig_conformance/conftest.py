@@ -53,16 +53,14 @@ import pytest
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 from hoist_msgs_py import contract  # noqa: E402
+from hoist_msgs_py.domains import DomainLeases  # noqa: E402
 from hoist_msgs_py.contract import (DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,  # noqa: E402
                                     VALVE_COMMAND)
 
 RIGS = ('rig_sim', 'rig_driver')
-#: ROS_DOMAIN_ID of each session (the range of the system tests is 80-89, see tests/conftest.py).
-DOMAIN = {('rig_sim', 'lockstep'): 86, ('rig_sim', 'realtime'): 87,
-          ('rig_driver', 'lockstep'): 88, ('rig_driver', 'realtime'): 89}
-if os.environ.get('HOIST_CONFORMANCE_DOMAIN'):      # the first of four others, e.g. 42
-    DOMAIN = {key: int(os.environ['HOIST_CONFORMANCE_DOMAIN']) + i
-              for i, key in enumerate(DOMAIN)}
+#: ROS_DOMAIN_ID of each session, keyed (rig, timing): leased from the machine-wide allocator
+#: at first use and held until the test process ends (hoist_msgs_py.domains).
+DOMAIN = DomainLeases()
 #: The fake target sends a malformed datagram before every INJECT_EVERY-th measurement.
 INJECT_EVERY = 50
 #: Scenario of every session: the packaged short scenario if it ships, else the paper rig

@@ -34,6 +34,7 @@ import numpy as np
 import pytest
 
 from hoist_msgs_py import contract
+from hoist_msgs_py.domains import DomainLeases
 from hoist_msgs_py.contract import RIG_APPLIED, VALVE_COMMAND
 
 from .conftest import (BIN, EXTERNAL_TARGET, Commander, Proc, normal_v, rig_params, rig_statuses,
@@ -41,10 +42,9 @@ from .conftest import (BIN, EXTERNAL_TARGET, Commander, Proc, normal_v, rig_para
 
 I_U = [RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2')]
 I_SAFE = RIG_APPLIED.index('safe_state')
-#: ROS_DOMAIN_ID of the lifecycle sessions and of the failed-configure checks: not the
-#: conformance sessions' 86-89, which other checkouts on this machine may run at the same time
-#: (a lifecycle request must never reach another checkout's rig).
-LIFECYCLE_DOMAIN = {'rig_sim': 96, 'rig_driver': 97, 'failed_configure': 98}
+#: ROS_DOMAIN_ID of the lifecycle sessions and of the failed-configure checks, leased from the
+#: machine-wide allocator (a lifecycle request must never reach another checkout's rig).
+LIFECYCLE_DOMAIN = DomainLeases()
 #: Settings of the lifecycle sessions: the paper rig's 30 s profile (it must not end during the
 #: session), a watchdog a loaded machine does not trip (this is not the watchdog's test), a
 #: quick status.
