@@ -260,3 +260,133 @@ def test_sim_backend_warm_up_leaves_the_run_unchanged(tiny_scenario):
         u = np.array([math.sin(k / 7.0), -0.5])
         assert np.array_equal(backend.step(u), model.step(u)), k
     assert backend.rig.k == 50
+
+
+# ---- lifecycle requests the current state does not have (hoist_msgs_py.managed_node) -------
+
+#: The transitions that start at each primary state (lifecycle_msgs/Transition ids).
+VALID_FROM = {'unconfigured': {1: 'inactive', 5: 'finalized'},
+              'inactive': {2: 'unconfigured', 3: 'active', 6: 'finalized'},
+              'active': {4: 'inactive', 7: 'finalized'},
+              'finalized': {}}
+#: How to get back to the state under test after a valid, non-shutdown transition.
+BACK = {2: 'trigger_configure', 1: 'trigger_cleanup', 3: 'trigger_deactivate',
+        4: 'trigger_activate'}
+
+
+class LifecycleClient:
+    """A rig (autostart off, over a FakeBackend) and a ChangeState client in one context,
+    spun by the test's thread on one executor: a raise in the rig's service callback ends
+    ``spin_once`` and with it the test."""
+
+    def __init__(self, domain_id: int, autostart: bool = False) -> None:
+        import rclpy
+        from lifecycle_msgs.srv import ChangeState
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+
+        from hoist_plant.rig_node import RigNode
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.backend = FakeBackend(n_steps=10**6)
+        self.rig = RigNode(self.backend, context=self.context, parameter_overrides=[
+            Parameter('autostart', value=autostart), Parameter('start.timeout_s', value=600.0),
+            Parameter('start.measurement_subscribers', value=1)])
+        self.node = rclpy.create_node('tester', context=self.context)
+        self.client = self.node.create_client(ChangeState, '/hoist/rig/change_state')
+        self.ex = SingleThreadedExecutor(context=self.context)
+        self.ex.add_node(self.rig)
+        self.ex.add_node(self.node)
+
+    def spin_until(self, cond: Any, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not cond():
+            self.ex.spin_once(timeout_sec=0.01)
+        return cond()
+
+    def change(self, transition_id: int, label: str = '') -> bool:
+        from lifecycle_msgs.srv import ChangeState
+        assert self.spin_until(self.client.service_is_ready, 10), 'no change_state service'
+        req = ChangeState.Request()
+        req.transition.id, req.transition.label = transition_id, label
+        fut = self.client.call_async(req)
+        assert self.spin_until(fut.done, 10), f'transition {transition_id}: no answer'
+        return bool(fut.result().success)
+
+    def close(self) -> None:
+        import rclpy
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rig.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.fixture
+def lifecycle_client(ros_env):
+    made: List[LifecycleClient] = []
+
+    def make(**kw: Any) -> LifecycleClient:
+        made.append(LifecycleClient(int(ros_env['ROS_DOMAIN_ID']), **kw))
+        return made[-1]
+    yield make
+    for c in made:
+        c.close()
+
+
+def test_every_transition_id_from_every_primary_state_is_answered(lifecycle_client):
+    """0..255 from unconfigured, inactive, active and finalized: the available ones succeed
+    and reach their goal, every other is refused (success false) and the rig stays in its
+    state, running; rclpy's own node raised on those and the process died."""
+    c = lifecycle_client()
+    rig = c.rig
+    path = {'unconfigured': [], 'inactive': ['trigger_configure'],
+            'active': ['trigger_activate'], 'finalized': []}
+    answered = {}
+    for state in ('unconfigured', 'inactive', 'active'):
+        for step in path[state]:
+            getattr(rig, step)()
+        assert rig.lifecycle_state == state
+        for tid in range(256):
+            goal = VALID_FROM[state].get(tid)
+            if goal == 'finalized':
+                continue                            # the shutdown is the last check
+            ok = c.change(tid)
+            answered[state, tid] = ok
+            assert ok is (goal is not None), (state, tid)
+            assert rig.lifecycle_state == (goal or state), (state, tid)
+            if goal is not None:
+                getattr(rig, BACK[tid])()
+                assert rig.lifecycle_state == state, (state, tid)
+            assert rig.exit_code is None, (state, tid)
+        # a label the state lacks: refused by label too
+        assert c.change(0, 'configure' if state != 'unconfigured' else 'activate') is False
+        assert rig.lifecycle_state == state
+    assert c.change(7)                              # active -> shutdown
+    assert rig.lifecycle_state == 'finalized'
+    for tid in range(256):
+        assert c.change(tid) is False, ('finalized', tid)
+        assert rig.lifecycle_state == 'finalized'
+    assert len(answered) == 3 * 256 - 3
+    # (a label is resolved, and refused, by rclpy before the guard: not counted)
+    assert rig.refused_transitions == sum(not v for v in answered.values()) + 256
+    c.spin_until(lambda: False, 0.2)               # ticks and services still run
+    assert rig.exit_code is None
+
+
+@pytest.mark.parametrize('before', ['configure', 'configure+activate'])
+def test_autostart_carries_on_from_a_state_a_request_reached_first(lifecycle_client, before):
+    """A person's CONFIGURE (and ACTIVATE) handled before the first tick (the node not spun
+    yet): the autostart goes on from there to active instead of raising in the timer
+    callback."""
+    from rclpy.lifecycle import TransitionCallbackReturn as R
+    c = lifecycle_client(autostart=True)
+    assert c.rig.trigger_configure() == R.SUCCESS
+    if before == 'configure+activate':
+        assert c.rig.trigger_activate() == R.SUCCESS
+    assert c.spin_until(lambda: not c.rig._autostart_pending, 10)
+    assert c.rig.lifecycle_state == 'active'
+    assert c.rig.exit_code is None
+    assert c.backend.opens == 1

@@ -36,9 +36,15 @@ services ``rig/change_state``, ``rig/get_state``, ``rig/get_available_states``,
   ``RIG_APPLIED`` record in the safe state), then *inactive*;
 - **cleanup** closes the backend (*unconfigured*); **shutdown** closes it from any state.
 
+A transition the current state does not have (configure while active, an unknown id) is
+answered ``success = false`` and the node stays where it is, as rclcpp does
+(:class:`hoist_msgs_py.managed_node.ManagedNode`; rclpy's own node raises there and the
+process died).
+
 ``/diagnostics`` (status ``rig: safety``) is published in every state, with the lifecycle
 state in ``lifecycle_state``. With the parameter ``autostart`` the node configures and
-activates itself at its first timer tick, and a failed configure then ends the process with
+activates itself at its first timer tick (from whatever state a request already took it to),
+and a failed configure then ends the process with
 :data:`EXIT_BACKEND_ERROR` (4), as before the node was managed: the graph runner and the tests
 start the rig that way. ``rig_sim`` autostarts by default, ``rig_driver`` does not (a real rig
 is brought up step by step, ``docs/real-rig.md``; ``hoist-lifecycle`` drives the transitions).
@@ -52,13 +58,14 @@ from typing import Any, Callable, Dict, Optional, Sequence, Union
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock as RclpyClock, ClockType
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.cdr import encode_clock
 from hoist_msgs_py.contract import CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
+from hoist_msgs_py.managed_node import ManagedNode
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, declare_executor,
                                         diagnostic_array, finite_rule, int_rule, one_of,
                                         quiet_at_shutdown, sample_publisher,
@@ -163,7 +170,7 @@ def declare_rig_parameters(node: Any) -> RigLoopParams:
         clock_period_samples=v['clock_period_samples'])
 
 
-class RigNode(LifecycleNode):
+class RigNode(ManagedNode):
     """The rig: a backend behind the topic contract, with timing, safety and a lifecycle.
 
     Parameters
@@ -352,12 +359,19 @@ class RigNode(LifecycleNode):
             self._publish_idle_status()
 
     def _autostart(self) -> None:
-        """Configure and activate; a failed configure ends the process with 4."""
-        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-            self.get_logger().error(f'backend error: {self._configure_error} (autostart)')
-            self._exit_code = EXIT_BACKEND_ERROR
-            return
-        self.trigger_activate()
+        """Configure and activate, from where a request may have taken the node already.
+
+        A failed configure ends the process with 4.
+        """
+        if self.lifecycle_state == 'unconfigured':
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                self.get_logger().error(f'backend error: {self._configure_error} (autostart)')
+                self._exit_code = EXIT_BACKEND_ERROR
+                return
+        if self.lifecycle_state == 'inactive':
+            self.trigger_activate()
+        elif self.lifecycle_state != 'active':
+            self.get_logger().warning(f'autostart: left {self.lifecycle_state!r} alone')
 
     # ------------------------------------------------------------- callbacks
     def _on_command(self, msg: bytes) -> None:

@@ -360,3 +360,63 @@ def test_failed_configure_names_the_cause_and_stays_unconfigured(cause, tmp_path
             if p is not None:
                 p.stop()
     assert rc == 0, proc.text()[-2000:]
+
+
+def _change_state(node: Any, executor: Any, transition_id: int, timeout_s: float = 20.0
+                  ) -> Optional[bool]:
+    """Send ChangeState(id) to the rig; its success, None if it did not answer."""
+    from lifecycle_msgs.srv import ChangeState
+    cli = node.create_client(ChangeState, f'{contract.DEFAULT_NAMESPACE}/rig/change_state')
+    try:
+        t_end = time.monotonic() + timeout_s
+        while not cli.service_is_ready() and time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.05)
+        req = ChangeState.Request()
+        req.transition.id = transition_id
+        fut = cli.call_async(req)
+        while not fut.done() and time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.05)
+        return bool(fut.result().success) if fut.done() else None
+    finally:
+        node.destroy_client(cli)
+
+
+def test_a_transition_the_state_lacks_is_refused_and_the_rig_runs_on(tmp_path):
+    """rig_sim as a process, autostarted (active, running its samples): ChangeState by id
+    for CONFIGURE, CLEANUP, ACTIVATE and an unknown id 200 are answered false; the rig stays
+    active, keeps sending samples, and then deactivates on request. rclpy's own lifecycle
+    node raised 'Transition is not registered' in the service callback and the process died."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    domain = LIFECYCLE_DOMAIN['bad_transition']
+    params = write_params(tmp_path / 'rig.yaml', rig_params(
+        'rig_sim', 'lockstep', None, dict(LIFECYCLE_PARAMS, autostart=True, scenario='')))
+    cmd = Commander(domain)
+    cmd.policy = lambda k: (time.sleep(ANSWER_DELAY_S), [normal_v(k)])[1]
+    proc = Proc('rig_sim', [str(BIN / 'rig_sim'), '--ros-args', '--params-file', str(params)],
+                ros_env(domain), tmp_path)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('bad_lifecycle_client', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        cmd.wait_for(lambda: len(cmd.seen.y) >= 50, 60, 'the first 50 samples')
+        answers = {tid: _change_state(node, ex, tid) for tid in (1, 2, 3, 200)}
+        assert answers == {1: False, 2: False, 3: False, 200: False}, (answers, proc.text())
+        n = len(cmd.seen.y)
+        cmd.wait_for(lambda: len(cmd.seen.y) >= n + 50, 30, '50 samples after the requests')
+        assert proc.alive(), proc.text()
+        assert 'Transition is not registered' not in proc.text()
+        assert 'transition 1 refused' in proc.text()
+        assert _change_state(node, ex, 4) is True     # deactivate: still a managed node
+        assert proc.alive(), proc.text()
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        cmd.close()
+        rc = proc.stop()
+    assert rc == 0, proc.text()
