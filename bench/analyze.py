@@ -98,17 +98,18 @@ def cpu_s(pid: int) -> float:
 
 
 def bench_recorder(tmp: Path, seconds: float, kill: bool) -> None:
-    from hoist_control.graph import pick_domain_id
+    from hoist_control.graph import child_setup, pick_domain_id
     env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
     bag = tmp / ('killed' if kill else 'recorded')
     samples = int(seconds * 1000)
     log = open(tmp / 'recorder.log', 'w')
     rec = subprocess.Popen([str(Path(sys.executable).parent / 'recorder'), '--ros-args', '-p',
-                            f'output:={bag}'], env=env, stdout=log, stderr=subprocess.STDOUT)
+                            f'output:={bag}'], env=env, stdout=log, stderr=subprocess.STDOUT,
+                           preexec_fn=child_setup())
     graph = subprocess.Popen([sys.executable, str(ROOT / 'hoist_msgs_py/test/fake_graph.py'),
                               '--samples', str(samples), '--wait-subscribers', '1'], env=env,
-                             stdout=subprocess.PIPE, text=True)
+                             stdout=subprocess.PIPE, text=True, preexec_fn=child_setup())
     rss, published = [], 0
     t_next = time.monotonic()
     try:
@@ -152,6 +153,8 @@ def main() -> int:
     parser.add_argument('--recorder', type=float, default=0.0, metavar='S')
     parser.add_argument('--kill', action='store_true')
     args = parser.parse_args()
+    from hoist_control.graph import stop_on_signals
+    stop_on_signals()            # SIGTERM / SIGHUP stop the recorder as Ctrl-C does
     tmp = Path(tempfile.mkdtemp(prefix='bench_analyze_'))
     try:
         bench_analysis(tmp, args.seconds)

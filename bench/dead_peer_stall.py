@@ -92,15 +92,18 @@ def subscriber() -> None:
 def run(transport: str, kills: int, domain: int) -> Dict[str, object]:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                **TRANSPORTS[transport])
+    from hoist_control.graph import child_setup
     me = [sys.executable, os.path.abspath(__file__)]
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, 'pub.json')
-        pub = subprocess.Popen(me + ['--publisher', out, str(4.0 + 2.5 * kills)], env=env)
-        live = [subprocess.Popen(me + ['--subscriber'], env=env) for _ in range(3)]
+        pub = subprocess.Popen(me + ['--publisher', out, str(4.0 + 2.5 * kills)], env=env,
+                               preexec_fn=child_setup())   # they end with the bench
+        live = [subprocess.Popen(me + ['--subscriber'], env=env, preexec_fn=child_setup())
+                for _ in range(3)]
         time.sleep(3.0)
         t_kills = []
         for _ in range(kills):
-            victim = subprocess.Popen(me + ['--subscriber'], env=env)
+            victim = subprocess.Popen(me + ['--subscriber'], env=env, preexec_fn=child_setup())
             time.sleep(1.5)
             victim.send_signal(signal.SIGKILL)
             victim.wait()

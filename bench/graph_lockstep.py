@@ -25,7 +25,7 @@ import os
 import tempfile
 import time
 
-from hoist_control.graph import pick_domain_id, run_one
+from hoist_control.graph import pick_domain_id, run_one, stop_on_signals
 from hoist_plant.scenario import load_named_scenario
 
 
@@ -49,6 +49,7 @@ def main() -> None:
     ap.add_argument('--clock-period', type=int, default=1,
                     help='rig publishes /clock every n samples (1: the contract)')
     args = ap.parse_args()
+    stop_on_signals()            # SIGTERM / SIGHUP stop the graph's nodes as Ctrl-C does
     scenario = load_named_scenario(args.scenario)
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     env = dict(os.environ)

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from hoist_control.graph import (cpu_seconds, graph_environment, run_one, start_live_view,
-                                 stop_nodes)
+                                 stop_nodes, stop_on_signals)
 from hoist_msgs_py.live_view import SUBPROTOCOL
 from hoist_plant.scenario import load_named_scenario
 
@@ -221,6 +221,7 @@ def main() -> None:
     ap.add_argument('--cases', default=','.join(CASES),
                     help=f'comma list of {", ".join(CASES)} (default all)')
     args = ap.parse_args()
+    stop_on_signals()            # SIGTERM / SIGHUP stop the graph's nodes as Ctrl-C does
     cases = args.cases.split(',')
     for case in cases:
         if case not in CASES:

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from hoist_control.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, pick_domain_id,
-                                 run_one, start_fake_target, stop_nodes)
+                                 run_one, start_fake_target, stop_nodes, stop_on_signals)
 from hoist_msgs_py.contract import RIG_APPLIED
 from hoist_plant.scenario import load_named_scenario
 
@@ -49,6 +49,7 @@ def main() -> None:
                     'its own watchdog --target-timeout-s)')
     ap.add_argument('--target-timeout-s', type=float, default=0.1)
     args = ap.parse_args()
+    stop_on_signals()            # SIGTERM / SIGHUP stop the graph's nodes as Ctrl-C does
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     overrides = ({} if args.command_timeout_s is None
                  else {'command_timeout_s': args.command_timeout_s})

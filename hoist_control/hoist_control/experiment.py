@@ -141,7 +141,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``hoist-experiment``."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    from hoist_control.graph import interrupted_exit_code, stop_on_signals
     from hoist_plant.scenario import ScenarioError, load_scenario
+
+    stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C, nodes included
 
     try:
         scenario = load_scenario(args.scenario)
@@ -163,6 +166,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         except GraphError as exc:
             print(f'hoist-experiment: the graph failed: {exc}', file=sys.stderr)
             return 1
+        except KeyboardInterrupt as exc:
+            print(f'hoist-experiment: {str(exc) or "interrupted"}; the node processes it started '
+                  'are stopped, no results written', file=sys.stderr)
+            return interrupted_exit_code(exc)
     from hoist_control.results import aborted_runs, table3_markdown, write_results
 
     metrics = write_results(args.out, args.mode, scenario.to_dict(), records, wall)

@@ -283,20 +283,112 @@ def start_container(name: str, container_path: str,
     return start_process(name, argv, log_path, env, niceness)
 
 
+#: The signal a node process gets when its runner dies (Linux ``PR_SET_PDEATHSIG``): the
+#: node's clean stop, bounded by its teardown deadline (node_runtime.TEARDOWN_TIMEOUT_S).
+PARENT_DEATH_SIGNAL = signal.SIGTERM
+#: ``prctl`` option that sets the parent-death signal (linux/prctl.h).
+PR_SET_PDEATHSIG = 1
+#: Exit code of a child whose runner died before it could be told to follow it.
+EXIT_ORPHANED = 125
+
+
+def _load_prctl() -> Any:
+    """Return libc's ``prctl`` (ctypes), or None where the platform has none."""
+    if not sys.platform.startswith('linux'):
+        return None
+    try:
+        import ctypes
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _load_prctl()
+
+
+def child_setup(niceness: int = 0) -> Optional[Any]:
+    """Return the ``preexec_fn`` of a node process: niceness, and death with its runner.
+
+    The child gets :data:`PARENT_DEATH_SIGNAL` when the runner's process ends, even by
+    SIGKILL, and ends itself at once if the runner died before the setting took hold (its
+    parent is then no longer the runner). Linux delivers the signal when the *thread* that
+    forked the child ends, so it is set only when forking from the main thread (which lives
+    as long as the process); elsewhere, and where prctl is missing, only ``niceness`` is set.
+    Returns None when there is nothing to do.
+    """
+    import threading
+
+    parent = os.getpid()
+    pdeath = _PRCTL is not None and threading.current_thread() is threading.main_thread()
+    if not pdeath and not niceness:
+        return None
+
+    def setup() -> None:
+        if niceness:
+            os.nice(niceness)
+        if pdeath:
+            _PRCTL(PR_SET_PDEATHSIG, int(PARENT_DEATH_SIGNAL), 0, 0, 0)
+            if os.getppid() != parent:          # the runner died before prctl took hold
+                os._exit(EXIT_ORPHANED)
+    return setup
+
+
 def start_process(name: str, argv: Sequence[str], log_path: Path, env: Mapping[str, str],
                   niceness: int = 0) -> NodeProcess:
-    """Start ``argv`` with its output into ``log_path``.
+    """Start ``argv`` with its output into ``log_path``, in a process group of its own.
 
     ``niceness`` > 0 lowers the process's priority; < 0 raises it (``os.nice``; that needs
-    CAP_SYS_NICE, the real-time loop's lever on a shared machine: docs/timing.md).
+    CAP_SYS_NICE, the real-time loop's lever on a shared machine: docs/timing.md). The
+    process ends with its runner (:func:`child_setup`). Its own process group keeps a
+    terminal's Ctrl-C to the runner, which stops the nodes in order (:func:`stop_nodes`).
     """
     argv = list(argv)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     log_file = open(log_path, 'w', encoding='utf-8')
     popen = subprocess.Popen(argv, stdout=log_file, stderr=subprocess.STDOUT, env=dict(env),
-                             stdin=subprocess.DEVNULL,
-                             preexec_fn=(lambda: os.nice(niceness)) if niceness else None)
+                             stdin=subprocess.DEVNULL, preexec_fn=child_setup(niceness),
+                             process_group=0)
     return NodeProcess(name, argv, log_path, popen, log_file)
+
+
+#: Signals a runner turns into the clean stop SIGINT takes (:func:`stop_on_signals`).
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+class Stopped(KeyboardInterrupt):
+    """Raised in the main thread by a SIGTERM or SIGHUP (:func:`stop_on_signals`)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f'stopped by {signal.Signals(signum).name}')
+        self.signum = signum
+
+
+_stop_signal: List[int] = []
+
+
+def _on_stop_signal(signum: int, frame: Any) -> None:
+    if _stop_signal:                # the stop is under way: let it finish in order
+        sys.stderr.write(f'{signal.Signals(signum).name}: already stopping\n')
+        return
+    _stop_signal.append(signum)
+    raise Stopped(signum)
+
+
+def stop_on_signals() -> None:
+    """Make SIGTERM and SIGHUP take the path of SIGINT in this process.
+
+    Each raises a KeyboardInterrupt (:class:`Stopped`), so every ``finally`` runs and
+    :func:`run_one` stops its nodes in order. The first one raises; later ones are ignored
+    while the stop goes on (SIGINT still raises). Call it from the main thread of a runner
+    (a console script or a bench).
+    """
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _on_stop_signal)
+
+
+def interrupted_exit_code(exc: BaseException) -> int:
+    """Return a runner's exit code after ``exc``: 128 + the signal (SIGINT: 130)."""
+    return 128 + int(getattr(exc, 'signum', signal.SIGINT))
 
 
 def cpu_seconds(pid: int) -> float:

@@ -495,6 +495,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``hoist-sweep``."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    from hoist_control.graph import stop_on_signals
+    stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
     try:
         priors = load_priors(args.priors)
     except PriorsError as exc:

@@ -426,6 +426,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return compare_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
+    from hoist_control.graph import interrupted_exit_code, stop_on_signals
+    stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
     assert args.controller in CONTROLLERS
     try:
         priors = load_priors(args.priors)
@@ -438,6 +440,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (SweepError, RuntimeError) as exc:
         print(f'hoist-tune: {exc}', file=sys.stderr)
         return 1
+    except KeyboardInterrupt as exc:
+        print(f'hoist-tune: {str(exc) or "interrupted"}', file=sys.stderr)
+        return interrupted_exit_code(exc)
     print(fair_comparison_markdown([rep]))
     print(f'best trial {rep["best"]["number"]}: {rep["best"]["params"]}')
     print(f'{rep["sim_s"]:.0f} s simulated in {rep["wall_s"]:.1f} s wall '

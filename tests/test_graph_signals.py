@@ -1,0 +1,167 @@
+"""Every node process a runner starts ends with it.
+
+Measured from outside the runner: its node processes are found in /proc by their command line
+(the params files under ``OUT/graph/``) and their environment, and a witness node on the
+graph's domain listens for samples after the runner is gone.
+
+- SIGTERM (and SIGHUP) to ``hoist-experiment --mode graph --layout processes`` mid-run take
+  the path of Ctrl-C: every node stopped, the bag closed, exit 128 + the signal.
+- SIGKILL of the runner: its nodes get the parent-death signal and stop within their
+  teardown bound.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Dict
+
+import pytest
+
+BIN = Path(sys.executable).parent
+#: Longest wait for a graph's first samples (five node processes start and JIT), s.
+START_S = 180.0
+#: SIGTERM -> runner gone: stop_nodes' SIGINT, SIGTERM and SIGKILL rounds (STOP_TIMEOUT_S
+#: each) plus its own watcher's teardown; a loaded machine meets it.
+TERM_BOUND_S = 45.0
+#: SIGKILL of the runner -> no node left: the nodes' teardown deadline plus slack.
+KILL_BOUND_S = 15.0
+#: How long the witness listens for samples after the runner is gone, s.
+QUIET_S = 1.0
+
+
+def node_processes(marker: str) -> Dict[int, str]:
+    """Return ``{pid: ROS_DOMAIN_ID}`` of every live process whose command line has ``marker``.
+
+    Read from /proc (zombies have no command line and are not counted).
+    """
+    found = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/cmdline', 'rb') as fh:
+                cmd = fh.read().decode(errors='replace')
+            if marker not in cmd:
+                continue
+            with open(f'/proc/{entry}/environ', 'rb') as fh:
+                env = dict(kv.split('=', 1) for kv in fh.read().decode(errors='replace')
+                           .split('\0') if '=' in kv)
+        except OSError:                 # gone meanwhile, or not ours to read
+            continue
+        found[int(entry)] = env.get('ROS_DOMAIN_ID', '')
+    return found
+
+
+def runner_env(domain_id: int = None) -> Dict[str, str]:
+    drop = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
+    env = {k: v for k, v in os.environ.items() if k not in drop}
+    if domain_id is not None:
+        env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def start_runner(out: Path, env: Dict[str, str], *args: str) -> subprocess.Popen:
+    log = open(out.parent / f'{out.name}.log', 'w')
+    try:
+        return subprocess.Popen([str(BIN / 'hoist-experiment'), '--mode', 'graph', '--layout',
+                                 'processes', '--controllers', 'pi', '--out', str(out), *args],
+                                env=env, stdout=log, stderr=subprocess.STDOUT)
+    finally:
+        log.close()
+
+
+def runner_log(out: Path) -> str:
+    return (out.parent / f'{out.name}.log').read_text(errors='replace')[-4000:]
+
+
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGKILL])
+def test_a_signal_to_the_runner_mid_graph_leaves_no_node(sig, tmp_path, domain_id, make_probe):
+    """The paper profile (30 000 lock-step samples: running long after the signal)."""
+    out = tmp_path / 'run'
+    marker = str(out / 'graph') + '/'
+    witness = make_probe('witness')
+    witness.policy = lambda k, y: None               # listens only: no command of its own
+    runner = start_runner(out, runner_env(domain_id))
+    try:
+        assert witness.spin_until(lambda: len(witness.y) >= 100 or runner.poll() is not None,
+                                  START_S), runner_log(out)
+        assert runner.poll() is None, runner_log(out)
+        nodes = node_processes(marker)
+        assert len(nodes) == 5 and set(nodes.values()) == {str(domain_id)}, nodes
+        t_sig = time.monotonic()
+        runner.send_signal(sig)
+        bound = TERM_BOUND_S if sig == signal.SIGTERM else KILL_BOUND_S
+        left = nodes
+        while time.monotonic() < t_sig + bound:
+            witness.spin_until(lambda: False, 0.1)
+            left = node_processes(marker)
+            if not left and runner.poll() is not None:
+                break
+        t_gone = time.monotonic() - t_sig
+        rc = runner.wait(5)
+        assert not left, (f'{len(left)} node processes of the run left {bound:g} s after '
+                          f'{signal.Signals(sig).name}: {left}')
+        print(f'{signal.Signals(sig).name}: every node gone {t_gone:.1f} s after the signal')
+        n_seen = (len(witness.y), len(witness.applied), len(witness.clock))
+        witness.spin_until(lambda: False, QUIET_S)
+        assert (len(witness.y), len(witness.applied), len(witness.clock)) == n_seen, \
+            'samples arrived on the domain after every node had gone'
+        if sig == signal.SIGTERM:
+            log = runner_log(out)
+            assert rc == 128 + signal.SIGTERM, log
+            assert 'stopped by SIGTERM' in log, log
+            assert 'Traceback' not in log, log
+            # the recorder was stopped in order and closed its bag
+            assert (out / 'bags' / 'pi' / 'metadata.yaml').is_file(), log
+        else:
+            assert rc == -signal.SIGKILL
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait(10)
+        for pid in node_processes(marker):           # never leave one behind, even on failure
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_stop_on_signals_turns_sighup_and_sigterm_into_keyboardinterrupt():
+    code = ('import os, signal\n'
+            'from hoist_control.graph import Stopped, interrupted_exit_code, stop_on_signals\n'
+            'stop_on_signals()\n'
+            'for sig in (signal.SIGHUP, signal.SIGTERM):\n'
+            '    try:\n'
+            '        os.kill(os.getpid(), sig)\n'
+            '        signal.pause()\n'
+            '    except KeyboardInterrupt as exc:\n'
+            '        assert isinstance(exc, Stopped) and exc.signum == sig\n'
+            '        print(exc, interrupted_exit_code(exc))\n'
+            '    import hoist_control.graph as g\n'
+            '    g._stop_signal.clear()\n'
+            'print("done")\n')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split('\n')[:3] == ['stopped by SIGHUP 129', 'stopped by SIGTERM 143',
+                                           'done'], proc.stdout
+
+
+def test_a_second_stop_signal_does_not_cut_the_stop_short():
+    code = ('import os, signal, time\n'
+            'from hoist_control.graph import stop_on_signals\n'
+            'stop_on_signals()\n'
+            'try:\n'
+            '    os.kill(os.getpid(), signal.SIGTERM)\n'
+            '    signal.pause()\n'
+            'except KeyboardInterrupt:\n'
+            '    os.kill(os.getpid(), signal.SIGTERM)   # while stopping: ignored\n'
+            '    time.sleep(0.2)\n'
+            '    print("stopped in order")\n')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == 'stopped in order', proc.stderr
+    assert 'SIGTERM: already stopping' in proc.stderr
