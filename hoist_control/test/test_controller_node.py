@@ -17,6 +17,7 @@ from sensor_msgs.msg import JointState
 from hoist_control.controller_node import ControllerNode
 from hoist_control.controllers import CONTROLLERS, make_controller
 from hoist_control.gains import Gains
+from hoist_msgs_py.domains import allocate_domain
 from hoist_msgs_py.contract import (CDO_ESTIMATE, CONTROLLER_STATUS, DIAGNOSTICS, RIG_MEASUREMENT,
                                     TDO_ESTIMATE, VALVE_COMMAND, stamp_to_ns)
 from hoist_msgs_py.records import from_msg, to_msg
@@ -27,7 +28,9 @@ from hoist_observers.tdo import Tdo
 
 from controller_inputs import DESIGN, measurements  # noqa: E402,I100
 
-DOMAIN = 63
+#: This module's ROS domain, leased from the machine-wide allocator for the session.
+_LEASE = allocate_domain()
+DOMAIN = _LEASE.domain_id
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 DESIGN_OVERRIDES = [Parameter(f'design.{k}', value=float(v)) for k, v in DESIGN.items()]

@@ -24,10 +24,13 @@ from hoist_msgs_py.contract import (CDO_ESTIMATE, CONTROLLER_STATUS, DIAGNOSTICS
 from hoist_msgs_py.records import from_msg, stamp_ns_of, to_msg
 from hoist_observers.cdo import Cdo, CdoParams
 from hoist_observers.design_model import DesignModel
+from hoist_msgs_py.domains import allocate_domain
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.tdo import Tdo, TdoParams
 
-DOMAIN = 64
+#: This module's ROS domain, leased from the machine-wide allocator for the session.
+_LEASE = allocate_domain()
+DOMAIN = _LEASE.domain_id
 BIN = os.path.dirname(sys.executable)
 
 

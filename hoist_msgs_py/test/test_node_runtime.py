@@ -7,8 +7,12 @@ import numpy as np
 import pytest
 
 from hoist_msgs_py.contract import RIG_MEASUREMENT, TDO_ESTIMATE, stamp_to_ns
+from hoist_msgs_py.domains import DomainLeases
 from hoist_msgs_py.node_runtime import (ParameterRuleError, SampleIntake, SampleOrder,
                                         array_rule, check_finite, finite_rule, int_rule, one_of)
+
+#: This module's ROS domains, leased from the machine-wide allocator for the session.
+DOMAINS = DomainLeases()
 
 
 class Log:
@@ -92,7 +96,7 @@ def ctx():
     import rclpy
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     c = rclpy.Context()
-    rclpy.init(context=c, domain_id=71)
+    rclpy.init(context=c, domain_id=DOMAINS['in_process'])
     yield c
     rclpy.try_shutdown(context=c)
 
@@ -191,7 +195,8 @@ def test_run_node_ends_cleanly_on_sigint_while_the_node_builds(case):
     # with a traceback (exit 1). A real build error must still surface.
     import subprocess
     import sys
-    env = dict(os.environ, ROS_DOMAIN_ID='72', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAINS['process']),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     run = subprocess.run([sys.executable, '-c', _EARLY_SIGINT, case], env=env,
                          capture_output=True, text=True, timeout=60)
     if case == 'sigint':
@@ -251,7 +256,8 @@ def test_a_node_given_a_flag_answers_without_starting(flag, code, stream, text):
     # rig_sim --help used to start a simulated rig that ignored the flag
     import subprocess
     import sys
-    env = dict(os.environ, ROS_DOMAIN_ID='72', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAINS['process']),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     run = subprocess.run([os.path.join(os.path.dirname(sys.executable), 'rig_sim'), flag],
                          env=env, capture_output=True, text=True, timeout=60)
     assert run.returncode == code and text in getattr(run, stream), run

@@ -22,12 +22,15 @@ from hoist_msgs_py.records import from_msg, to_msg
 from hoist_observers.cdo import Cdo, CdoParams
 from hoist_observers.cdo_node import CdoNode
 from hoist_observers.design_model import DesignModel
+from hoist_msgs_py.domains import DomainLeases
 from hoist_msgs_py.ros_qos import qos_profile
 from hoist_observers.tdo import Tdo, TdoParams
 from hoist_observers.tdo_node import TdoNode
 
-DOMAIN_IN_PROCESS = 60
-DOMAIN_PROCESS = 61
+#: This module's ROS domains, leased from the machine-wide allocator for the session.
+_DOMAINS = DomainLeases()
+DOMAIN_IN_PROCESS = _DOMAINS['in_process']
+DOMAIN_PROCESS = _DOMAINS['process']
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 BIN = os.path.dirname(sys.executable)
 
