@@ -1,4 +1,4 @@
-"""Every node process a runner starts ends with it.
+"""Every node process a runner starts ends with it, and each graph keeps to its own domain.
 
 Measured from outside the runner: its node processes are found in /proc by their command line
 (the params files under ``OUT/graph/``) and their environment, and a witness node on the
@@ -8,6 +8,9 @@ graph's domain listens for samples after the runner is gone.
   the path of Ctrl-C: every node stopped, the bag closed, exit 128 + the signal.
 - SIGKILL of the runner: its nodes get the parent-death signal and stop within their
   teardown bound.
+- Two runners started together, neither given a domain, lease two ids from the machine-wide
+  allocator, and each bag holds exactly its own run (each equals its offline run, seeds
+  differ).
 """
 
 from __future__ import annotations
@@ -18,9 +21,13 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Dict
+from typing import Dict, List
 
+import numpy as np
 import pytest
+import yaml
+
+from hoist_msgs_py.contract import RECORD_TOPICS
 
 BIN = Path(sys.executable).parent
 #: Longest wait for a graph's first samples (five node processes start and JIT), s.
@@ -165,3 +172,44 @@ def test_a_second_stop_signal_does_not_cut_the_stop_short():
                           timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == 'stopped in order', proc.stderr
     assert 'SIGTERM: already stopping' in proc.stderr
+
+
+def test_two_graphs_at_once_on_one_machine_each_record_only_their_own(tmp_path,
+                                                                      tiny_scenario):
+    """Two runners, no ROS_DOMAIN_ID given: distinct leased domains, and each bag equals the
+    offline run of its own seed, sample for sample."""
+    from hoist_msgs_py.bag_reader import read_run
+    from hoist_control.offline import run_offline
+
+    scen = tmp_path / 'tiny.yaml'
+    scen.write_text(yaml.safe_dump(tiny_scenario.to_dict(), sort_keys=False))
+    outs = [tmp_path / f'run{i}' for i in (1, 2)]
+    seeds = (11, 12)
+    runners = [start_runner(o, runner_env(), '--scenario', str(scen), '--seed', str(s))
+               for o, s in zip(outs, seeds)]
+    domains: List[set] = [set(), set()]
+    try:
+        t_end = time.monotonic() + START_S + 120
+        while any(r.poll() is None for r in runners) and time.monotonic() < t_end:
+            for i, o in enumerate(outs):
+                domains[i] |= set(node_processes(str(o / 'graph') + '/').values())
+            time.sleep(0.1)
+        rcs = [r.wait(30) for r in runners]
+    finally:
+        for r in runners:
+            if r.poll() is None:
+                r.kill()
+                r.wait(10)
+    assert rcs == [0, 0], [runner_log(o) for o in outs]
+    assert all(len(d) == 1 for d in domains) and not domains[0] & domains[1], domains
+    for o, seed in zip(outs, seeds):
+        graph = read_run(o / 'bags' / 'pi', 'pi')
+        offline = run_offline(tiny_scenario, 'pi', seed=seed)
+        for topic in RECORD_TOPICS:
+            g, f = graph.series[topic.name], offline.series[topic.name]
+            assert len(g.stamps_ns) == 750, (o.name, topic.name, len(g.stamps_ns))
+            assert np.array_equal(g.stamps_ns, f.stamps_ns), (o.name, topic.name)
+            assert np.array_equal(g.values, f.values, equal_nan=True), (o.name, topic.name)
+    a = read_run(outs[0] / 'bags' / 'pi', 'pi').series[RECORD_TOPICS[0].name].values
+    b = read_run(outs[1] / 'bags' / 'pi', 'pi').series[RECORD_TOPICS[0].name].values
+    assert not np.array_equal(a, b, equal_nan=True)      # the seeds made two distinct runs
