@@ -381,22 +381,25 @@ def _change_state(node: Any, executor: Any, transition_id: int, timeout_s: float
         node.destroy_client(cli)
 
 
-def test_a_transition_the_state_lacks_is_refused_and_the_rig_runs_on(tmp_path):
-    """rig_sim as a process, autostarted (active, running its samples): ChangeState by id
-    for CONFIGURE, CLEANUP, ACTIVATE and an unknown id 200 are answered false; the rig stays
-    active, keeps sending samples, and then deactivates on request. rclpy's own lifecycle
-    node raised 'Transition is not registered' in the service callback and the process died."""
+@pytest.mark.parametrize('host', ['rig_sim', 'hoist_container'])
+def test_a_transition_the_state_lacks_is_refused_and_the_rig_runs_on(tmp_path, host):
+    """rig_sim alone or composed in hoist_container, autostarted (active, running its
+    samples): ChangeState by id for CONFIGURE, CLEANUP, ACTIVATE and an unknown id 200 are
+    answered false; the rig stays active, keeps sending samples, and then deactivates on
+    request. rclpy's own lifecycle node raised 'Transition is not registered' in the service
+    callback and the process (the whole container) died."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
-    domain = LIFECYCLE_DOMAIN['bad_transition']
+    domain = LIFECYCLE_DOMAIN[('bad_transition', host)]
     params = write_params(tmp_path / 'rig.yaml', rig_params(
         'rig_sim', 'lockstep', None, dict(LIFECYCLE_PARAMS, autostart=True, scenario='')))
     cmd = Commander(domain)
     cmd.policy = lambda k: (time.sleep(ANSWER_DELAY_S), [normal_v(k)])[1]
-    proc = Proc('rig_sim', [str(BIN / 'rig_sim'), '--ros-args', '--params-file', str(params)],
-                ros_env(domain), tmp_path)
+    argv = [str(BIN / host)] + (['--node', 'rig_sim'] if host == 'hoist_container' else [])
+    proc = Proc(host, argv + ['--ros-args', '--params-file', str(params)], ros_env(domain),
+                tmp_path)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node('bad_lifecycle_client', context=ctx)
