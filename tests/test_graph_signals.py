@@ -174,6 +174,45 @@ def test_a_second_stop_signal_does_not_cut_the_stop_short():
     assert 'SIGTERM: already stopping' in proc.stderr
 
 
+def test_a_child_whose_runner_died_before_prctl_ends_itself():
+    """The race of PR_SET_PDEATHSIG: a parent that died before the setting took hold is seen
+    from the child (its parent pid changed) and the child exits 125 before exec."""
+    code = ('import os, subprocess, sys\n'
+            'from hoist_control import graph\n'
+            'real = os.getpid\n'
+            'os.getpid = lambda: -1          # the runner the child will not find\n'
+            'setup = graph.child_setup()\n'
+            'os.getpid = real\n'
+            'p = subprocess.run([sys.executable, "-c", "print(1)"], preexec_fn=setup,\n'
+            '                   capture_output=True, text=True)\n'
+            'print(p.returncode, repr(p.stdout))\n')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    from hoist_control.graph import EXIT_ORPHANED
+    assert proc.stdout.strip() == f"{EXIT_ORPHANED} ''", proc.stdout
+
+
+def test_a_child_forked_from_another_thread_outlives_that_thread(tmp_path):
+    """PR_SET_PDEATHSIG fires when the forking *thread* ends: a node started from a worker
+    thread (a test's runner thread) must not die with it, so it is not set there."""
+    import threading
+
+    from hoist_control.graph import start_process, stop_nodes
+
+    box = {}
+    t = threading.Thread(target=lambda: box.update(p=start_process(
+        'sleeper', [sys.executable, '-c', 'import time; time.sleep(60)'],
+        tmp_path / 'sleeper.log', dict(os.environ))))
+    t.start()
+    t.join(30)
+    try:
+        time.sleep(1.0)
+        assert box['p'].popen.poll() is None, 'the child died with the thread that forked it'
+    finally:
+        stop_nodes([box['p']], timeout_s=5)
+
+
 def test_two_graphs_at_once_on_one_machine_each_record_only_their_own(tmp_path,
                                                                       tiny_scenario):
     """Two runners, no ROS_DOMAIN_ID given: distinct leased domains, and each bag equals the
