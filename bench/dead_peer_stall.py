@@ -129,7 +129,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--kills', type=int, default=20)
     parser.add_argument('--transports', default='udp,middleware,async')
-    parser.add_argument('--domain', type=int, default=57)
+    parser.add_argument('--domain', type=int, default=None,
+                        help='ROS_DOMAIN_ID of the first transport, +1 for each next '
+                             '(default: each leases its own)')
     parser.add_argument('--publisher', nargs=2, metavar=('OUT', 'SECONDS'), help='(internal)')
     parser.add_argument('--subscriber', action='store_true', help='(internal)')
     args = parser.parse_args()
@@ -142,7 +144,12 @@ def main() -> None:
     for i, name in enumerate(t.strip() for t in args.transports.split(',')):
         if name not in TRANSPORTS:
             parser.error(f'--transports: unknown {name!r} (choose from {", ".join(TRANSPORTS)})')
-        print(json.dumps(run(name, args.kills, args.domain + i)), flush=True)
+        if args.domain is not None:
+            print(json.dumps(run(name, args.kills, args.domain + i)), flush=True)
+            continue
+        from hoist_msgs_py.domains import allocate_domain
+        with allocate_domain() as lease:
+            print(json.dumps(run(name, args.kills, lease.domain_id)), flush=True)
 
 
 if __name__ == '__main__':

@@ -97,7 +97,8 @@ def bench_rclpy(n: int) -> float:
     from hoist_msgs_py import dds_transport
     from hoist_msgs_py.ros_qos import qos_profile
 
-    os.environ.setdefault('ROS_DOMAIN_ID', '47')
+    from hoist_control.graph import pick_domain_id
+    os.environ.setdefault('ROS_DOMAIN_ID', str(pick_domain_id()))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     dds_transport.configure()
     rclpy.init()
