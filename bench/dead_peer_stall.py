@@ -92,15 +92,18 @@ def subscriber() -> None:
 def run(transport: str, kills: int, domain: int) -> Dict[str, object]:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                **TRANSPORTS[transport])
+    from hoist_control.graph import child_setup
     me = [sys.executable, os.path.abspath(__file__)]
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, 'pub.json')
-        pub = subprocess.Popen(me + ['--publisher', out, str(4.0 + 2.5 * kills)], env=env)
-        live = [subprocess.Popen(me + ['--subscriber'], env=env) for _ in range(3)]
+        pub = subprocess.Popen(me + ['--publisher', out, str(4.0 + 2.5 * kills)], env=env,
+                               preexec_fn=child_setup())   # they end with the bench
+        live = [subprocess.Popen(me + ['--subscriber'], env=env, preexec_fn=child_setup())
+                for _ in range(3)]
         time.sleep(3.0)
         t_kills = []
         for _ in range(kills):
-            victim = subprocess.Popen(me + ['--subscriber'], env=env)
+            victim = subprocess.Popen(me + ['--subscriber'], env=env, preexec_fn=child_setup())
             time.sleep(1.5)
             victim.send_signal(signal.SIGKILL)
             victim.wait()
@@ -126,7 +129,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--kills', type=int, default=20)
     parser.add_argument('--transports', default='udp,middleware,async')
-    parser.add_argument('--domain', type=int, default=57)
+    parser.add_argument('--domain', type=int, default=None,
+                        help='ROS_DOMAIN_ID of the first transport, +1 for each next '
+                             '(default: each leases its own)')
     parser.add_argument('--publisher', nargs=2, metavar=('OUT', 'SECONDS'), help='(internal)')
     parser.add_argument('--subscriber', action='store_true', help='(internal)')
     args = parser.parse_args()
@@ -139,7 +144,12 @@ def main() -> None:
     for i, name in enumerate(t.strip() for t in args.transports.split(',')):
         if name not in TRANSPORTS:
             parser.error(f'--transports: unknown {name!r} (choose from {", ".join(TRANSPORTS)})')
-        print(json.dumps(run(name, args.kills, args.domain + i)), flush=True)
+        if args.domain is not None:
+            print(json.dumps(run(name, args.kills, args.domain + i)), flush=True)
+            continue
+        from hoist_msgs_py.domains import allocate_domain
+        with allocate_domain() as lease:
+            print(json.dumps(run(name, args.kills, lease.domain_id)), flush=True)
 
 
 if __name__ == '__main__':

@@ -30,7 +30,7 @@ import os
 import tempfile
 import time
 
-from hoist_control.graph import run_one
+from hoist_control.graph import pick_domain_id, run_one, stop_on_signals
 from hoist_plant.scenario import load_named_scenario
 
 
@@ -64,10 +64,11 @@ def main() -> None:
     ipc_modes = args.intra_process.split(',')
     if not set(ipc_modes) <= {'on', 'off'}:
         ap.error(f'--intra-process: {args.intra_process!r} is not on, off or on,off')
+    stop_on_signals()            # SIGTERM / SIGHUP stop the graph's nodes as Ctrl-C does
     scenario = load_named_scenario(args.scenario)
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     env = dict(os.environ)
-    env.setdefault('ROS_DOMAIN_ID', str(48))
+    env.setdefault('ROS_DOMAIN_ID', str(pick_domain_id()))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env['PYTHONUNBUFFERED'] = '1'
     print(f'scenario {scenario.name}, load average before: {os.getloadavg()[0]:.2f}, '
