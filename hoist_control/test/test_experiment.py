@@ -53,10 +53,19 @@ def test_offline_run_writes_results(tmp_path, capsys, monkeypatch):
     assert 'Table 3' in out and 'MDOBC' in out
 
 
-def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
-    scenario = pytest.importorskip('hoist_plant.scenario')
+def _graph_stand_in(run_graph, error):
+    """A stand-in for hoist_control.graph: the runner given, its signal handling left out."""
     import types
 
+    from hoist_control import graph
+
+    return types.SimpleNamespace(run_graph=run_graph, GraphError=error,
+                                 stop_on_signals=lambda: None,
+                                 interrupted_exit_code=graph.interrupted_exit_code)
+
+
+def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
+    scenario = pytest.importorskip('hoist_plant.scenario')
     from hoist_control.offline import run_offline
     calls = {}
 
@@ -71,7 +80,7 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
         return records, {n: 1.0 for n in names}
 
     monkeypatch.setitem(sys.modules, 'hoist_control.graph',
-                        types.SimpleNamespace(run_graph=run_graph, GraphError=RuntimeError))
+                        _graph_stand_in(run_graph, RuntimeError))
     monkeypatch.setitem(sys.modules, 'hoist_control.figures', None)
     short = scenario.packaged_scenario_path('short.yaml')
     with pytest.warns(RuntimeWarning):
@@ -94,13 +103,10 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
 
 
 def _fake_graph(monkeypatch, run_graph):
-    import types
-
     class GraphError(RuntimeError):
         pass
 
-    monkeypatch.setitem(sys.modules, 'hoist_control.graph',
-                        types.SimpleNamespace(run_graph=run_graph, GraphError=GraphError))
+    monkeypatch.setitem(sys.modules, 'hoist_control.graph', _graph_stand_in(run_graph, GraphError))
     monkeypatch.setitem(sys.modules, 'hoist_control.figures', None)
     return GraphError
 
