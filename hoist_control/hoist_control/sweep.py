@@ -129,17 +129,20 @@ def cluster(scheduler: Optional[str] = None, workers: Optional[int] = None) -> I
         yield client
 
 
-def run_tasks(client: Any, tasks: Sequence[Tuple[Any, tuple]], on_done: Any) -> None:
-    """Submit ``tasks`` (key, args of :func:`sweep_task`) and call ``on_done(key, rows)``.
+def run_tasks(client: Any, tasks: Sequence[Tuple[Any, tuple]], on_done: Any,
+              fn: Any = None) -> None:
+    """Submit ``tasks`` (key, args of ``fn``) and call ``on_done(key, result)``.
 
-    The finished ones are handed over as they finish (any order); a KeyboardInterrupt cancels
-    the rest and propagates.
+    ``fn`` is :func:`sweep_task` unless given (``hoist-calibrate`` runs its restarts so). The
+    finished ones are handed over as they finish (any order); a KeyboardInterrupt cancels the
+    rest and propagates.
     """
     from dask.distributed import as_completed
 
+    fn = sweep_task if fn is None else fn
     futures = {}
     for key, args in tasks:
-        fut = client.submit(sweep_task, *args, pure=False)
+        fut = client.submit(fn, *args, pure=False)
         futures[fut] = key
     try:
         for fut in as_completed(list(futures)):
