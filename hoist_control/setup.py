@@ -29,6 +29,7 @@ setup(
             'hoist-analyze = hoist_control.analyze:main',
             'hoist-sweep = hoist_control.sweep:main',
             'hoist-tune = hoist_control.tune:main',
+            'hoist-calibrate = hoist_control.calibrate_cli:main',
         ],
     },
 )

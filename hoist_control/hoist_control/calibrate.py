@@ -25,7 +25,8 @@ docs/calibration.md; in short:
 - The fit is ``scipy.optimize.least_squares`` (trust region reflective, 2-point Jacobian).
 - Uncertainty: Laplace at the optimum, :math:`H = J^T J + S^{-2}` in :math:`z`, corrected for
   residuals correlated within a window by the window-clustered sandwich
-  :math:`H^{-1} (\sum_w g_w g_w^T + S^{-2}) H^{-1}`, :math:`g_w = J_w^T r_w`.
+  :math:`H^{-1} (\frac{G}{G-1} \sum_w g_w g_w^T + S^{-2}) H^{-1}`, :math:`g_w = J_w^T r_w`,
+  G fit windows, with the t quantile of G - 1 degrees of freedom.
 """
 
 from __future__ import annotations
@@ -52,8 +53,8 @@ from hoist_plant.rig import (MAX_INPUT_DELAY, N_NOISE, N_STATE, N_TRUTH, P_A, P_
 
 __all__ = ['CalibrationError', 'Session', 'load_session', 'reconstruct_profile',
            'noise_levels', 'replay_loop', 'Problem', 'ParamInfo', 'classify_parameters',
-           'fit_restart', 'laplace', 'WINDOW_S', 'BURN_IN_S', 'HOLDOUT_EVERY', 'Z_SD',
-           'OUT_CHANNELS', 'Z95']
+           'fit_restart', 'laplace', 'interval_quantile', 'WINDOW_S', 'BURN_IN_S',
+           'HOLDOUT_EVERY', 'Z_SD', 'OUT_CHANNELS', 'Z95']
 
 #: Window (multiple-shooting horizon) length, s (docs/calibration.md, section 2).
 WINDOW_S = 0.5
@@ -199,7 +200,8 @@ def load_session(path: Any, max_profile_error_mps: float = 1e-3) -> Session:
         profile; the message names the bag and what is wrong. A cut-short bag or one with
         gaps is read as far as it goes and says so in ``notes``.
     """
-    from hoist_msgs_py.bag_reader import BagError, BagTruncatedWarning, read_run
+    from hoist_msgs_py.bag_reader import (BagError, BagSkippedWarning, BagTruncatedWarning,
+                                          read_run)
 
     where = str(path)
     try:
@@ -212,9 +214,12 @@ def load_session(path: Any, max_profile_error_mps: float = 1e-3) -> Session:
              if issubclass(w.category, (BagTruncatedWarning, UserWarning))]
     for topic in (RIG_MEASUREMENT, RIG_APPLIED):
         if not rec.has(topic):
-            raise CalibrationError(f'{where}: the bag has no {topic.name} messages (the '
-                                   'calibration replays the applied voltages and compares '
-                                   'the measurements; both topics are needed)')
+            why = ''.join(f'; {w.message}' for w in caught
+                          if issubclass(w.category, BagSkippedWarning))
+            raise CalibrationError(f'{where}: the bag has no {topic.name} messages of this '
+                                   'contract (the calibration replays the applied voltages '
+                                   f'and compares the measurements; both topics are needed)'
+                                   f'{why}')
     ym = rec.series[RIG_MEASUREMENT.name]
     ua = rec.series[RIG_APPLIED.name]
     k_all = ym.values[:, Y_K]
@@ -639,7 +644,9 @@ def laplace(jac: np.ndarray, resid: np.ndarray, sizes: Sequence[int], n_free: in
     """Return the Laplace and the window-clustered sandwich covariance in z.
 
     ``jac``, ``resid``: Jacobian and residual of :meth:`Problem.residual` (data rows in window
-    order of ``sizes``, then ``n_free`` prior rows).
+    order of ``sizes``, then ``n_free`` prior rows). The sandwich's meat carries the
+    small-sample factor :math:`G / (G - 1)` of G windows (CR1); the intervals then use the
+    t quantile with G - 1 degrees of freedom (:func:`interval_quantile`).
     """
     p = n_free
     nd = int(sum(sizes))
@@ -655,10 +662,21 @@ def laplace(jac: np.ndarray, resid: np.ndarray, sizes: Sequence[int], n_free: in
         o += sz
     h_inv = np.linalg.pinv(h)
     cov_l = h_inv
-    cov_s = h_inv @ (meat + prec) @ h_inv
+    g_n = len(sizes)
+    cr1 = g_n / (g_n - 1.0) if g_n > 1 else float('inf')     # small-sample factor (CR1)
+    cov_s = h_inv @ (cr1 * meat + prec) @ h_inv
     col = np.sqrt(np.sum(jd * jd, axis=0))
     return {'cov_laplace': cov_l, 'cov_sandwich': cov_s, 'jac_col_norm': col,
-            'hessian': h}
+            'hessian': h, 'clusters': g_n}
+
+
+def interval_quantile(clusters: int, level: float = 0.95) -> float:
+    """Return the two-sided t quantile with ``clusters - 1`` degrees of freedom."""
+    from scipy.stats import t
+
+    if clusters < 2:
+        return float('inf')
+    return float(t.ppf(0.5 + 0.5 * level, clusters - 1))
 
 
 def fit_restart(problem: Problem, z0: Sequence[float], max_nfev: int = 40) -> Dict[str, Any]:
@@ -668,7 +686,7 @@ def fit_restart(problem: Problem, z0: Sequence[float], max_nfev: int = 40) -> Di
     z0 = np.asarray(z0, dtype=np.float64)
     if z0.size == 0:
         r = problem.residual(z0)
-        return {'z': [], 'cost': float(0.5 * r @ r), 'nfev': 1, 'status': 0,
+        return {'z': [], 'cost': float(0.5 * r @ r), 'nfev': 1, 'status': 0, 'clusters': 0,
                 'message': 'no free parameter', 'cov_laplace': [], 'cov_sandwich': [],
                 'jac_col_norm': [], 'n_resid': int(r.size)}
     fit = least_squares(problem.residual, z0, jac='2-point', method='trf', diff_step=1e-3,
@@ -676,6 +694,7 @@ def fit_restart(problem: Problem, z0: Sequence[float], max_nfev: int = 40) -> Di
     lap = laplace(fit.jac, fit.fun, problem.window_sizes(), z0.size)
     return {'z': fit.x.tolist(), 'cost': float(fit.cost), 'nfev': int(fit.nfev),
             'status': int(fit.status), 'message': str(fit.message),
+            'clusters': int(lap['clusters']),
             'cov_laplace': lap['cov_laplace'].tolist(),
             'cov_sandwich': lap['cov_sandwich'].tolist(),
             'jac_col_norm': lap['jac_col_norm'].tolist(), 'n_resid': int(fit.fun.size)}
