@@ -194,3 +194,28 @@ def test_parameter_transform_round_trips_and_prior_median():
     kinds = {n: i.kind for n, i in cal.classify_parameters(load_priors()).items()}
     assert kinds['rope_ea_known'] == 'design' and kinds['tension_noise_n'] == 'noise'
     assert kinds['peak_speed_mps'] == 'profile' and kinds['input_delay_samples'] == 'discrete'
+
+
+def test_a_parameter_the_replay_does_not_see_is_reported_not_informed(drawn, tmp_path):
+    # the twin runs without gusts, so the gust level cannot move the residual: its posterior
+    # is its prior; the payload moves every tension
+    pri_path = tmp_path / 'priors.yaml'
+    pri_path.write_text(
+        'base_scenario: paper_rig.yaml\n'
+        'parameters:\n'
+        '  payload_kg: {dist: uniform, low: 150.0, high: 250.0, set: [conveyance.mass_kg]}\n'
+        '  gust_std_mps: {dist: uniform, low: 0.5, high: 4.0,\n'
+        '                 set: [disturbances.gust_std_mps]}\n')
+    pri = load_priors(pri_path)
+    s = cal.load_session(drawn['bag'])
+    scales = {'tension': 2.0, 'pressure': 4.0e4, 'position': 5.0e-6, 'velocity': 1.5e-3}
+    truth = drawn['scenario']
+    fixed = {}
+    prob = cal.Problem([s], pri, ['payload_kg', 'gust_std_mps'], fixed, scales)
+    res = cal.fit_restart(prob, [0.0, 0.0], max_nfev=15)
+    sd = np.sqrt(np.diag(np.array(res['cov_sandwich'])))
+    assert res['jac_col_norm'][1] == 0.0
+    assert sd[1] / cal.Z_SD == pytest.approx(1.0, abs=1e-6)
+    assert sd[0] / cal.Z_SD < 0.2        # the other parameters sit at the base scenario's
+    payload = cal.to_value(prob.by_name['payload_kg'], res['z'][0])
+    assert payload == pytest.approx(truth.conveyance.mass_kg, rel=0.02)
