@@ -77,8 +77,9 @@ def main() -> None:
         bag = d / 'bag'
         if not bag.exists():
             write_run(bag, run_offline(truth, 'pi', seed=noise_seed))
+        # the user knows the design their controllers were given (the bag does not)
         _run(['hoist-calibrate', bag, '--out', d / 'twin', '--workers', args.workers,
-              '--no-figures'])
+              '--no-figures', '--design-ea', truth.ropes.nominal_ea_n])
         twin_priors = d / 'twin' / 'twin_priors.yaml'
         truth_yaml = d / 'truth.yaml'
         data = truth.to_dict()

@@ -3,7 +3,7 @@
 .. code-block:: text
 
     hoist-calibrate BAG [BAG ...] --out DIR [--params LIST] [--priors FILE] [--seed S]
-                    [--scheduler ADDRESS] [--workers N] [--restarts R]
+                    [--scheduler ADDRESS] [--workers N] [--restarts R] [--design-ea N]
 
 Fits the uncertain parameters of the rig model (the priors) to the bags with the core of
 :mod:`hoist_control.calibrate` (method: docs/calibration.md). One fit per value of each
@@ -114,9 +114,12 @@ def _combos(discrete: Sequence[str], by_name: Mapping[str, Any]) -> List[Dict[st
 
 def calibrate(bags: Sequence[str], out: str, priors: Priors, params: Sequence[str],
               seed: int = 0, scheduler: Optional[str] = None, workers: Optional[int] = None,
-              restarts: int = 2, progress: bool = True, figures: bool = True
-              ) -> Dict[str, Any]:
+              restarts: int = 2, progress: bool = True, figures: bool = True,
+              design_ea_n: Optional[float] = None) -> Dict[str, Any]:
     """Calibrate the twin from ``bags`` into ``out``; return calibration.json's content.
+
+    ``design_ea_n``: the rope EA of the design model the deployed controllers use (no bag
+    tells it); the twin's ``ropes.nominal_ea_n`` and twin_priors.yaml then fix it.
 
     Raises
     ------
@@ -153,8 +156,9 @@ def calibrate(bags: Sequence[str], out: str, priors: Priors, params: Sequence[st
             how[n] = 'read from the recorded velocity reference'
         elif kind == 'design':
             fixed[n] = prior_median(by_name[n])
+            given = '' if design_ea_n is None else f' (design EA given: {design_ea_n:g} N)'
             how[n] = ('not informed: sets only the design model the controllers know; left at '
-                      f'{fixed[n]!r}')
+                      f'{fixed[n]!r}{given}')
         else:
             fixed[n] = prior_median(by_name[n])
             how[n] = 'not selected (--params): held at the prior median'
@@ -206,6 +210,7 @@ def calibrate(bags: Sequence[str], out: str, priors: Priors, params: Sequence[st
             run_tasks(client, todo, on_done, fn=restart_task)
     report = _summarise(results, problems, combos, free, discrete, fixed, how, noise, priors,
                         info, sessions, scales)
+    report['design_ea_n'] = design_ea_n
     report['wall_s'] = time.perf_counter() - t_start
     report['fit_wall_s'] = sum(r.get('wall_s', 0.0) for r in results.values())
     _write_outputs(out_p, report, problems, sessions, priors, figures)
@@ -356,6 +361,8 @@ def _twin_priors(report: Mapping[str, Any], priors: Priors) -> Dict[str, Any]:
         spec = copy.deepcopy(spec)
         if e['kind'] == 'profile':
             continue                       # the twin's profile is the recorded one
+        if e['kind'] == 'design' and report.get('design_ea_n') is not None:
+            continue                       # the deployed design is given (twin.yaml)
         if e['kind'] in ('fit', 'noise') and e['identifiability'] != 'not_informed' \
                 and e.get('ci95'):
             lo, hi = sorted(float(x) for x in e['ci95'])
@@ -381,6 +388,8 @@ def _write_outputs(out: Path, report: Dict[str, Any], problems: Mapping[int, Pro
     prob = problems[ci_best]
     values = report['values']
     scen = prob.scenario(values, sessions[0])
+    if report.get('design_ea_n') is not None:
+        scen = scen.replace({'ropes.nominal_ea_n': float(report['design_ea_n'])})
     data = scen.to_dict()
     data['name'] = 'twin'
     twin_path = out / 'twin.yaml'
@@ -543,6 +552,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser._option_string_actions['--seed'].help = seed_help
     parser.add_argument('--restarts', type=_positive_int('--restarts'), default=2,
                         help='starts per discrete value (the prior median, then drawn ones)')
+    parser.add_argument('--design-ea', type=float, default=None, metavar='N',
+                        help="rope EA of the deployed controllers' design model, N (default: "
+                             "the base scenario's; a bag does not tell it)")
     parser.add_argument('--no-figures', action='store_true', help='skip the figures')
     return parser
 
@@ -559,8 +571,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f'--priors: {exc}')
     try:
         params = _parse_params(args.params, priors)
+        if args.design_ea is not None and not (math.isfinite(args.design_ea)
+                                               and args.design_ea > 0.0):
+            raise CalibrationError(f'--design-ea must be a positive number of N '
+                                   f'(got {args.design_ea!r})')
         report = calibrate(args.bags, args.out, priors, params, args.seed, args.scheduler,
-                           args.workers, args.restarts, figures=not args.no_figures)
+                           args.workers, args.restarts, figures=not args.no_figures,
+                           design_ea_n=args.design_ea)
     except CalibrationError as exc:
         print(f'hoist-calibrate: {exc}', file=sys.stderr)
         return EXIT_USAGE

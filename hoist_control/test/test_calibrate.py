@@ -38,7 +38,7 @@ def drawn(tmp_path_factory):
 def calibrated(drawn):
     out = drawn['root'] / 'out'
     code = main([str(drawn['bag']), '--out', str(out), '--workers', '2', '--restarts', '1',
-                 '--seed', '7'])
+                 '--seed', '7', '--design-ea', '1.3e6'])
     assert code == 0
     report = json.loads((out / 'calibration.json').read_text())
     return {'out': out, 'report': report}
@@ -90,9 +90,10 @@ def test_twin_files_load_as_scenario_and_priors(drawn, calibrated):
     assert twin.profile == drawn['scenario'].profile.__class__(
         **{k.split('.')[1]: pytest.approx(v, abs=1e-6)
            for k, v in calibrated['report']['sessions'][0]['profile'].items()})
+    assert twin.ropes.nominal_ea_n == 1.3e6          # the deployed design, --design-ea
     pri = load_priors(out / 'twin_priors.yaml')
     assert pri.base().conveyance.mass_kg == pytest.approx(vals['payload_kg'])
-    assert 'peak_speed_mps' not in pri.names
+    assert 'peak_speed_mps' not in pri.names and 'rope_ea_known' not in pri.names
     lo, hi = calibrated['report']['parameters']['payload_kg']['ci95']
     drawn_rig, _ = pri.sample(0, 0)
     assert lo <= drawn_rig['payload_kg'] <= hi
@@ -108,7 +109,7 @@ def test_a_second_run_reuses_the_finished_fits(drawn, calibrated, capsys):
     parts = sorted((out / 'parts').glob('fit-*.json'))
     stamps = [p.stat().st_mtime_ns for p in parts]
     code = main([str(drawn['bag']), '--out', str(out), '--workers', '2', '--restarts', '1',
-                 '--seed', '7', '--no-figures'])
+                 '--seed', '7', '--no-figures', '--design-ea', '1.3e6'])
     assert code == 0
     assert [p.stat().st_mtime_ns for p in parts] == stamps
     again = json.loads((out / 'calibration.json').read_text())
