@@ -22,7 +22,8 @@ docs/calibration.md; in short:
   :math:`z` under the prior). A ``choice`` prior (the input delay) is profiled: one fit per
   value. Noise levels are estimated directly; profile parameters are read from the profile;
   a parameter that sets only the design model is not informed by a bag.
-- The fit is ``scipy.optimize.least_squares`` (trust region reflective, 2-point Jacobian).
+- The fit is ``scipy.optimize.least_squares`` (trust region reflective, forward-difference
+  Jacobian with a step of :data:`JAC_STEP_Z` in z).
 - Uncertainty: Laplace at the optimum, :math:`H = J^T J + S^{-2}` in :math:`z`, corrected for
   residuals correlated within a window by the window-clustered sandwich
   :math:`H^{-1} (\frac{G}{G-1} \sum_w g_w g_w^T + S^{-2}) H^{-1}`, :math:`g_w = J_w^T r_w`,
@@ -54,7 +55,7 @@ from hoist_plant.rig import (MAX_INPUT_DELAY, N_NOISE, N_STATE, N_TRUTH, P_A, P_
 __all__ = ['CalibrationError', 'Session', 'load_session', 'reconstruct_profile',
            'noise_levels', 'replay_loop', 'Problem', 'ParamInfo', 'classify_parameters',
            'fit_restart', 'laplace', 'interval_quantile', 'WINDOW_S', 'BURN_IN_S',
-           'HOLDOUT_EVERY', 'Z_SD', 'OUT_CHANNELS', 'Z95']
+           'HOLDOUT_EVERY', 'Z_SD', 'OUT_CHANNELS', 'Z95', 'ForwardJacobian', 'JAC_STEP_Z']
 
 #: Window (multiple-shooting horizon) length, s (docs/calibration.md, section 2).
 WINDOW_S = 0.5
@@ -64,6 +65,8 @@ BURN_IN_S = 0.02
 HOLDOUT_EVERY = 4
 #: Standard deviation of z under the prior (the logistic density: pi / sqrt(3)).
 Z_SD = math.pi / math.sqrt(3.0)
+#: Forward-difference step of the Jacobian, in z.
+JAC_STEP_Z = 1e-3
 #: Two-sided 95 % normal quantile.
 Z95 = 1.959964
 #: Keys that set the design model only (what the controllers know, not the rig's physics).
@@ -679,6 +682,40 @@ def interval_quantile(clusters: int, level: float = 0.95) -> float:
     return float(t.ppf(0.5 + 0.5 * level, clusters - 1))
 
 
+class ForwardJacobian:
+    """Forward-difference Jacobian with an absolute step in z (least_squares's ``jac``).
+
+    scipy's own relative step is ``diff_step * |x|``, which is tiny for a parameter near its
+    prior median (z = 0); here every column steps ``step`` in z. The residual at ``x`` is
+    reused when least_squares has just evaluated it.
+    """
+
+    def __init__(self, fun: Any, step: float) -> None:
+        self.fun = fun
+        self.step = float(step)
+        self._last: Optional[Tuple[np.ndarray, np.ndarray]] = None
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        """Evaluate and remember the residual at ``x``."""
+        f = self.fun(x)
+        self._last = (np.array(x, dtype=np.float64, copy=True), f)
+        return f
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Return the Jacobian at ``x``."""
+        x = np.asarray(x, dtype=np.float64)
+        if self._last is not None and np.array_equal(self._last[0], x):
+            f0 = self._last[1]
+        else:
+            f0 = self.fun(x)
+        jac = np.empty((f0.size, x.size))
+        for i in range(x.size):
+            xi = x.copy()
+            xi[i] += self.step
+            jac[:, i] = (self.fun(xi) - f0) / self.step
+        return jac
+
+
 def fit_restart(problem: Problem, z0: Sequence[float], max_nfev: int = 40) -> Dict[str, Any]:
     """Fit from ``z0`` with ``scipy.optimize.least_squares``; return the optimum's facts."""
     from scipy.optimize import least_squares
@@ -689,8 +726,9 @@ def fit_restart(problem: Problem, z0: Sequence[float], max_nfev: int = 40) -> Di
         return {'z': [], 'cost': float(0.5 * r @ r), 'nfev': 1, 'status': 0, 'clusters': 0,
                 'message': 'no free parameter', 'cov_laplace': [], 'cov_sandwich': [],
                 'jac_col_norm': [], 'n_resid': int(r.size)}
-    fit = least_squares(problem.residual, z0, jac='2-point', method='trf', diff_step=1e-3,
-                        x_scale=1.0, max_nfev=max_nfev, xtol=1e-6, ftol=1e-8, gtol=1e-8)
+    fj = ForwardJacobian(problem.residual, JAC_STEP_Z)
+    fit = least_squares(fj.residual, z0, jac=fj, method='trf', x_scale=1.0,
+                        max_nfev=max_nfev, xtol=1e-6, ftol=1e-8, gtol=1e-8)
     lap = laplace(fit.jac, fit.fun, problem.window_sizes(), z0.size)
     return {'z': fit.x.tolist(), 'cost': float(fit.cost), 'nfev': int(fit.nfev),
             'status': int(fit.status), 'message': str(fit.message),

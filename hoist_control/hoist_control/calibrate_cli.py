@@ -4,6 +4,7 @@
 
     hoist-calibrate BAG [BAG ...] --out DIR [--params LIST] [--priors FILE] [--seed S]
                     [--scheduler ADDRESS] [--workers N] [--restarts R] [--design-ea N]
+    hoist-calibrate --table3 FILE --out DIR [--priors FILE] [--workers N]   (calibrate_table3)
 
 Fits the uncertain parameters of the rig model (the priors) to the bags with the core of
 :mod:`hoist_control.calibrate` (method: docs/calibration.md). One fit per value of each
@@ -542,7 +543,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog='hoist-calibrate',
         description='Fit the rig model to recorded bags (a digital twin); write twin.yaml, '
                     'twin_priors.yaml, calibration.json and report.md.')
-    parser.add_argument('bags', nargs='+', metavar='BAG', help='recorded bag(s) of one rig')
+    parser.add_argument('bags', nargs='*', metavar='BAG', help='recorded bag(s) of one rig')
+    parser.add_argument('--table3', default=None, metavar='FILE',
+                        help='instead of bags: fit the model family to a published Table 3 '
+                             '(YAML rows {peak_n, rmse_n}; docs/fidelity.md, section 6)')
     parser.add_argument('--out', required=True, help='output directory')
     parser.add_argument('--params', default=None,
                         help='comma list of prior parameters to calibrate (default: all the '
@@ -569,6 +573,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         priors = load_priors(args.priors)
     except PriorsError as exc:
         parser.error(f'--priors: {exc}')
+    if args.table3 is not None:
+        if args.bags:
+            parser.error('--table3 fits a table, not bags: give one or the other')
+        return _table3_main(args, priors)
+    if not args.bags:
+        parser.error('the following arguments are required: BAG (or --table3 FILE)')
     try:
         params = _parse_params(args.params, priors)
         if args.design_ea is not None and not (math.isfinite(args.design_ea)
@@ -593,6 +603,26 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f'hoist-calibrate: partial: {s["bag"]}: {note}', file=sys.stderr)
     print(report_markdown(report))
     print(f'written to {args.out} ({report["wall_s"]:.1f} s)')
+    return 0
+
+
+def _table3_main(args: Any, priors: Priors) -> int:
+    from hoist_control.calibrate_table3 import run_table3, table3_markdown
+    from hoist_control.sweep import SweepError
+
+    try:
+        report = run_table3(args.table3, args.out, priors, 0, args.scheduler, args.workers)
+    except CalibrationError as exc:
+        print(f'hoist-calibrate: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+    except SweepError as exc:
+        print(f'hoist-calibrate: {exc}', file=sys.stderr)
+        return EXIT_CLUSTER
+    except KeyboardInterrupt:
+        print(f'hoist-calibrate: interrupted; the finished fits are kept in {args.out}/parts',
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(table3_markdown(report))
     return 0
 
 
