@@ -220,3 +220,24 @@ def test_a_parameter_the_replay_does_not_see_is_reported_not_informed(drawn, tmp
     assert sd[0] / cal.Z_SD < 0.2        # the other parameters sit at the base scenario's
     payload = cal.to_value(prob.by_name['payload_kg'], res['z'][0])
     assert payload == pytest.approx(truth.conveyance.mass_kg, rel=0.02)
+
+
+def test_table3_file_and_widened_priors(tmp_path, capsys):
+    from hoist_control import calibrate_table3 as t3
+
+    bad = tmp_path / 't.yaml'
+    bad.write_text('none: {peak_n: 417.9, rmse_n: 106.5}\npi: {peak_n: 252.2}\n')
+    with pytest.raises(cal.CalibrationError, match="row 'pi' must have peak_n and rmse_n"):
+        t3.load_table(str(bad))
+    pri = load_priors()
+    wide = {p.name: p for p in t3.widen(pri, 2.0).priors}
+    by = {p.name: p for p in pri.priors}
+    assert wide['payload_kg'].low == pytest.approx(100.0)
+    assert wide['payload_kg'].high == pytest.approx(300.0)
+    assert wide['dead_zone_fraction'].low == 0.0                    # clipped at the limit
+    assert wide['drum_mismatch_m'].low == 0.0
+    assert wide['tension_lag_hz'].low == pytest.approx(10.0 / np.sqrt(10.0))
+    assert wide['input_delay_samples'] == by['input_delay_samples']
+    with pytest.raises(SystemExit) as exc:          # argparse's usage error
+        main([str(tmp_path), '--table3', str(bad), '--out', str(tmp_path / 'o')])
+    assert exc.value.code == 2 and 'not bags' in capsys.readouterr().err
