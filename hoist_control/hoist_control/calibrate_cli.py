@@ -295,7 +295,8 @@ def _summarise(results: Mapping[Tuple[int, int], Mapping[str, Any]],
         elif kind == 'profile' and 'read' in how.get(n, ''):
             entry['identifiability'] = 'identified'
         else:
-            entry['identifiability'] = 'not_informed'
+            selected = 'not selected' not in how.get(n, '')
+            entry['identifiability'] = 'not_informed' if selected else 'not_selected'
             entry['prior_ci95'] = prior_interval(by_name[n])
         per[n] = entry
     corr = None
@@ -475,9 +476,10 @@ def _figures(out: Path, prob: Problem, sims: Sequence[np.ndarray], report: Mappi
         fig, ax = plt.subplots(figsize=(8, 0.4 * len(fit) + 1.5))
         for j, (n, e) in enumerate(fit):
             ax.plot([-Z95, Z95], [j, j], color='0.8', lw=6)
-            if e['identifiability'] != 'not_informed':
+            if e['identifiability'] != 'not_informed' and 'z' in e:
                 zc, sdz = e['z'], e['sandwich_sd_z']
-                ax.plot([(zc - Z95 * sdz) / Z_SD, (zc + Z95 * sdz) / Z_SD], [j, j],
+                qt = report.get('interval_quantile', Z95)
+                ax.plot([(zc - qt * sdz) / Z_SD, (zc + qt * sdz) / Z_SD], [j, j],
                         color='C3', lw=2)
                 ax.plot([zc / Z_SD], [j], 'o', color='C3')
         ax.set_yticks(range(len(fit)), [f'{n} ({e["identifiability"]})' for n, e in fit],
