@@ -52,7 +52,6 @@ __all__ = ['calibrate', 'restart_task', 'main', 'build_parser', 'EXIT_USAGE']
 
 EXIT_USAGE = 2
 EXIT_CLUSTER = 1
-EXIT_INTERRUPTED = 130
 #: Layout version of DIR (manifest and parts).
 LAYOUT = 1
 #: Posterior / prior standard deviation (in z) at or above which a parameter counts as not
@@ -571,6 +570,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    from hoist_control.graph import interrupted_exit_code, stop_on_signals
+    stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
     try:
         priors = load_priors(args.priors)
     except PriorsError as exc:
@@ -596,10 +597,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except SweepError as exc:
         print(f'hoist-calibrate: {exc}', file=sys.stderr)
         return EXIT_CLUSTER
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f'hoist-calibrate: interrupted; the finished fits are kept in {args.out}/parts; '
               'run the same command again to continue', file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted_exit_code(exc)           # 130 for Ctrl-C, 143 for SIGTERM
     for s in report['sessions']:
         for note in s['notes']:
             print(f'hoist-calibrate: partial: {s["bag"]}: {note}', file=sys.stderr)
@@ -620,10 +621,11 @@ def _table3_main(args: Any, priors: Priors) -> int:
     except SweepError as exc:
         print(f'hoist-calibrate: {exc}', file=sys.stderr)
         return EXIT_CLUSTER
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        from hoist_control.graph import interrupted_exit_code
         print(f'hoist-calibrate: interrupted; the finished fits are kept in {args.out}/parts',
               file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return interrupted_exit_code(exc)           # 130 for Ctrl-C, 143 for SIGTERM
     print(table3_markdown(report))
     return 0
 
