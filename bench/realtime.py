@@ -17,7 +17,13 @@ whose host check saw gaps over 1 ms may be the host's, not the graph's. The line
 
     .venv/bin/python bench/realtime.py [--scenario paper|short|FILE] [--controller mdobc]
         [--layout composed|processes] [--recorder process|container] [--gc freeze|off|default]
-        [--rt-priority N] [--host-check-s 10]
+        [--rt-priority N] [--host-check-s 10] [--intra-process on,off] [--repeat 3]
+        [--cpu-by-node]
+
+``--intra-process on,off`` runs the composed graph with the container's intra-process
+delivery and without, in turn, ``--repeat`` times each, and prints the medians and the on/off
+ratio of the CPU per sample pair by pair. ``--cpu-by-node`` adds the CPU of each node's
+callbacks (the container's ``--cpu-report``, which itself costs a few us per callback).
 """
 
 import argparse
@@ -80,7 +86,18 @@ def main() -> None:
                     help='rig_driver: against fake_rig_target (its own process, realtime mode, '
                     'its own watchdog --target-timeout-s)')
     ap.add_argument('--target-timeout-s', type=float, default=0.1)
+    ap.add_argument('--intra-process', default='on',
+                    help="composed: the container's --intra-process, 'on', 'off' or both "
+                    "('on,off', run in turn)")
+    ap.add_argument('--repeat', type=int, default=1,
+                    help='run every case this many times, in turn (A B A B ...)')
+    ap.add_argument('--cpu-by-node', action='store_true',
+                    help="composed: account every callback's CPU time by node (the "
+                    "container's --cpu-report; it costs the tick a few us per callback)")
     args = ap.parse_args()
+    ipc_modes = args.intra_process.split(',')
+    if not set(ipc_modes) <= {'on', 'off'}:
+        ap.error(f'--intra-process: {args.intra_process!r} is not on, off or on,off')
     stop_on_signals()            # SIGTERM / SIGHUP stop the graph's nodes as Ctrl-C does
     nice = {k: int(v) for k, v in (kv.split('=') for kv in args.nice.split(',') if kv)}
     overrides = ({} if args.command_timeout_s is None
@@ -93,10 +110,40 @@ def main() -> None:
     if speed:
         print(speed)
     priority = DEFAULT_RT_PRIORITY if args.rt_priority is None else args.rt_priority
+    results = []
+    for _ in range(max(1, args.repeat)):
+        for ipc in (ipc_modes if args.layout == 'composed' else ['on']):
+            results.append((ipc, run_case(args, scenario, env, overrides, nice, priority, ipc)))
+    if len(results) > 1:
+        summary(results)
+
+
+def summary(results) -> None:
+    """Print the medians of every case and, with both, intra-process on against off."""
+    print('median over the runs: CPU us per sample (container), late share %, p99 rig ms')
+    by = {}
+    for ipc, r in results:
+        by.setdefault(ipc, []).append(r)
+    for ipc, rs in by.items():
+        def med(key):
+            v = sorted(r[key] for r in rs)
+            return v[len(v) // 2], v[0], v[-1]
+        cpu, late, p99 = med('cpu_us'), med('late_pct'), med('p99_rig_ms')
+        print(f'    intra-process {ipc}: {cpu[0]:.0f} us ({cpu[1]:.0f}-{cpu[2]:.0f}), late '
+              f'{late[0]:.3f} % ({late[1]:.3f}-{late[2]:.3f}), p99 {p99[0]:.3f} ms, '
+              f'{len(rs)} runs')
+    if {'on', 'off'} <= set(by):
+        ratios = sorted(a['cpu_us'] / b['cpu_us'] for a, b in zip(by['on'], by['off']))
+        print(f'    CPU per sample on/off: {ratios[len(ratios) // 2]:.2f} (pair by pair '
+              + ', '.join(f'{r:.2f}' for r in ratios) + ')')
+
+
+def run_case(args, scenario, env, overrides, nice, priority, ipc) -> dict:
+    """Run one real-time graph after the host check; print its figures and return them."""
     host = host_check(args.host_check_s, priority)
     print(f'scenario {scenario.name}, controller {args.controller}, executor {args.executor}, '
           f'layout {args.layout}, recorder {args.recorder}, gc {args.gc}, nice {nice}, '
-          f'rig {args.rig}, rt priority asked {priority}, '
+          f'rig {args.rig}, rt priority asked {priority}, intra-process {ipc}, '
           f'load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus')
     with tempfile.TemporaryDirectory() as out:
         target = None
@@ -110,9 +157,11 @@ def main() -> None:
                                           progress=False, executor=args.executor, env=env,
                                           rig_overrides=overrides, layout=args.layout,
                                           recorder=args.recorder, gc_mode=args.gc,
-                                          cpu_by_node=args.layout == 'composed',
+                                          cpu_by_node=(args.cpu_by_node
+                                                       and args.layout == 'composed'),
                                           niceness=nice, rig=args.rig,
-                                          rt_priority=args.rt_priority)
+                                          rt_priority=args.rt_priority,
+                                          intra_process=ipc == 'on')
         finally:
             if target is not None:
                 stop_nodes([target])
@@ -171,6 +220,9 @@ def main() -> None:
         print('page faults while spinning: ' + ', '.join(
             f'{k} {v}' for k, v in facts['page_faults'].items()))
     print(f'load average after: {os.getloadavg()[0]:.2f}')
+    return {'cpu_us': sum(facts.get('cpu_us_per_step', {}).values()) or float('nan'),
+            'late_pct': float(np.mean(a >= 1) * 100) if a.size else float('nan'),
+            'p99_rig_ms': float(st.get('latency_p99_ms', 'nan'))}
 
 
 if __name__ == '__main__':

@@ -195,14 +195,15 @@ def _scheduling(pid):
     ('lockstep', [], (os.SCHED_OTHER, 0, False)),
 ])
 def test_a_real_time_rig_gets_sched_fifo_50_and_locked_memory_by_default(tmp_path, timing,
-                                                                         flags, want):
+                                                                         flags, want,
+                                                                         domain_id):
     """Default: SCHED_FIFO 50 and mlockall where a node runs in real time; 0 turns it off;
     lock-step keeps normal scheduling. Skipped where the machine refuses them (a warning)."""
     argv = [CONTAINER, *flags, '--node', 'rig_sim', '--ros-args', '-r', '__ns:=/rt', '-p',
             f'timing:={timing}', '-p', 'max_steps:=600000']
     log = tmp_path / 'container.log'
     with open(log, 'w') as fh:
-        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=_env())
+        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=_env(domain_id))
     try:
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and 'activated' not in log.read_text():
