@@ -48,9 +48,10 @@ from rclpy.node import Node
 from hoist_msgs_py.bag_writer import BagWriteError, BagWriter, WriterParams
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, Topic
-from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
-                                        finite_rule, run_node, status)
-from hoist_msgs_py.contract import status_name
+from hoist_msgs_py.cdr import cdr_stamp_ns
+from hoist_msgs_py.node_runtime import (ParameterRuleError, StatusSlot, declare,
+                                        diagnostic_array, finite_rule, run_node, status)
+from hoist_msgs_py.contract import ns_to_sample, status_name
 from hoist_msgs_py.live_view import (LiveViewError, LiveViewServer, declare_server_parameters,
                                      live_channels, port_rule)
 from hoist_msgs_py.ros_qos import qos_profile
@@ -161,6 +162,7 @@ class Recorder(Node):
         self._fqn_bytes = self._fqn.encode()
         self._t0 = time.monotonic()
         self._batch: List[Tuple[Topic, bytes]] = []
+        self._status_slot: Optional[StatusSlot] = None
         self._subs = {topic.name: self.create_subscription(
             message_class(topic.msg_type), self.writer.resolved[topic],
             self._make_callback(topic), qos_profile(topic.qos, RECORDER_DEPTH), raw=True)
@@ -176,7 +178,10 @@ class Recorder(Node):
             from diagnostic_msgs.msg import DiagnosticArray
             self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                    qos_profile(DIAGNOSTICS.qos))
-            self.create_timer(float(p_diag), self._publish_status, clock=steady)
+            # The periodic status goes out right after a sample's command has been recorded
+            # (node_runtime.StatusSlot), not between a measurement and its command.
+            self._status_slot = StatusSlot(self._publish_status)
+            self.create_timer(float(p_diag), self._status_slot.due, clock=steady)
             self.create_timer(MATCH_POLL_S, self._on_match_poll, clock=steady)
         self.get_logger().info(f'recording {len(self._topics)} topics of '
                                f'{self.get_namespace()} to {self.writer.path}'
@@ -191,6 +196,8 @@ class Recorder(Node):
             def on_command(data: bytes) -> None:
                 append((topic, data))
                 self.flush()
+                if self._status_slot is not None and len(data) >= 12:
+                    self._status_slot.after_output(ns_to_sample(cdr_stamp_ns(data)))
             return on_command
 
         def on_message(data: bytes) -> None:
