@@ -659,11 +659,18 @@ class RigLoop:
         self._t_next = self._wall() + self.dt_s
 
     def _tick_realtime(self) -> None:
-        """Step the samples whose tick is due, at most :data:`CATCH_UP_STEPS` per call."""
-        for _ in range(CATCH_UP_STEPS):
-            # The timer's phase is not the schedule's: a tick within half a period is due.
+        """Step the samples whose tick is due, at most :data:`CATCH_UP_STEPS` per call.
+
+        The first step of a call is due within half a period of its time (the timer's phase
+        is not the schedule's); a further one, catching up, only once its time has come. With
+        half a period for both, a timer near half a period off the schedule (where the
+        warm-up's last command may leave it) took two steps in one call, the first one's
+        command then a tick late: up to half the ticks late at the same CPU.
+        """
+        for i in range(CATCH_UP_STEPS):
             t0 = self._wall()
-            if self.phase != 'realtime' or t0 < self._t_next - 0.5 * self.dt_s:
+            slack = 0.5 * self.dt_s if i == 0 else 0.0
+            if self.phase != 'realtime' or t0 < self._t_next - slack:
                 break
             self._step_realtime()
             if self._wall() - t0 > self.dt_s:

@@ -12,6 +12,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
 from hoist_plant.backend import RigBackend, RigBackendError
@@ -482,3 +483,30 @@ def test_realtime_follows_a_target_that_ran_on_and_ends_with_its_profile():
     assert w.loop.exit_code == EXIT_OK
     assert w.y == list(range(21)) + list(range(24, 60))   # the measured samples, by index
     assert w.loop.k == 60 and w.backend.k == 60
+
+
+@pytest.mark.parametrize('phase', [0.05, 0.3, 0.49, 0.51, 0.7, 0.95])
+def test_realtime_schedule_takes_the_timer_s_phase_whatever_the_warm_up_left(phase):
+    """The warm-up ends in a command callback, at any phase of the node's 1 kHz timer. The
+    real-time schedule then follows the timer: with the timer firing near half a period off
+    the schedule, a jitter of +-40 us used to skip a tick and step two samples in the next
+    (the first one's command then one tick late: 40-50 % of ticks late, same CPU)."""
+    dt = 0.001
+    w = World(backend=Backend(400), timing='realtime', realtime_warmup_samples=5,
+              limits=SafetyLimits(command_timeout_s=0.02))
+    w.advance(0.0005)
+    for k in range(5):
+        w.t += 0.0002
+        w.loop.command([1.0, 1.0], k)
+    assert w.loop.phase == 'realtime'
+    t_begin, answered = w.t, set(w.y)
+    for m in range(1, 390):
+        w.t = t_begin + (m + phase) * dt + (40e-6 if m % 2 else -40e-6)
+        w.loop.tick()
+        for k in [k for k in w.y if k not in answered]:
+            answered.add(k)
+            w.t += 0.0003                   # the controller answers 0.3 ms after the tick
+            w.loop.command([1.0, 1.0], k)
+    ages = np.array([v[A_AGE] for k, v in w.applied if k > 7])
+    assert len(ages) > 300
+    assert np.mean(ages >= 1) < 0.01, np.mean(ages >= 1)
