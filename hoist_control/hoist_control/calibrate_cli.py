@@ -552,9 +552,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--params', default=None,
                         help='comma list of prior parameters to calibrate (default: all the '
                              'bag can inform)')
-    add_common_arguments(parser)
-    seed_help = 'seed of the drawn starts of the restarts (default 0)'
-    parser._option_string_actions['--seed'].help = seed_help
+    add_common_arguments(parser, seed_help='seed of the drawn starts of the restarts '
+                         '(default 0)')
     parser.add_argument('--restarts', type=_positive_int('--restarts'), default=2,
                         help='starts per discrete value (the prior median, then drawn ones)')
     parser.add_argument('--design-ea', type=float, default=None, metavar='N',

@@ -458,12 +458,13 @@ def _scheduler(text: str) -> str:
     return text.strip()
 
 
-def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add --priors, --seed, --scheduler and --workers (shared with hoist-tune)."""
+def add_common_arguments(parser: argparse.ArgumentParser,
+                         seed_help: str = 'sweep seed S (default 0)') -> None:
+    """Add --priors, --seed, --scheduler and --workers (shared with hoist-tune and -calibrate)."""
     parser.add_argument('--priors', default=None,
                         help='priors YAML (default: the packaged hoist_control/config/'
                              'priors.yaml)')
-    parser.add_argument('--seed', type=_seed, default=0, help='sweep seed S (default 0)')
+    parser.add_argument('--seed', type=_seed, default=0, help=seed_help)
     parser.add_argument('--scheduler', type=_scheduler, default=None,
                         help='address of a running dask scheduler (default: an embedded '
                              'LocalCluster)')
