@@ -38,7 +38,7 @@ def test_domain_and_discovery_kept_or_set(monkeypatch):
     # LOCALHOST, spelled as the packaged UDP loopback profile (no shared memory).
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
     assert env['FASTRTPS_DEFAULT_PROFILES_FILE'].endswith('localhost_udp.xml')
-    monkeypatch.setenv('ROS_DOMAIN_ID', '7')
+    monkeypatch.setenv('ROS_DOMAIN_ID', '7')       # starts no node
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
     env = graph_environment()
     assert env['ROS_DOMAIN_ID'] == '7' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'

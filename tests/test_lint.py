@@ -23,3 +23,19 @@ def test_every_package_is_ament_python():
         assert (root / 'resource' / pkg).is_file(), pkg
         assert f'install_scripts=$base/lib/{pkg}' in (root / 'setup.cfg').read_text(), pkg
         assert (root / 'test').is_dir(), pkg
+
+
+def test_no_test_or_bench_fixes_its_ros_domain():
+    """Every test and bench that starts nodes leases its domain (hoist_msgs_py.domains): a
+    fixed ``ROS_DOMAIN_ID`` (or ``domain_id=``) literal would cross-talk with another checkout
+    testing on the same machine. A line that starts no node says so (``# starts no node``)."""
+    import re
+
+    fixed = re.compile(r"""ROS_DOMAIN_ID['"\]]*\s*[=:,]\s*['"]?\d+|domain_id\s*=\s*\d+""")
+    found = []
+    for top in ('tests', 'bench', *(f'{p}/test' for p in TARGETS[:4])):
+        for path in sorted((ROOT / top).rglob('*.py')):
+            for no, line in enumerate(path.read_text().splitlines(), 1):
+                if fixed.search(line) and '# starts no node' not in line:
+                    found.append(f'{path.relative_to(ROOT)}:{no}: {line.strip()}')
+    assert not found, 'fixed domain ids:\n' + '\n'.join(found)

@@ -10,7 +10,7 @@ NS = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
 
 
 def test_localhost_becomes_the_loopback_udp_profile():
-    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': '5'}
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': '5'}  # starts no node
     line = dds_transport.configure(env)
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
     assert env[dds_transport.PROFILE_ENV] == dds_transport.localhost_profile_path()

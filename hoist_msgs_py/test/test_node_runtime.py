@@ -398,7 +398,8 @@ def test_a_node_process_takes_its_rt_priority_flag(tmp_path):
     import subprocess
     import sys
     import time
-    env = dict(os.environ, ROS_DOMAIN_ID='72', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAINS['process']),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     log = tmp_path / 'rig.log'
     with open(log, 'w') as fh:
         p = subprocess.Popen([os.path.join(os.path.dirname(sys.executable), 'rig_sim'),
