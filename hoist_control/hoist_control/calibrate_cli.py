@@ -36,7 +36,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import yaml
@@ -563,13 +563,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point of ``hoist-calibrate``."""
+def _run(args: Any, work: Callable[[], Any]) -> Tuple[Any, int]:
+    """Run ``work()``; return ``(its result, 0)``, or ``(None, exit code)`` once said why."""
+    from hoist_control.graph import interrupted_exit_code
     from hoist_control.sweep import SweepError
 
+    try:
+        return work(), 0
+    except CalibrationError as exc:
+        print(f'hoist-calibrate: {exc}', file=sys.stderr)
+        return None, EXIT_USAGE
+    except SweepError as exc:
+        print(f'hoist-calibrate: {exc}', file=sys.stderr)
+        return None, EXIT_CLUSTER
+    except KeyboardInterrupt as exc:
+        print(f'hoist-calibrate: interrupted; the finished fits are kept in {args.out}/parts; '
+              'run the same command again to continue', file=sys.stderr)
+        return None, interrupted_exit_code(exc)     # 130 for Ctrl-C, 143 for SIGTERM
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of ``hoist-calibrate``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from hoist_control.graph import interrupted_exit_code, stop_on_signals
+    from hoist_control.graph import stop_on_signals
     stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
     try:
         priors = load_priors(args.priors)
@@ -581,25 +598,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return _table3_main(args, priors)
     if not args.bags:
         parser.error('the following arguments are required: BAG (or --table3 FILE)')
-    try:
+
+    def work() -> Dict[str, Any]:
         params = _parse_params(args.params, priors)
         if args.design_ea is not None and not (math.isfinite(args.design_ea)
                                                and args.design_ea > 0.0):
             raise CalibrationError(f'--design-ea must be a positive number of N '
                                    f'(got {args.design_ea!r})')
-        report = calibrate(args.bags, args.out, priors, params, args.seed, args.scheduler,
-                           args.workers, args.restarts, figures=not args.no_figures,
-                           design_ea_n=args.design_ea)
-    except CalibrationError as exc:
-        print(f'hoist-calibrate: {exc}', file=sys.stderr)
-        return EXIT_USAGE
-    except SweepError as exc:
-        print(f'hoist-calibrate: {exc}', file=sys.stderr)
-        return EXIT_CLUSTER
-    except KeyboardInterrupt as exc:
-        print(f'hoist-calibrate: interrupted; the finished fits are kept in {args.out}/parts; '
-              'run the same command again to continue', file=sys.stderr)
-        return interrupted_exit_code(exc)           # 130 for Ctrl-C, 143 for SIGTERM
+        return calibrate(args.bags, args.out, priors, params, args.seed, args.scheduler,
+                         args.workers, args.restarts, figures=not args.no_figures,
+                         design_ea_n=args.design_ea)
+    report, code = _run(args, work)
+    if report is None:
+        return code
     for s in report['sessions']:
         for note in s['notes']:
             print(f'hoist-calibrate: partial: {s["bag"]}: {note}', file=sys.stderr)
@@ -610,21 +621,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 def _table3_main(args: Any, priors: Priors) -> int:
     from hoist_control.calibrate_table3 import run_table3, table3_markdown
-    from hoist_control.sweep import SweepError
 
-    try:
-        report = run_table3(args.table3, args.out, priors, 0, args.scheduler, args.workers)
-    except CalibrationError as exc:
-        print(f'hoist-calibrate: {exc}', file=sys.stderr)
-        return EXIT_USAGE
-    except SweepError as exc:
-        print(f'hoist-calibrate: {exc}', file=sys.stderr)
-        return EXIT_CLUSTER
-    except KeyboardInterrupt as exc:
-        from hoist_control.graph import interrupted_exit_code
-        print(f'hoist-calibrate: interrupted; the finished fits are kept in {args.out}/parts',
-              file=sys.stderr)
-        return interrupted_exit_code(exc)           # 130 for Ctrl-C, 143 for SIGTERM
+    report, code = _run(args, lambda: run_table3(args.table3, args.out, priors, 0,
+                                                 args.scheduler, args.workers))
+    if report is None:
+        return code
     print(table3_markdown(report))
     return 0
 
