@@ -102,7 +102,6 @@ class Route:
     publisher: Any
     original_publish: Callable[[Any], None]
     count_matched: Callable[[], int]
-    msg_type: type
     subs: List[LocalSubscription]
     #: Messages this publisher also sent over DDS (readers in other processes).
     to_dds: int = 0
@@ -234,7 +233,7 @@ class IntraProcess:
                                               EchoFilter(max(ECHO_WINDOW, depth or 0)))
                     local[id(sub)] = entry
                 entries.append(entry)
-            route = Route(pub, pub.publish, pub.get_subscription_count, pub.msg_type, entries)
+            route = Route(pub, pub.publish, pub.get_subscription_count, entries)
             self.routes.append(route)
         self.subs = list(local.values())
         deadline = time.monotonic() + settle_s
