@@ -90,6 +90,7 @@ class _Graph:
         self.pub = self.pub_node.create_publisher(String, 'chatter', _qos(depth=1000))
         self.got, self.outside_got = [], []
         self.inside_publish = False
+        self.matched = []       # DDS's matched readers at each publish of burst()
         self.sub = self.sub_node.create_subscription(String, 'chatter', self._on_local,
                                                      _qos(depth=depth), raw=raw)
         self.executor = EventsExecutor(context=contexts['local'])
@@ -116,6 +117,7 @@ class _Graph:
             self.inside_publish = True
             try:
                 for i in range(start, start + n):
+                    self.matched.append(self.pub.get_subscription_count())
                     self.pub.publish(self.String(data=str(i)))
             finally:
                 self.inside_publish = False
@@ -141,8 +143,10 @@ def test_deliveries_are_queued_in_order_keep_the_depth_and_skip_dds_without_outs
     g.spin(lambda: False, timeout_s=0.3)        # nothing more comes, not even over DDS
     assert [m.data for m in g.got] == ['2', '3', '4']
     (route,) = g.intra.routes
-    assert route.published == 5 and route.to_dds == 0
-    assert g.intra.stats()['/chatter'] == {'published': 5, 'to_dds': 0, 'delivered': 3,
+    # DDS gets a copy only while a reader besides the local one is matched (none is made here)
+    to_dds = sum(n != 1 for n in g.matched)
+    assert route.published == 5 and route.to_dds == to_dds, g.matched
+    assert g.intra.stats()['/chatter'] == {'published': 5, 'to_dds': to_dds, 'delivered': 3,
                                            'dropped': 2}
 
 
@@ -216,11 +220,12 @@ def test_what_a_callback_publishes_is_delivered_after_it_returns_without_a_task(
     from hoist_msgs_py.node_runtime import spin
 
     g = _Graph(rcl)
-    fired = []
+    fired, matched = [], []
 
     def tick():
         if len(fired) < 3:
             fired.append(1)
+            matched.append(g.pub.get_subscription_count())
             g.inside_publish = True
             g.pub.publish(g.String(data=str(len(fired))))
             g.inside_publish = False
@@ -235,7 +240,9 @@ def test_what_a_callback_publishes_is_delivered_after_it_returns_without_a_task(
     g.intra.attach()
     assert g.spin(lambda: len(g.got) >= 3)
     assert [m.data for m in g.got] == ['1', '2', '3'] and tasks == []
-    assert g.intra.routes[0].to_dds == 0
+    # DDS gets a copy exactly when a reader besides the local one was matched (none is made
+    # here; a participant left on the domain by someone else would be one)
+    assert g.intra.routes[0].to_dds == sum(n != 1 for n in matched), matched
 
     def boom(msg):
         raise ValueError('bad delivery')
