@@ -3,7 +3,7 @@
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
-PKGS := hoist_msgs_py hoist_plant hoist_observers hoist_control
+PKGS := hoist_msgs_py hoist_plant hoist_observers hoist_control hoist_bags hoist_experiments
 # Each demo run lands in its own directory: recorded bags are never overwritten.
 OUT ?= bags/demo/$(shell date +%Y%m%d-%H%M%S)
 
@@ -11,7 +11,7 @@ OUT ?= bags/demo/$(shell date +%Y%m%d-%H%M%S)
 
 venv: $(VENV)/.installed
 
-$(VENV)/.installed: requirements.txt $(foreach p,$(PKGS),$(p)/setup.py)
+$(VENV)/.installed: requirements.txt requirements-rig.txt $(foreach p,$(PKGS),$(p)/setup.py)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt

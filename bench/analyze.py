@@ -24,18 +24,18 @@ import warnings
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'hoist_msgs_py' / 'test'))
+sys.path.insert(0, str(ROOT / 'hoist_bags' / 'test'))
 
-from hoist_control.analyze import analyze  # noqa: E402
+from hoist_experiments.analyze import analyze  # noqa: E402
 from hoist_msgs_py import contract as c  # noqa: E402
-from hoist_msgs_py.bag_reader import read_run  # noqa: E402
-from hoist_msgs_py.bag_writer import write_run  # noqa: E402
+from hoist_bags.bag_reader import read_run  # noqa: E402
+from hoist_bags.bag_writer import write_run  # noqa: E402
 
 
 def make_run(seconds: float):
     try:
-        from hoist_control.offline import run_offline
-        from hoist_plant.scenario import load_scenario
+        from hoist_experiments.offline import run_offline
+        from hoist_msgs_py.scenario import load_scenario
         record = run_offline(load_scenario(), 'mdobc')
         n = int(round(seconds / c.SAMPLE_PERIOD_S))
         if len(record.series[c.RIG_MEASUREMENT.name]) >= n:
@@ -98,7 +98,7 @@ def cpu_s(pid: int) -> float:
 
 
 def bench_recorder(tmp: Path, seconds: float, kill: bool) -> None:
-    from hoist_control.graph import child_setup, pick_domain_id
+    from hoist_experiments.graph import child_setup, pick_domain_id
     env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
     bag = tmp / ('killed' if kill else 'recorded')
@@ -107,7 +107,7 @@ def bench_recorder(tmp: Path, seconds: float, kill: bool) -> None:
     rec = subprocess.Popen([str(Path(sys.executable).parent / 'recorder'), '--ros-args', '-p',
                             f'output:={bag}'], env=env, stdout=log, stderr=subprocess.STDOUT,
                            preexec_fn=child_setup())
-    graph = subprocess.Popen([sys.executable, str(ROOT / 'hoist_msgs_py/test/fake_graph.py'),
+    graph = subprocess.Popen([sys.executable, str(ROOT / 'hoist_bags/test/fake_graph.py'),
                               '--samples', str(samples), '--wait-subscribers', '1'], env=env,
                              stdout=subprocess.PIPE, text=True, preexec_fn=child_setup())
     rss, published = [], 0
@@ -153,7 +153,7 @@ def main() -> int:
     parser.add_argument('--recorder', type=float, default=0.0, metavar='S')
     parser.add_argument('--kill', action='store_true')
     args = parser.parse_args()
-    from hoist_control.graph import stop_on_signals
+    from hoist_experiments.graph import stop_on_signals
     stop_on_signals()            # SIGTERM / SIGHUP stop the recorder as Ctrl-C does
     tmp = Path(tempfile.mkdtemp(prefix='bench_analyze_'))
     try:

@@ -31,9 +31,9 @@ SHORT = {'profile.idle_start_s': 0.5, 'profile.hoist_height_m': 1.5,
 
 def record(seed: int, rig: int, short: bool, bag: Path) -> dict:
     """Draw rig ``rig`` of ``seed``, run the fixed-gain PI, write the bag; return the values."""
-    from hoist_control.offline import run_offline
-    from hoist_control.priors import load_priors
-    from hoist_msgs_py.bag_writer import write_run
+    from hoist_experiments.offline import run_offline
+    from hoist_experiments.priors import load_priors
+    from hoist_bags.bag_writer import write_run
 
     pri = load_priors()
     values, noise_seed = pri.sample(seed, rig)
@@ -55,7 +55,7 @@ def calibrate(bag: Path, out: Path, workers: int) -> float:
 
 
 def main() -> None:
-    from hoist_control.stats import wilson_interval
+    from hoist_experiments.stats import wilson_interval
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--rigs', type=int, default=20)

@@ -30,8 +30,8 @@ import os
 import tempfile
 import time
 
-from hoist_control.graph import pick_domain_id, run_one, stop_on_signals
-from hoist_plant.scenario import load_named_scenario
+from hoist_experiments.graph import pick_domain_id, run_one, stop_on_signals
+from hoist_msgs_py.scenario import load_named_scenario
 
 
 def main() -> None:

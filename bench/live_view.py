@@ -26,10 +26,10 @@ import threading
 import time
 from pathlib import Path
 
-from hoist_control.graph import (cpu_seconds, graph_environment, run_one, start_live_view,
-                                 stop_nodes, stop_on_signals)
-from hoist_msgs_py.live_view import SUBPROTOCOL
-from hoist_plant.scenario import load_named_scenario
+from hoist_experiments.graph import (cpu_seconds, graph_environment, run_one, start_live_view,
+                                     stop_nodes, stop_on_signals)
+from hoist_bags.live_view import SUBPROTOCOL
+from hoist_msgs_py.scenario import load_named_scenario
 
 
 def free_port() -> int:
@@ -177,7 +177,7 @@ def log_cost(n: int = 20000) -> None:
     """Print the cost of LiveViewServer.log per message, without and with a reading client."""
     from hoist_msgs_py.cdr import encode_joint_state
     from hoist_msgs_py.contract import RIG_MEASUREMENT
-    from hoist_msgs_py.live_view import LiveViewServer, live_channels
+    from hoist_bags.live_view import LiveViewServer, live_channels
 
     server = LiveViewServer(live_channels('/hoist', ['rig/measurement']), port=0).start()
     topic = '/hoist/rig/measurement'

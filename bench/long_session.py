@@ -34,10 +34,10 @@ import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'hoist_msgs_py' / 'test'))
+sys.path.insert(0, str(ROOT / 'hoist_bags' / 'test'))
 
 from hoist_msgs_py import contract as c  # noqa: E402
-from hoist_msgs_py.bag_writer import write_run  # noqa: E402
+from hoist_bags.bag_writer import write_run  # noqa: E402
 from hoist_msgs_py.cdr import decode_joint_state  # noqa: E402
 from hoist_msgs_py.channels import Y_K  # noqa: E402
 
@@ -63,8 +63,8 @@ def load_avg() -> str:
 
 def base_run():
     try:
-        from hoist_control.offline import run_offline
-        from hoist_plant.scenario import load_scenario
+        from hoist_experiments.offline import run_offline
+        from hoist_msgs_py.scenario import load_scenario
         return run_offline(load_scenario(), 'mdobc'), 'offline MDOBC run, default scenario'
     except Exception as err:  # noqa: BLE001 - fall back to the synthetic run
         print(f'(offline runner unavailable: {err})')
@@ -150,7 +150,7 @@ def repeat_bag(base: Path, out: Path, seconds: float) -> dict:
 
 
 def measure(bag: Path, out: Path, figures: bool) -> dict:
-    cmd = [sys.executable, '-m', 'hoist_control.analyze', str(bag), '--out', str(out),
+    cmd = [sys.executable, '-m', 'hoist_experiments.analyze', str(bag), '--out', str(out),
            '--no-progress'] + ([] if figures else ['--no-figures'])
     load = load_avg()
     proc = subprocess.run([sys.executable, '-c', _MEASURE, *cmd], capture_output=True,

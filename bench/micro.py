@@ -4,7 +4,7 @@ Prints, with the load average (the machine is often shared):
 
 - ``rig step``: :meth:`hoist_plant.rig.RigModel.step` from Python over the paper profile, us
   per step of CPU time (docs/rig-model.md);
-- ``bag writer``: :meth:`hoist_msgs_py.bag_writer.BagWriter.write` of pre-encoded JointState
+- ``bag writer``: :meth:`hoist_bags.bag_writer.BagWriter.write` of pre-encoded JointState
   records, six topics a sample, us of CPU per message, and the same bag read back by mcap's
   ``StreamReader`` (one object per record), us of CPU per message (docs/bags.md);
 - ``rclpy in-process``: one JointState (19 channels) published and taken by a subscription of
@@ -40,7 +40,7 @@ def cpu_s() -> float:
 def bench_rig(steps: int) -> Tuple[float, float]:
     """Return (us of CPU per step, ms of wall time of the first step in this process)."""
     from hoist_plant.rig import RigModel
-    from hoist_plant.scenario import load_scenario
+    from hoist_msgs_py.scenario import load_scenario
 
     rig = RigModel(load_scenario(), seed=0)
     rig.reset()
@@ -61,7 +61,7 @@ def bench_writer(samples: int) -> Tuple[float, float]:
     """Return (us of CPU per message written, us per message read back by mcap's
     StreamReader)."""
     from hoist_msgs_py import contract as c
-    from hoist_msgs_py.bag_writer import BagWriter
+    from hoist_bags.bag_writer import BagWriter
     from hoist_msgs_py.cdr import encode_joint_state
 
     topics = list(c.RECORD_TOPICS)
@@ -97,7 +97,7 @@ def bench_rclpy(n: int) -> float:
     from hoist_msgs_py import dds_transport
     from hoist_msgs_py.ros_qos import qos_profile
 
-    from hoist_control.graph import pick_domain_id
+    from hoist_experiments.graph import pick_domain_id
     os.environ.setdefault('ROS_DOMAIN_ID', str(pick_domain_id()))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     dds_transport.configure()
@@ -137,7 +137,7 @@ def bench_callbacks(n: int) -> Dict[str, Tuple[float, float, float]]:
     from hoist_observers.cdo_node import CdoNode
     from hoist_observers.tdo_node import TdoNode
     from hoist_plant.rig import RigModel
-    from hoist_plant.scenario import load_scenario
+    from hoist_msgs_py.scenario import load_scenario
 
     rig = RigModel(load_scenario(), seed=0)
     ys = [rig.reset()] + [rig.step(np.zeros(2)) for _ in range(n - 1)]

@@ -13,8 +13,8 @@ import argparse
 import time
 
 from hoist_control.registry import CONTROLLERS
-from hoist_control.offline import run_offline
-from hoist_plant.scenario import load_scenario, packaged_scenario_path
+from hoist_experiments.offline import run_offline
+from hoist_msgs_py.scenario import load_scenario, packaged_scenario_path
 
 
 def main() -> None:

@@ -36,11 +36,11 @@ from pathlib import Path
 import numpy as np
 
 import hiccup
-from hoist_control.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, pick_domain_id,
-                                 run_one, start_fake_target, stop_nodes, stop_on_signals)
+from hoist_experiments.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, pick_domain_id,
+                                     run_one, start_fake_target, stop_nodes, stop_on_signals)
 from hoist_msgs_py.contract import RIG_APPLIED
 from hoist_msgs_py.node_runtime import DEFAULT_RT_PRIORITY
-from hoist_plant.scenario import load_named_scenario
+from hoist_msgs_py.scenario import load_named_scenario
 
 #: The project's machine-speed line (beside the repository), printed beside the figures.
 MACHINE_SPEED = Path(__file__).resolve().parents[2] / 'shared' / 'tools' / 'machine_speed.py'

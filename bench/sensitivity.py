@@ -1,7 +1,7 @@
 """Sensitivity of the Table 3 ranking to rig effects the default model leaves out or under-sizes.
 
 Runs all six controllers offline (the project's fixed gains, no retuning) on the default
-scenario and on every variant in ``hoist_plant/scenarios/sensitivity/`` (docs/fidelity.md),
+scenario and on every variant in ``hoist_msgs_py/scenarios/sensitivity/`` (docs/fidelity.md),
 one after the other, and prints per scenario: peak and RMSE of F_z1 - F_z2 for each controller,
 the rankings by peak and by RMSE, MDOBC / PI ratios, and the uncontrolled row's deviation from
 the paper's 417.9 N / 106.5 N (a variant beyond 15 % breaks the calibration: marked ``CAL!``).
@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from hoist_control.registry import CONTROLLERS
-from hoist_control.metrics import compute_metrics
-from hoist_control.offline import run_offline
-from hoist_control.results import PAPER_TABLE3
-from hoist_plant import scenario as scenario_module
-from hoist_plant.scenario import ScenarioError, load_scenario
+from hoist_experiments.metrics import compute_metrics
+from hoist_experiments.offline import run_offline
+from hoist_experiments.results import PAPER_TABLE3
+from hoist_msgs_py import scenario as scenario_module
+from hoist_msgs_py.scenario import ScenarioError, load_scenario
 
 #: The paper's order, worst first (Table 3).
 PAPER_ORDER = ('none', 'pi', 'bc', 'tdo_bc', 'cdo_bc', 'mdobc')

@@ -35,18 +35,18 @@ def _run(args):
 
 
 def _tuned_gains(out: Path, controller: str):
-    from hoist_control.tune import settings_of
+    from hoist_experiments.tune import settings_of
 
     rep = json.loads((out / 'tuning.json').read_text())
     return settings_of(controller, rep['best']['params'])
 
 
 def main() -> None:
-    from hoist_control.batch import run_rig_metrics
-    from hoist_control.offline import run_offline
-    from hoist_control.priors import load_priors
-    from hoist_control.stats import mean_interval
-    from hoist_msgs_py.bag_writer import write_run
+    from hoist_experiments.batch import run_rig_metrics
+    from hoist_experiments.offline import run_offline
+    from hoist_experiments.priors import load_priors
+    from hoist_experiments.stats import mean_interval
+    from hoist_bags.bag_writer import write_run
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--rigs', type=int, default=20)

@@ -3,32 +3,21 @@
 <package format="3">
   <name>hoist_control</name>
   <version>0.1.0</version>
-  <description>Tension controllers (none, PI, BC, TDO-BC, CDO-BC, MDOBC), the offline and graph experiments and bag analysis.</description>
+  <description>Tension controllers (none, PI, BC, TDO-BC, CDO-BC, MDOBC) and the controller node of the hoist graph.</description>
   <maintainer email="maintainers@hoist-tension.invalid">hoist-tension maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <!-- hoist-sweep / hoist-tune (issue 11): pandas + pyarrow (parquet), dask.distributed,
-       optuna; pinned in requirements.txt; pip-only ones by rosdistro's '-pip' convention. -->
-  <exec_depend>python3-pandas</exec_depend>
-  <exec_depend>python3-pyarrow-pip</exec_depend>
-  <exec_depend>python3-dask-pip</exec_depend>
-  <exec_depend>python3-optuna-pip</exec_depend>
   <exec_depend>hoist_msgs_py</exec_depend>
-  <exec_depend>hoist_plant</exec_depend>
   <exec_depend>hoist_observers</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

@@ -18,18 +18,13 @@ setup(
     zip_safe=True,
     maintainer='hoist-tension maintainers',
     maintainer_email='maintainers@hoist-tension.invalid',
-    description=('Tension controllers (none, PI, BC, TDO-BC, CDO-BC, MDOBC), the '
-                 'offline and graph experiments and bag analysis.'),
+    description=('Tension controllers (none, PI, BC, TDO-BC, CDO-BC, MDOBC) and the '
+                 'controller node.'),
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'controller = hoist_control.controller_node:main',
-            'hoist-experiment = hoist_control.experiment:main',
-            'hoist-analyze = hoist_control.analyze:main',
-            'hoist-sweep = hoist_control.sweep:main',
-            'hoist-tune = hoist_control.tune:main',
-            'hoist-calibrate = hoist_control.calibrate_cli:main',
         ],
     },
 )

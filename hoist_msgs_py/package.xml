@@ -3,7 +3,7 @@
 <package format="3">
   <name>hoist_msgs_py</name>
   <version>0.1.0</version>
-  <description>Topic contract (names, types, channel order, units, QoS), bag recorder and replay for the hoist tension-control graph.</description>
+  <description>Topic contract (names, types, channel order, units, QoS), the rig description (scenarios) and the node runtime of the hoist tension-control graph.</description>
   <maintainer email="maintainers@hoist-tension.invalid">hoist-tension maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -16,18 +16,11 @@
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
-  <exec_depend>python3-lz4</exec_depend>
-  <exec_depend>python3-zstandard</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
-  <test_depend>python3-websockets</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -80,7 +80,7 @@ def new_domain_id() -> Callable[[], int]:
 
 @pytest.fixture
 def tiny_scenario() -> Any:
-    from hoist_plant.scenario import load_scenario
+    from hoist_msgs_py.scenario import load_scenario
     return load_scenario(overrides=TINY_OVERRIDES)
 
 

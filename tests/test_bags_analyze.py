@@ -7,14 +7,14 @@ import sys
 import numpy as np
 import pytest
 
-from hoist_control.analyze import main as analyze_main
-from hoist_control.figures import phase_spans, write_figures
+from hoist_experiments.analyze import main as analyze_main
+from hoist_experiments.figures import phase_spans, write_figures
 from hoist_msgs_py import contract as c
-from hoist_msgs_py.bag_reader import read_run
-from hoist_msgs_py.bag_writer import write_run
+from hoist_bags.bag_reader import read_run
+from hoist_bags.bag_writer import write_run
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'hoist_msgs_py' / 'test'))
+sys.path.insert(0, str(ROOT / 'hoist_bags' / 'test'))
 sys.path.insert(0, str(ROOT / 'bags' / 'fixtures'))
 from synthetic import synthetic_run  # noqa: E402
 
@@ -25,14 +25,14 @@ TINY = {'profile.idle_start_s': 0.05, 'profile.hoist_height_m': 0.1,
 
 @pytest.fixture(scope='module')
 def offline_runs():
-    from hoist_control.offline import run_offline
-    from hoist_plant.scenario import load_scenario
+    from hoist_experiments.offline import run_offline
+    from hoist_msgs_py.scenario import load_scenario
     scenario = load_scenario(overrides=TINY)
     return scenario, {name: run_offline(scenario, name) for name in ('none', 'mdobc')}
 
 
 def test_analyze_reproduces_the_metrics_of_the_recorded_runs_exactly(tmp_path, offline_runs):
-    from hoist_control.results import write_results
+    from hoist_experiments.results import write_results
     scenario, runs = offline_runs
     direct = write_results(tmp_path / 'direct', 'offline', {}, runs, {}, figures=False)
     bags = []

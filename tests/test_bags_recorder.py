@@ -13,7 +13,7 @@ import yaml
 
 from hoist_msgs_py import contract as c
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'hoist_msgs_py' / 'test'))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'hoist_bags' / 'test'))
 from rosproc import Procs, published_by, ros_env, wait_for  # noqa: E402
 
 SAMPLES = 2000
@@ -84,7 +84,7 @@ def test_bag_opens_with_anyreader_and_holds_every_contract_topic(sigint_bag):
 
 
 def test_recorder_keeps_up_at_1khz_without_drops(sigint_bag):
-    from hoist_msgs_py.bag_reader import read_run
+    from hoist_bags.bag_reader import read_run
     bag, _, _ = sigint_bag
     run = read_run(bag)
     for topic in c.RECORD_TOPICS:
@@ -121,7 +121,7 @@ def test_kill_9_mid_run_loses_under_10_percent(tmp_path, domain_id):
         procs.close()
     assert not (tmp_path / 'bag' / 'metadata.yaml').exists()
     published = published_by(out, killed_ns)
-    from hoist_control.analyze import main as analyze_main
+    from hoist_experiments.analyze import main as analyze_main
     assert analyze_main([str(tmp_path / 'bag'), '--out', str(tmp_path / 'an'),
                          '--no-figures']) == 0
     found = json.loads((tmp_path / 'an' / 'bags.json').read_text())['bag']

@@ -36,7 +36,7 @@ def test_split_refuses_a_list_without_nodes(argv, words):
 def test_every_factory_of_the_table_resolves_to_a_callable():
     for name in NODE_FACTORIES:
         assert callable(resolve_factory(name)), name
-    assert resolve_factory('hoist_msgs_py.recorder_node:Recorder') is \
+    assert resolve_factory('hoist_bags.recorder_node:Recorder') is \
         resolve_factory('recorder')
 
 

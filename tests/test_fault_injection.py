@@ -1,6 +1,6 @@
 """Fault injection in the graph: ``kill -9`` of the controller mid-profile.
 
-The graph runs as separate processes through :func:`hoist_control.graph.run_one` (what
+The graph runs as separate processes through :func:`hoist_experiments.graph.run_one` (what
 ``hoist-experiment --mode graph`` runs per controller). Mid-profile the controller process is
 killed with SIGKILL. Required:
 
@@ -131,7 +131,7 @@ def long_scenario() -> Tuple[Any, Path]:
     """The paper's 30 s profile: the kill ends the run, so its length costs nothing, and the
     run cannot end before this process's listener (which may lag the lock-stepped graph by
     thousands of samples on a loaded machine) has seen sample :data:`KILL_AT`."""
-    from hoist_plant.scenario import load_scenario, packaged_scenario_path
+    from hoist_msgs_py.scenario import load_scenario, packaged_scenario_path
 
     path = Path(packaged_scenario_path('paper_rig.yaml'))
     return load_scenario(path), path
@@ -189,7 +189,7 @@ def check_watchdog_timing(listener: Listener, bag_dir: Path, t_kill: float,
 def check_bag(bag_dir: Path) -> int:
     """Assert the bag shows the last command, then the 0 V safe sample, and nothing after it;
     return the first safe sample."""
-    from hoist_msgs_py.bag_reader import read_run
+    from hoist_bags.bag_reader import read_run
 
     bag = read_run(bag_dir, 'pi')
     applied = bag.series[RIG_APPLIED.name]
@@ -218,8 +218,8 @@ def kill_one(tmp_path: Path, domain: int, params: dict, victim: str, rig_wait_s:
     """Start the graph's processes as run_graph does, kill ``victim`` once this test has seen
     sample :data:`KILL_AT`; return (listener, processes, kill time, rig exit code, the exit
     codes of the others but the victim)."""
-    from hoist_control.graph import (NODES, find_executable, graph_environment, start_node,
-                                     stop_nodes, write_params_file)
+    from hoist_experiments.graph import (NODES, find_executable, graph_environment, start_node,
+                                         stop_nodes, write_params_file)
 
     env = graph_environment(domain, base={k: v for k, v in os.environ.items()
                                           if k != 'ROS_DOMAIN_ID'})
@@ -248,7 +248,7 @@ def kill_one(tmp_path: Path, domain: int, params: dict, victim: str, rig_wait_s:
 def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path, monkeypatch,
                                                                        domain_id):
     """The graph's processes started here (as run_graph starts them), the controller killed."""
-    from hoist_control.graph import node_parameters
+    from hoist_experiments.graph import node_parameters
 
     scenario, path = long_scenario()
     bag_dir = tmp_path / 'bag'
@@ -271,7 +271,7 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
 def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, monkeypatch,
                                                                     domain_id):
     """What hoist-experiment --mode graph runs per controller reports the abort and why."""
-    from hoist_control.graph import GraphError, graph_environment, run_one
+    from hoist_experiments.graph import GraphError, graph_environment, run_one
 
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -353,7 +353,7 @@ def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypat
     the run: exit 0, no fault, its watchdog (250 ms, lock-step) never tripped; the controller
     carries on without the dead observer (zero estimates, a warning).
     """
-    from hoist_control.graph import node_parameters
+    from hoist_experiments.graph import node_parameters
 
     scenario, path = long_scenario()
     domain = domain_id

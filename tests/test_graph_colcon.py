@@ -12,11 +12,12 @@ from pathlib import Path
 
 import pytest
 
+from layers import NODE_PACKAGES as PACKAGES
+
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ('hoist_msgs_py', 'hoist_plant', 'hoist_observers', 'hoist_control')
 EXECUTABLES = (('hoist_plant', 'rig_sim', 'rig'), ('hoist_observers', 'tdo', 'tdo'),
                ('hoist_observers', 'cdo', 'cdo'), ('hoist_control', 'controller', 'controller'),
-               ('hoist_msgs_py', 'recorder', 'recorder'))
+               ('hoist_bags', 'recorder', 'recorder'))
 
 
 @pytest.mark.slow
@@ -38,7 +39,7 @@ def test_colcon_build_and_start_each_executable_from_the_ament_index(
 
     from ament_index_python.packages import get_packages_with_prefixes
 
-    from hoist_control.graph import find_executable
+    from hoist_experiments.graph import find_executable
     found = get_packages_with_prefixes()
     for pkg in PACKAGES:
         assert found.get(pkg) == str(install / pkg), (pkg, found.get(pkg))

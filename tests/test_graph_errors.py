@@ -6,7 +6,7 @@ import pytest
 
 
 def test_node_that_dies_at_start_is_named(tmp_path, tiny_scenario, ros_env):
-    from hoist_control.graph import GraphError, run_graph
+    from hoist_experiments.graph import GraphError, run_graph
 
     with pytest.raises(GraphError) as err:
         run_graph(tiny_scenario, ['no_such_controller'], tmp_path, progress=False,
@@ -17,7 +17,7 @@ def test_node_that_dies_at_start_is_named(tmp_path, tiny_scenario, ros_env):
 
 
 def test_domain_and_discovery_kept_or_set(monkeypatch):
-    from hoist_control.graph import graph_environment
+    from hoist_experiments.graph import graph_environment
 
     monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
     monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
@@ -48,7 +48,7 @@ def test_domain_and_discovery_kept_or_set(monkeypatch):
 def test_params_file_layout(tmp_path, tiny_scenario):
     import yaml
 
-    from hoist_control.graph import node_parameters, write_params_file
+    from hoist_experiments.graph import node_parameters, write_params_file
 
     params = node_parameters('mdobc', tiny_scenario, tmp_path / 's.yaml', tmp_path / 'bag',
                              None, 'lockstep')
@@ -65,7 +65,7 @@ def test_params_file_layout(tmp_path, tiny_scenario):
 
 
 def test_an_existing_bag_is_never_overwritten(tmp_path, tiny_scenario, ros_env):
-    from hoist_control.graph import GraphError, run_graph
+    from hoist_experiments.graph import GraphError, run_graph
 
     old = tmp_path / 'bags' / 'pi'
     old.mkdir(parents=True)
@@ -78,7 +78,7 @@ def test_an_existing_bag_is_never_overwritten(tmp_path, tiny_scenario, ros_env):
 def test_the_params_files_carry_one_gain_set_to_the_observers_and_the_controller(
         tmp_path, tiny_scenario):
     from hoist_control.gains import Gains, gains_from_parameters
-    from hoist_control.graph import node_parameters
+    from hoist_experiments.graph import node_parameters
     from hoist_observers.cdo import CdoParams
     from hoist_observers.tdo import TdoParams
 

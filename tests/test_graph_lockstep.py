@@ -21,9 +21,9 @@ def graph_run(tmp_path_factory, tiny_overrides, new_domain_id):
     750 samples of each of the six controllers."""
     import os
 
-    from hoist_control.graph import run_graph
+    from hoist_experiments.graph import run_graph
     from hoist_control.registry import CONTROLLERS
-    from hoist_plant.scenario import load_scenario
+    from hoist_msgs_py.scenario import load_scenario
 
     out = tmp_path_factory.mktemp('graph')
     scenario = load_scenario(overrides=tiny_overrides)
@@ -36,8 +36,8 @@ def graph_run(tmp_path_factory, tiny_overrides, new_domain_id):
 
 @pytest.mark.parametrize('controller', ['none', 'pi', 'bc', 'tdo_bc', 'cdo_bc', 'mdobc'])
 def test_graph_equals_offline_on_every_sample_and_column(graph_run, controller):
-    from hoist_control.metrics import compute_metrics
-    from hoist_control.offline import run_offline
+    from hoist_experiments.metrics import compute_metrics
+    from hoist_experiments.offline import run_offline
 
     scenario, _, records, wall = graph_run
     graph = records[controller]
@@ -109,8 +109,8 @@ def test_processes_layout_gives_the_composed_bag_and_equals_offline(graph_run, t
     """
     import os
 
-    from hoist_control.graph import run_graph
-    from hoist_control.offline import run_offline
+    from hoist_experiments.graph import run_graph
+    from hoist_experiments.offline import run_offline
 
     scenario, out1, _, _ = graph_run
     out2 = tmp_path_factory.mktemp('graph_processes')
@@ -141,8 +141,8 @@ def test_graph_bag_carries_the_scenario_for_hoist_analyze(graph_run):
 
     import yaml
 
-    from hoist_control.analyze import SCENARIO_KEY, scenario_of
-    from hoist_control.graph import SCENARIO_METADATA_KEY
+    from hoist_experiments.analyze import SCENARIO_KEY, scenario_of
+    from hoist_experiments.graph import SCENARIO_METADATA_KEY
 
     scenario, out, records, _ = graph_run
     assert SCENARIO_METADATA_KEY == SCENARIO_KEY
@@ -171,7 +171,7 @@ def test_intra_process_off_gives_the_same_bags_for_every_controller(graph_run, t
     the six bags hold the same messages (topic, log time, bytes), /diagnostics aside."""
     import os
 
-    from hoist_control.graph import run_graph
+    from hoist_experiments.graph import run_graph
     from hoist_control.registry import CONTROLLERS
 
     scenario, out_on, _, _ = graph_run
@@ -199,7 +199,7 @@ class _TopicCounter:
         from rclpy.context import Context
         from rclpy.experimental import EventsExecutor
 
-        from hoist_msgs_py.recorder_node import message_class
+        from hoist_bags.recorder_node import message_class
         from hoist_msgs_py.ros_qos import qos_profile
 
         self.context = Context()
@@ -248,7 +248,7 @@ def test_a_reader_in_another_process_gets_every_message_with_intra_process_on(
     measurement subscriber than the graph has, this counter."""
     import os
 
-    from hoist_control.graph import run_one
+    from hoist_experiments.graph import run_one
 
     domain = new_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')

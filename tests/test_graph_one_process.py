@@ -17,7 +17,7 @@ def test_four_nodes_share_one_executor_and_equal_offline(ros_env, tiny_scenario)
     from sensor_msgs.msg import JointState
 
     from hoist_control.controller_node import ControllerNode
-    from hoist_control.offline import run_offline
+    from hoist_experiments.offline import run_offline
     from hoist_msgs_py.node_runtime import make_executor, spin
     from hoist_msgs_py.records import from_msg, sample_of
     from hoist_msgs_py.ros_qos import qos_profile

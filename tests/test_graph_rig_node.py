@@ -226,7 +226,7 @@ kernels = {'rig': rig_step_kernel, 'tdo': tdo_step_kernel, 'cdo': cdo_step_kerne
            'controller': controller_step_kernel}
 before = {n: len(k.signatures) for n, k in kernels.items()}
 from hoist_plant.backend import SimBackend
-from hoist_plant.scenario import load_scenario
+from hoist_msgs_py.scenario import load_scenario
 SimBackend(load_scenario()).open()
 rclpy.init()
 from hoist_control.controller_node import ControllerNode

@@ -138,7 +138,7 @@ def test_a_signal_to_the_runner_mid_graph_leaves_no_node(sig, tmp_path, domain_i
 
 def test_stop_on_signals_turns_sighup_and_sigterm_into_keyboardinterrupt():
     code = ('import os, signal\n'
-            'from hoist_control.graph import Stopped, interrupted_exit_code, stop_on_signals\n'
+            'from hoist_experiments.graph import Stopped, interrupted_exit_code, stop_on_signals\n'
             'stop_on_signals()\n'
             'for sig in (signal.SIGHUP, signal.SIGTERM):\n'
             '    try:\n'
@@ -147,7 +147,7 @@ def test_stop_on_signals_turns_sighup_and_sigterm_into_keyboardinterrupt():
             '    except KeyboardInterrupt as exc:\n'
             '        assert isinstance(exc, Stopped) and exc.signum == sig\n'
             '        print(exc, interrupted_exit_code(exc))\n'
-            '    import hoist_control.graph as g\n'
+            '    import hoist_experiments.graph as g\n'
             '    g._stop_signal.clear()\n'
             'print("done")\n')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
@@ -159,7 +159,7 @@ def test_stop_on_signals_turns_sighup_and_sigterm_into_keyboardinterrupt():
 
 def test_a_second_stop_signal_does_not_cut_the_stop_short():
     code = ('import os, signal, time\n'
-            'from hoist_control.graph import stop_on_signals\n'
+            'from hoist_experiments.graph import stop_on_signals\n'
             'stop_on_signals()\n'
             'try:\n'
             '    os.kill(os.getpid(), signal.SIGTERM)\n'
@@ -178,7 +178,7 @@ def test_a_child_whose_runner_died_before_prctl_ends_itself():
     """The race of PR_SET_PDEATHSIG: a parent that died before the setting took hold is seen
     from the child (its parent pid changed) and the child exits 125 before exec."""
     code = ('import os, subprocess, sys\n'
-            'from hoist_control import graph\n'
+            'from hoist_experiments import graph\n'
             'real = os.getpid\n'
             'os.getpid = lambda: -1          # the runner the child will not find\n'
             'setup = graph.child_setup()\n'
@@ -189,7 +189,7 @@ def test_a_child_whose_runner_died_before_prctl_ends_itself():
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
-    from hoist_control.graph import EXIT_ORPHANED
+    from hoist_experiments.graph import EXIT_ORPHANED
     assert proc.stdout.strip() == f"{EXIT_ORPHANED} ''", proc.stdout
 
 
@@ -198,7 +198,7 @@ def test_a_child_forked_from_another_thread_outlives_that_thread(tmp_path):
     thread (a test's runner thread) must not die with it, so it is not set there."""
     import threading
 
-    from hoist_control.graph import start_process, stop_nodes
+    from hoist_experiments.graph import start_process, stop_nodes
 
     box = {}
     t = threading.Thread(target=lambda: box.update(p=start_process(
@@ -217,8 +217,8 @@ def test_two_graphs_at_once_on_one_machine_each_record_only_their_own(tmp_path,
                                                                       tiny_scenario):
     """Two runners, no ROS_DOMAIN_ID given: distinct leased domains, and each bag equals the
     offline run of its own seed, sample for sample."""
-    from hoist_msgs_py.bag_reader import read_run
-    from hoist_control.offline import run_offline
+    from hoist_bags.bag_reader import read_run
+    from hoist_experiments.offline import run_offline
 
     scen = tmp_path / 'tiny.yaml'
     scen.write_text(yaml.safe_dump(tiny_scenario.to_dict(), sort_keys=False))

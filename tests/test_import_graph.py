@@ -1,4 +1,4 @@
-"""No import circle anywhere in the project, counting imports inside functions too.
+"""No import circle and no import against the layers, counting imports inside functions too.
 
 Every module of the four packages is parsed (not imported); each ``import`` and ``from ...
 import`` statement, at any depth, is an edge to the project module it names (``from pkg import
@@ -10,8 +10,9 @@ import ast
 from pathlib import Path
 from typing import Dict, List, Set
 
+from layers import LAYERS, PACKAGES, RANK
+
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ('hoist_msgs_py', 'hoist_plant', 'hoist_observers', 'hoist_control')
 
 
 def project_modules() -> Dict[str, Path]:
@@ -104,3 +105,31 @@ def test_no_import_circle_in_the_project():
     graph = {name: imports_of(name, path, mods) for name, path in mods.items()}
     cycles = find_cycles(graph)
     assert not cycles, 'import circles: ' + '; '.join(' <-> '.join(c) for c in cycles)
+
+
+def against_the_layers(graph: Dict[str, Set[str]]) -> List[str]:
+    """Return the edges from a package to one of its own layer or above (``a -> b``)."""
+    bad = []
+    for a, targets in sorted(graph.items()):
+        pa = a.partition('.')[0]
+        for b in sorted(targets):
+            pb = b.partition('.')[0]
+            if pa != pb and RANK[pb] >= RANK[pa]:
+                bad.append(f'{a} -> {b}')
+    return bad
+
+
+def test_the_layer_check_sees_an_arrow_upward_and_between_peers():
+    assert [p for _, pkgs in LAYERS for p in pkgs] == list(PACKAGES)
+    graph = {'hoist_msgs_py.container': {'hoist_bags.bag_writer', 'hoist_msgs_py.contract'},
+             'hoist_plant.rig': {'hoist_observers.tdo'},
+             'hoist_experiments.graph': {'hoist_bags.bag_reader', 'hoist_msgs_py.contract'}}
+    assert against_the_layers(graph) == ['hoist_msgs_py.container -> hoist_bags.bag_writer',
+                                         'hoist_plant.rig -> hoist_observers.tdo']
+
+
+def test_no_import_against_the_layers():
+    mods = project_modules()
+    graph = {name: imports_of(name, path, mods) for name, path in mods.items()}
+    bad = against_the_layers(graph)
+    assert not bad, 'imports against the layers (tests/layers.py): ' + '; '.join(bad)

@@ -22,15 +22,15 @@ CONTROL_STACK = ('numba', 'scipy', 'hoist_observers', 'hoist_plant')
 
 SCIENCE_CORES = (
     'hoist_msgs_py.contract', 'hoist_msgs_py.channels', 'hoist_msgs_py.cdr',
-    'hoist_msgs_py.records', 'hoist_msgs_py.run_record', 'hoist_msgs_py.bag_reader',
-    'hoist_msgs_py.bag_writer', 'hoist_plant.scenario', 'hoist_plant.profile',
+    'hoist_msgs_py.records', 'hoist_bags.run_record', 'hoist_bags.bag_reader',
+    'hoist_bags.bag_writer', 'hoist_msgs_py.scenario', 'hoist_plant.profile',
     'hoist_plant.sensors', 'hoist_plant.rig', 'hoist_plant.safety', 'hoist_plant.udp_protocol',
     'hoist_observers.design_model', 'hoist_observers.tdo', 'hoist_observers.cdo',
     'hoist_control.registry', 'hoist_control.gains', 'hoist_control.controllers',
-    'hoist_control.tuning', 'hoist_control.offline')
-ANALYSIS = ('hoist_control.registry', 'hoist_control.metrics', 'hoist_control.results',
-            'hoist_control.figures', 'hoist_control.analyze', 'hoist_control.session',
-            'hoist_msgs_py.bag_reader', 'hoist_msgs_py.bag_stream', 'hoist_msgs_py.mcap_chunks')
+    'hoist_control.tuning', 'hoist_experiments.offline')
+ANALYSIS = ('hoist_control.registry', 'hoist_experiments.metrics', 'hoist_experiments.results',
+            'hoist_experiments.figures', 'hoist_experiments.analyze', 'hoist_experiments.session',
+            'hoist_bags.bag_reader', 'hoist_bags.bag_stream', 'hoist_bags.mcap_chunks')
 
 _BLOCKER = """
 import sys
@@ -85,7 +85,7 @@ def test_hoist_analyze_runs_without_rclpy_numba_or_the_control_stack(tmp_path):
     bags = [str(FIXTURE)]
     out = tmp_path / 'out'
     body = f"""
-from hoist_control.analyze import main
+from hoist_experiments.analyze import main
 status = main({bags!r} + ['--out', {str(out)!r}])
 for b in BLOCKED:
     assert b not in sys.modules, b

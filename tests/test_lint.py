@@ -4,8 +4,10 @@ import pathlib
 import subprocess
 import sys
 
+from layers import PACKAGES
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-TARGETS = ['hoist_msgs_py', 'hoist_plant', 'hoist_observers', 'hoist_control', 'tests', 'bench']
+TARGETS = [*PACKAGES, 'tests', 'bench']
 
 
 def test_flake8_clean():
@@ -15,7 +17,7 @@ def test_flake8_clean():
 
 
 def test_every_package_is_ament_python():
-    for pkg in TARGETS[:4]:
+    for pkg in PACKAGES:
         root = ROOT / pkg
         xml = (root / 'package.xml').read_text()
         assert '<package format="3">' in xml, pkg
@@ -33,7 +35,7 @@ def test_no_test_or_bench_fixes_its_ros_domain():
 
     fixed = re.compile(r"""ROS_DOMAIN_ID['"\]]*\s*[=:,]\s*['"]?\d+|domain_id\s*=\s*\d+""")
     found = []
-    for top in ('tests', 'bench', *(f'{p}/test' for p in TARGETS[:4])):
+    for top in ('tests', 'bench', *(f'{p}/test' for p in PACKAGES)):
         for path in sorted((ROOT / top).rglob('*.py')):
             for no, line in enumerate(path.read_text().splitlines(), 1):
                 if fixed.search(line) and '# starts no node' not in line:

@@ -23,10 +23,10 @@ import numpy as np
 import pytest
 
 from hoist_msgs_py import contract as c
-from hoist_msgs_py.bag_reader import BagSource
+from hoist_bags.bag_reader import BagSource
 from hoist_msgs_py.cdr import cdr_stamp_ns, decode_joint_state, encode_clock, encode_joint_state
-from hoist_msgs_py.live_view import (SUBPROTOCOL, LiveViewError, LiveViewServer, LogClock,
-                                     live_channels, message_definition)
+from hoist_bags.live_view import (SUBPROTOCOL, LiveViewError, LiveViewServer, LogClock,
+                                  live_channels, message_definition)
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / 'bags' / 'fixtures' / 'tiny'
@@ -95,10 +95,10 @@ def test_log_time_is_the_stamp_and_off_clock_diagnostics_take_the_newest_sample(
 
 
 def test_the_layout_in_docs_is_the_contract_s_and_indexes_the_right_channels():
-    from hoist_msgs_py.live_view import foxglove_layout
+    from hoist_bags.live_view import foxglove_layout
     layout = foxglove_layout('/hoist')
     assert json.loads((REPO / 'docs' / 'foxglove-layout.json').read_text()) == layout, \
-        'regenerate: python -m hoist_msgs_py.live_view > docs/foxglove-layout.json'
+        'regenerate: python -m hoist_bags.live_view > docs/foxglove-layout.json'
     by_name = c.topics_by_name('/hoist')
     seen = set()
     for panel in layout['configById'].values():
@@ -357,7 +357,7 @@ def resolved_name_of(topic) -> str:
     (['--live-view', '8765', '--out', 'x'], '--live-view: only with --mode graph'),
 ])
 def test_bad_live_view_flags_are_named(argv, words, capsys):
-    from hoist_control import experiment
+    from hoist_experiments import experiment
     with pytest.raises(SystemExit) as exc:
         experiment.main(argv)
     assert exc.value.code == 2
@@ -370,7 +370,7 @@ def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_sc
     import socket
     import threading
 
-    from hoist_control.graph import graph_environment, run_graph
+    from hoist_experiments.graph import graph_environment, run_graph
 
     with socket.socket() as s:                  # a free port (the graph binds it right after)
         s.bind(('127.0.0.1', 0))

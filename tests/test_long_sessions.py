@@ -10,18 +10,18 @@ import warnings
 import numpy as np
 import pytest
 
-from hoist_control.analyze import main as analyze_main
-from hoist_control.metrics import compute_metrics
-from hoist_control.session import (ENVELOPE_BINS, MinMaxEnvelope, SessionAnalysis,
-                                   analyze_record)
+from hoist_experiments.analyze import main as analyze_main
+from hoist_experiments.metrics import compute_metrics
+from hoist_experiments.session import (ENVELOPE_BINS, MinMaxEnvelope, SessionAnalysis,
+                                       analyze_record)
 from hoist_msgs_py import contract as c
-from hoist_msgs_py.bag_reader import BagSkippedWarning, read_run
-from hoist_msgs_py.bag_writer import BagWriter, write_run
+from hoist_bags.bag_reader import BagSkippedWarning, read_run
+from hoist_bags.bag_writer import BagWriter, write_run
 from hoist_msgs_py.cdr import encode_joint_state
-from hoist_msgs_py.run_record import TopicSeries, record_from_arrays
+from hoist_bags.run_record import TopicSeries, record_from_arrays
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'hoist_msgs_py' / 'test'))
+sys.path.insert(0, str(ROOT / 'hoist_bags' / 'test'))
 from synthetic import synthetic_run  # noqa: E402
 
 FIXTURE = ROOT / 'bags' / 'fixtures' / 'tiny'
@@ -230,7 +230,7 @@ def test_a_bad_zoom_length_is_refused_with_a_clear_error(tmp_path, capsys):
 
 
 def test_the_worst_cycle_is_read_again_at_full_resolution_and_capped_around_its_peak(tmp_path):
-    from hoist_control.analyze import stream_run
+    from hoist_experiments.analyze import stream_run
     peaks = [300.0, 250.0, 410.0, 120.0]
     record, _, _ = cycles_run(peaks)
     write_run(tmp_path / 'cycles', record)

@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
+from layers import NODE_PACKAGES, PACKAGES
+
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ('hoist_msgs_py', 'hoist_plant', 'hoist_observers', 'hoist_control')
 
 #: Import name -> rosdep key (python3-* as rosdistro spells them) or ROS package name.
 ROSDEP_KEYS = {
@@ -34,14 +35,47 @@ ROSDEP_KEYS = {
 }
 
 
-def imported_top_level(pkg: str) -> set:
-    names = set()
+#: (package, import) -> what needs it: imported only inside ``try: ... except ImportError``
+#: with a clear refusal, so that the package works without it and does not declare it.
+OPTIONAL = {('hoist_bags', 'foxglove'): "the live view (live_view, the recorder's port)"}
+#: What a rig computer must not get by installing the node packages.
+LAB_ONLY = ('python3-dask-pip', 'python3-optuna-pip', 'python3-pandas', 'python3-pyarrow-pip',
+            'python3-matplotlib', 'python3-tqdm', 'python3-foxglove-sdk-pip')
+
+
+def _names(node: ast.AST) -> set:
+    if isinstance(node, ast.Import):
+        return {a.name.partition('.')[0] for a in node.names}
+    if isinstance(node, ast.ImportFrom) and not node.level and node.module:
+        return {node.module.partition('.')[0]}
+    return set()
+
+
+def _guarded(tree: ast.AST) -> set:
+    """Return the top-level names imported in a ``try`` whose handlers catch ImportError."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Try) and any(
+                isinstance(h.type, ast.Name) and h.type.id in ('ImportError',
+                                                               'ModuleNotFoundError')
+                for h in node.handlers):
+            for stmt in node.body:
+                out |= _names(stmt)
+    return out
+
+
+def imported_top_level(pkg: str, optional: bool = False) -> set:
+    """Return the non-standard top-level names ``pkg`` imports (``optional``: only those
+    imported under an ImportError guard, and nowhere else)."""
+    names, guarded = set(), set()
     for path in (ROOT / pkg / pkg).rglob('*.py'):
-        for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'), str(path))):
-            if isinstance(node, ast.Import):
-                names.update(a.name.partition('.')[0] for a in node.names)
-            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
-                names.add(node.module.partition('.')[0])
+        tree = ast.parse(path.read_text(encoding='utf-8'), str(path))
+        found = set().union(*(_names(n) for n in ast.walk(tree)))
+        guard = _guarded(tree)
+        names |= found - guard if not optional else found
+        guarded |= guard
+    if optional:
+        names = guarded - imported_top_level(pkg)
     return {n for n in names if n not in sys.stdlib_module_names and n not in ('__future__', pkg)}
 
 
@@ -53,13 +87,32 @@ def declared(pkg: str) -> set:
 
 @pytest.mark.parametrize('pkg', PACKAGES)
 def test_package_xml_declares_every_import(pkg):
-    imports = imported_top_level(pkg)
+    imports = imported_top_level(pkg) | {
+        n for n in imported_top_level(pkg, optional=True) if (pkg, n) not in OPTIONAL}
     unmapped = sorted(n for n in imports if n not in ROSDEP_KEYS)
     assert not unmapped, f'{pkg} imports {unmapped}: add their rosdep keys to ROSDEP_KEYS'
     missing = sorted({ROSDEP_KEYS[n] for n in imports} - declared(pkg))
     assert not missing, f'{pkg}/package.xml misses <exec_depend> for {missing}'
 
 
-def test_the_check_sees_a_lazy_import():
-    # hoist_control imports matplotlib only inside functions (figures.py)
-    assert 'matplotlib' in imported_top_level('hoist_control')
+def test_the_check_sees_a_lazy_import_and_an_optional_one():
+    # hoist_experiments imports matplotlib only inside functions (figures.py)
+    assert 'matplotlib' in imported_top_level('hoist_experiments')
+    assert {n for p, n in OPTIONAL if p == 'hoist_bags'} == imported_top_level(
+        'hoist_bags', optional=True)
+
+
+@pytest.mark.parametrize('pkg', NODE_PACKAGES)
+def test_a_node_package_depends_on_no_lab_tool(pkg):
+    """What runs at the rig installs without the lab's tools, directly or through another."""
+    seen, todo = set(), [pkg]
+    while todo:
+        p = todo.pop()
+        if p in seen:
+            continue
+        seen.add(p)
+        deps = declared(p)
+        lab = sorted(d for d in deps if d in LAB_ONLY)
+        assert not lab, f'{pkg} (through {p}) depends on {lab}'
+        todo += [d for d in deps if d in PACKAGES]
+    assert pkg in seen

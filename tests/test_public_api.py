@@ -9,7 +9,7 @@ namespace packages, so their ``__init__`` would never run.
 import subprocess
 import sys
 
-PACKAGES = ('hoist_msgs_py', 'hoist_plant', 'hoist_observers', 'hoist_control')
+from layers import PACKAGES
 
 _CHECK = """
 import importlib

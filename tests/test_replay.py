@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from hoist_msgs_py import contract as c
-from hoist_msgs_py.bag_reader import read_run
-from hoist_msgs_py.bag_writer import write_run
-from hoist_msgs_py.replay_node import main as replay_main
+from hoist_bags.bag_reader import read_run
+from hoist_bags.bag_writer import write_run
+from hoist_bags.replay_node import main as replay_main
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'hoist_msgs_py' / 'test'))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'hoist_bags' / 'test'))
 from rosproc import BIN, Procs, ros_env, wait_for  # noqa: E402
 from synthetic import synthetic_run  # noqa: E402
 
@@ -232,7 +232,7 @@ def test_rerun_the_tdo_with_another_lambda_on_a_recorded_run(tmp_path, bag, doma
     want = np.array([core.update(row) for row in y.values])
     np.testing.assert_array_equal(est.values, want)
     assert not np.allclose(est.values, old_run.series[c.TDO_ESTIMATE.name].values)
-    from hoist_control.analyze import main as analyze_main
+    from hoist_experiments.analyze import main as analyze_main
     assert analyze_main([str(bag), str(new), '--out', str(tmp_path / 'an'),
                          '--no-figures']) == 0
     metrics = json.loads((tmp_path / 'an' / 'metrics.json').read_text())['controllers']

@@ -1,8 +1,8 @@
-"""Tension controllers, the offline and graph experiments, and bag analysis.
+"""Tension controllers and the controller node.
 
 Controllers: none, PI, BC, TDO-BC, CDO-BC and MDOBC of Zang, Chen and Zhao (2022). The public
-API below loads its modules on first use, so that ``import hoist_control`` and the bag
-analysis (registry, metrics, results, figures) need neither numba nor rclpy.
+API below loads its modules on first use, so that ``import hoist_control`` (the registry)
+needs neither numba nor rclpy.
 """
 
 from hoist_msgs_py.exports import lazy_exports
@@ -23,14 +23,6 @@ _EXPORTS = {
     'Controller': 'hoist_control.controllers',
     'make_controller': 'hoist_control.controllers',
     'controller_step_kernel': 'hoist_control.controllers',
-    'run_offline': 'hoist_control.offline',
-    'RunMetrics': 'hoist_control.metrics',
-    'compute_metrics': 'hoist_control.metrics',
-    'write_results': 'hoist_control.results',
-    'write_figures': 'hoist_control.figures',
-    'SessionAnalysis': 'hoist_control.session',
-    'GraphError': 'hoist_control.graph',
-    'run_graph': 'hoist_control.graph',
 }
 
 __all__ = sorted(_EXPORTS)

@@ -3,8 +3,8 @@
 Everything that names a controller reads this table: the kernel modes of
 :mod:`hoist_control.controllers`, the observers the ``controller`` node waits for, the graph
 runner, the labels of ``table3.md`` and of the figures. It imports neither numba nor rclpy, so
-that the bag analysis (:mod:`hoist_control.metrics`, :mod:`hoist_control.results`,
-:mod:`hoist_control.figures`, ``hoist-analyze``) runs on a machine without the control stack.
+that the bag analysis (:mod:`hoist_experiments.metrics`, :mod:`hoist_experiments.results`,
+:mod:`hoist_experiments.figures`, ``hoist-analyze``) runs on a machine without the control stack.
 """
 
 from __future__ import annotations

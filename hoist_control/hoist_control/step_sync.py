@@ -25,7 +25,7 @@ It is the control_toolbox ``Pid`` half of the ``controller`` node (``PidROS`` is
 (``time.monotonic``), the publisher (a callable), the logger (``warning`` / ``info`` / ``error``
 with ``throttle_duration_sec``, as an rclpy logger has) and the wait timer (an object with
 ``reset()`` and ``cancel()``, as an rclpy timer has; the caller makes its callback call
-:meth:`StepSync.wait_timeout`). The offline loop (:mod:`hoist_control.offline`) uses the same
+:meth:`StepSync.wait_timeout`). The offline loop (:mod:`hoist_experiments.offline`) uses the same
 object when it runs in Python and is proved equal to it in its compiled form.
 """
 

@@ -286,11 +286,11 @@ N_RUN, K_KILL, N_DEAD = 1500, 800, 20
 def _restart_run(restart_ramp_s):
     """The closed loop with the node as controller, killed at K_KILL, N_DEAD samples at 0 V,
     restarted with ``restart_ramp_s``; return (commands, the uninterrupted run's, diagnostics)."""
-    import hoist_plant.scenario
+    import hoist_msgs_py.scenario
     from hoist_plant.rig import RigModel
 
-    scenario = hoist_plant.scenario.load_scenario(
-        os.path.join(os.path.dirname(hoist_plant.scenario.__file__), 'scenarios', 'short.yaml'))
+    scenario = hoist_msgs_py.scenario.load_scenario(
+        os.path.join(os.path.dirname(hoist_msgs_py.scenario.__file__), 'scenarios', 'short.yaml'))
     design = DesignModel.from_scenario_dict(scenario.design)
     overrides = [Parameter(f'design.{k}', value=float(v)) for k, v in scenario.design.items()]
     overrides += [Parameter('controller', value='mdobc'),

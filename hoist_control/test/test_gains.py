@@ -87,7 +87,7 @@ def test_scaled_scales_only_the_backstepping_gains():
 
 
 def test_the_procedure_on_the_default_scenario_gives_the_same_limit():
-    scenario = pytest.importorskip('hoist_plant.scenario')
+    scenario = pytest.importorskip('hoist_msgs_py.scenario')
     s = scenario.load_scenario()
     design = DesignModel.from_scenario_dict(s.design)
     wound = (0.0, s.profile.hoist_height_m)

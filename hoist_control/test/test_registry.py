@@ -29,8 +29,7 @@ def test_an_entry_with_an_unknown_observer_is_refused():
 
 
 def test_the_users_of_the_table_read_it():
-    from hoist_control import controllers, figures, results
+    from hoist_control import controllers
 
     assert controllers.CONTROLLERS is CONTROLLERS
     assert [controllers.mode_of(n) for n in CONTROLLERS] == list(range(len(CONTROLLERS)))
-    assert results.LABELS is LABELS and figures.DISPLAY_NAMES is DISPLAY_NAMES

@@ -1,6 +1,8 @@
-"""Topic contract, channel records, bag recorder and replay of the hoist graph.
+"""Topic contract, rig description and node runtime of the hoist graph.
 
-The contract fixes topic names, types, channel order, units and QoS for every node. The public
+The contract fixes topic names, types, channel order, units and QoS for every node; the rig
+description (:mod:`hoist_msgs_py.scenario`) is the one source of the rig's parameters for the
+plant, the observers and the controllers. The public
 API below imports without rclpy (the node modules are not part of it).
 """
 
@@ -40,18 +42,11 @@ _EXPORTS = {
     'to_msg': 'hoist_msgs_py.records',
     'from_msg': 'hoist_msgs_py.records',
     'RecordCodec': 'hoist_msgs_py.records',
-    'TopicSeries': 'hoist_msgs_py.run_record',
-    'RunRecord': 'hoist_msgs_py.run_record',
-    'record_from_arrays': 'hoist_msgs_py.run_record',
-    'BagError': 'hoist_msgs_py.bag_reader',
-    'BagTruncatedWarning': 'hoist_msgs_py.bag_reader',
-    'BagSource': 'hoist_msgs_py.bag_reader',
-    'read_run': 'hoist_msgs_py.bag_reader',
-    'BagStream': 'hoist_msgs_py.bag_stream',
-    'BagWriteError': 'hoist_msgs_py.bag_writer',
-    'BagWriter': 'hoist_msgs_py.bag_writer',
-    'WriterParams': 'hoist_msgs_py.bag_writer',
-    'write_run': 'hoist_msgs_py.bag_writer',
+    'Scenario': 'hoist_msgs_py.scenario',
+    'ScenarioError': 'hoist_msgs_py.scenario',
+    'load_scenario': 'hoist_msgs_py.scenario',
+    'load_named_scenario': 'hoist_msgs_py.scenario',
+    'packaged_scenario_path': 'hoist_msgs_py.scenario',
 }
 
 __all__ = sorted(_EXPORTS)

@@ -260,7 +260,7 @@ def decode_joint_state_rows(rows: np.ndarray, names: Sequence[str],
     """Decode JointState messages of one size given as the rows of a ``uint8`` matrix.
 
     The batch form of :func:`decode_joint_states` for a reader that cuts the messages of a
-    topic out of its storage chunks at once (``hoist_msgs_py.bag_stream``): when every row
+    topic out of its storage chunks at once (``hoist_bags.bag_stream``): when every row
     has the layout of the first (same names, frame id and tail, little endian), the stamps and
     values are cut out without one Python step per message; otherwise the rows are decoded by
     :func:`decode_joint_states`, with the same results and errors.

@@ -85,8 +85,8 @@ NODE_FACTORIES: Dict[str, str] = {
     'tdo': 'hoist_observers.tdo_node:TdoNode',
     'cdo': 'hoist_observers.cdo_node:CdoNode',
     'controller': 'hoist_control.controller_node:ControllerNode',
-    'recorder': 'hoist_msgs_py.recorder_node:Recorder',
-    'live_view': 'hoist_msgs_py.live_view_node:make_node',
+    'recorder': 'hoist_bags.recorder_node:Recorder',
+    'live_view': 'hoist_bags.live_view_node:make_node',
 }
 #: Values of ``--gc``.
 GC_MODES = ('default', 'freeze', 'off')
@@ -380,9 +380,7 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     from rclpy.executors import ExternalShutdownException
 
     from hoist_msgs_py import dds_transport
-    from hoist_msgs_py.bag_writer import BagWriteError
     from hoist_msgs_py.intra_process import IntraProcess
-    from hoist_msgs_py.live_view import LiveViewError
     from hoist_msgs_py.node_runtime import (EXIT_OK, ParameterRuleError, make_executor,
                                             normal_scheduling, quiet_sigint,
                                             real_time_setup, shut_down, spin)
@@ -397,7 +395,7 @@ def run_container(nodes: Sequence[Tuple[str, Sequence[str]]], executor_name: str
     try:
         try:
             built = build_nodes(nodes, rclpy.get_default_context(),
-                                refuse=(ParameterRuleError, BagWriteError, LiveViewError))
+                                refuse=(ParameterRuleError,))
         except ContainerError as exc:
             refuse_and_exit('hoist_container', str(exc), EXIT_BAD_ARGUMENTS)
         except Exception:

@@ -2,7 +2,7 @@
 
 Each package of the project offers its public API at the top (``from hoist_control import
 Gains``), but importing a package must stay cheap and must not pull in numba or rclpy: the bag
-analysis imports ``hoist_control.metrics`` on a machine without the control stack, and the
+analysis imports ``hoist_experiments.metrics`` on a machine without the control stack, and the
 science cores import without ROS. So a package ``__init__`` names its exports in a table
 (name -> module) and :func:`lazy_exports` imports a module only when one of its names is first
 read. This is what scipy and numpy do for their submodules.

@@ -8,7 +8,7 @@
     lambda_s: [0.1, 0.1]        # TDO time constants lambda_1, lambda_2 of (9)-(12), s (> 0)
     executor: events            # events (EventsExecutor) | single_threaded
     # The design model (8): the defaults come from the design section of this scenario
-    # (empty = the packaged paper rig, hoist_plant/scenarios/paper_rig.yaml). Any
+    # (empty = the packaged paper rig, hoist_msgs_py/scenarios/paper_rig.yaml). Any
     # design.<key> given here wins over the scenario, e.g.
     #   design.rope_ea_n: 1.4e6
     # Keys: piston_area_m2 moving_mass_kg damping_n_s_per_m leakage_m3_per_s_pa

@@ -49,11 +49,11 @@ DESIGN_KEYS: Tuple[DesignKey, ...] = tuple(
 def default_design(scenario_file: Optional[str] = None) -> Dict[str, float]:
     """Return the design-model values of a scenario (default: the paper's rig).
 
-    They come from ``hoist_plant.scenario.load_scenario(scenario_file).design``, the same source
+    They come from ``hoist_msgs_py.scenario.load_scenario(scenario_file).design``, the same source
     the offline runner uses, so a node started without a params file runs the default
     scenario's design.
     """
-    from hoist_plant.scenario import load_scenario
+    from hoist_msgs_py.scenario import load_scenario
 
     design = load_scenario(scenario_file).design
     return {k.key: float(design[k.key]) for k in DESIGN_KEYS}

@@ -121,7 +121,7 @@ def test_the_design_keys_are_the_model_fields_once():
 
     from hoist_observers.design_model import DESIGN_RULES
     from hoist_observers.design_params import DESIGN_KEYS
-    from hoist_plant.scenario import load_scenario
+    from hoist_msgs_py.scenario import load_scenario
 
     names = [f.name for f in dataclasses.fields(DesignModel)]
     assert [k.key for k in DESIGN_KEYS] == names

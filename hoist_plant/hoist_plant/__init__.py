@@ -9,11 +9,6 @@ from hoist_msgs_py.exports import lazy_exports
 #: Public name -> module that defines it (imported on first use: see
 #: :mod:`hoist_msgs_py.exports`).
 _EXPORTS = {
-    'Scenario': 'hoist_plant.scenario',
-    'ScenarioError': 'hoist_plant.scenario',
-    'load_scenario': 'hoist_plant.scenario',
-    'load_named_scenario': 'hoist_plant.scenario',
-    'packaged_scenario_path': 'hoist_plant.scenario',
     'HoistProfile': 'hoist_plant.profile',
     'RigModel': 'hoist_plant.rig',
     'rig_step_kernel': 'hoist_plant.rig',

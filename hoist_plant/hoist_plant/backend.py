@@ -84,7 +84,7 @@ class SimBackend(RigBackend):
     Parameters
     ----------
     scenario : Scenario
-        A scenario from :func:`hoist_plant.scenario.load_scenario`.
+        A scenario from :func:`hoist_msgs_py.scenario.load_scenario`.
     seed : int, optional
         Random seed; None takes the scenario's.
     """

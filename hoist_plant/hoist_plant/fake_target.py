@@ -416,7 +416,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     try:
         overrides = _parse_overrides(args.overrides, args.set)
         from hoist_plant.backend import SimBackend
-        from hoist_plant.scenario import load_scenario
+        from hoist_msgs_py.scenario import load_scenario
 
         scenario = load_scenario(args.scenario, overrides or None)
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from hoist_msgs_py.contract import HoistPhase
 
-from .scenario import ProfileParams
+from hoist_msgs_py.scenario import ProfileParams
 
 __all__ = ['HoistProfile', 'profile_velocity', 'profile_phase', 'profile_pack',
            'N_PROFILE']

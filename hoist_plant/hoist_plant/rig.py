@@ -81,10 +81,10 @@ import numpy as np
 # measurement channels: the one table (contract order)
 from hoist_msgs_py.channels import (N_Y, Y_F1, Y_K, Y_PA1, Y_PA2, Y_PB1, Y_PB2, Y_PHASE, Y_PL1,
                                     Y_SD1, Y_V1, Y_VD1, Y_VREF, Y_XP1)
-
-from .profile import HoistProfile, N_PROFILE, profile_pack, profile_phase, profile_velocity
-from .scenario import _MAX_INPUT_DELAY, Scenario
-from .sensors import adc_lsb, encoder_lsb_m, filter_alpha, quantise
+from hoist_msgs_py.scenario import MAX_INPUT_DELAY, Scenario
+from hoist_plant.profile import (HoistProfile, N_PROFILE, profile_pack, profile_phase,
+                                 profile_velocity)
+from hoist_plant.sensors import adc_lsb, encoder_lsb_m, filter_alpha, quantise
 
 __all__ = ['RigModel', 'rig_step_kernel', 'rig_reset_kernel', 'pack_params',
            'N_STATE', 'N_DYN', 'N_PARAMS', 'N_NOISE', 'N_TRUTH', 'N_Y']
@@ -98,8 +98,6 @@ S_T, S_K, S_GUST = 38, 39, 40
 S_XM, S_VM, S_EM, S_EVM, S_PLAY = 41, 43, 45, 47, 49
 S_TF = 51                # + i: tension-chain filter output (sensors.tension_filter_hz)
 S_UBUF = 53              # + i * MAX_INPUT_DELAY + j: valve commands waiting (input delay)
-#: Largest ``valve.input_delay_samples`` the kernel's command buffer holds.
-MAX_INPUT_DELAY = _MAX_INPUT_DELAY
 N_STATE = S_UBUF + 2 * MAX_INPUT_DELAY
 
 # ---- parameters -------------------------------------------------------------------------

@@ -52,7 +52,7 @@ def build_sim_backend(node: Any) -> SimBackend:
     ParameterRuleError
         If a parameter is invalid or the scenario refuses it (the message names it).
     """
-    from hoist_plant.scenario import ScenarioError, load_scenario
+    from hoist_msgs_py.scenario import ScenarioError, load_scenario
 
     path = declare(node, 'scenario', '', "scenario YAML file; '' loads the paper rig",
                    read_only=True)

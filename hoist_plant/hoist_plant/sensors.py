@@ -26,7 +26,7 @@ import math
 
 import numba
 
-from .scenario import Sensors
+from hoist_msgs_py.scenario import Sensors
 
 __all__ = ['adc_lsb', 'quantise', 'filter_alpha', 'encoder_lsb_m']
 

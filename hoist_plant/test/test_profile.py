@@ -5,7 +5,7 @@ import pytest
 
 from hoist_msgs_py.contract import HoistPhase
 from hoist_plant.profile import HoistProfile, profile_phase, profile_velocity
-from hoist_plant.scenario import load_scenario
+from hoist_msgs_py.scenario import load_scenario
 
 
 @pytest.fixture(scope='module')

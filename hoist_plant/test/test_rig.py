@@ -1,17 +1,14 @@
-import os
-
 import numba
 import numpy as np
 import pytest
 
 from hoist_msgs_py.contract import RIG_MEASUREMENT, HoistPhase
+from hoist_msgs_py.scenario import load_scenario, packaged_scenario_path
 from hoist_plant import rig as rigmod
 from hoist_plant.profile import HoistProfile
 from hoist_plant.rig import N_TRUTH, N_Y, RigModel, rig_step_kernel
-from hoist_plant.scenario import load_scenario
 
-SHORT = os.path.join(os.path.dirname(__file__), '..', 'hoist_plant', 'scenarios',
-                     'short.yaml')
+SHORT = packaged_scenario_path('short.yaml')
 CH = RIG_MEASUREMENT.index
 T1, T2 = CH('tension_1'), CH('tension_2')
 G = 9.81

@@ -13,12 +13,12 @@ import pytest
 import yaml
 
 from hoist_msgs_py.contract import RIG_MEASUREMENT
+from hoist_msgs_py.scenario import ScenarioError, load_scenario, packaged_scenario_path
 from hoist_plant import rig as rigmod
 from hoist_plant.rig import N_TRUTH, N_Y, RigModel
-from hoist_plant.scenario import ScenarioError, load_scenario
 from hoist_plant.sensors import filter_alpha
 
-SCEN = os.path.join(os.path.dirname(__file__), '..', 'hoist_plant', 'scenarios')
+SCEN = os.path.dirname(packaged_scenario_path('paper_rig.yaml'))
 SHORT = os.path.join(SCEN, 'short.yaml')
 SENS = os.path.join(SCEN, 'sensitivity')
 CH = RIG_MEASUREMENT.index

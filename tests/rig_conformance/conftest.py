@@ -171,7 +171,7 @@ def bad_commands(stamp_ns: int) -> List[Tuple[str, Any]]:
 
 def scenario_path() -> str:
     """Return the short scenario's path if it exists, else '' (the paper rig)."""
-    from hoist_plant.scenario import packaged_scenario_path
+    from hoist_msgs_py.scenario import packaged_scenario_path
 
     p = Path(packaged_scenario_path('short.yaml'))
     return str(p) if p.is_file() else ''

@@ -1,0 +1,149 @@
+import json
+import sys
+
+import pytest
+
+from hoist_experiments import experiment
+from hoist_control.controllers import CONTROLLERS
+
+
+def test_controller_lists():
+    assert experiment.parse_controllers('all') == list(CONTROLLERS)
+    assert experiment.parse_controllers(' pi, mdobc ,pi') == ['pi', 'mdobc']
+
+
+@pytest.mark.parametrize('argv,words', [
+    (['--controllers', 'pi,lqr,foo', '--out', 'x'], "'lqr', 'foo'"),
+    (['--mode', 'online', '--out', 'x'], 'online'),
+    (['--seed', '-3', '--out', 'x'], 'seed'),
+    (['--controllers', 'pi'], '--out'),
+    (['--mode', 'graph', '--rt-priority', '100', '--out', 'x'], 'priority must be an integer'),
+    (['--mode', 'graph', '--rt-priority', '50', '--out', 'x'], 'only with --mode graph --timing'),
+    (['--rt-priority', '50', '--timing', 'realtime', '--out', 'x'], 'only with --mode graph'),
+])
+def test_bad_flags_get_an_argparse_error_naming_them(argv, words, capsys):
+    with pytest.raises(SystemExit) as exc:
+        experiment.main(argv)
+    assert exc.value.code == 2
+    assert words in capsys.readouterr().err
+
+
+def test_bad_scenario_file_is_named(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        experiment.main(['--scenario', str(tmp_path / 'missing.yaml'), '--out', str(tmp_path)])
+    assert 'missing.yaml' in capsys.readouterr().err
+
+
+def test_offline_run_writes_results(tmp_path, capsys, monkeypatch):
+    scenario = pytest.importorskip('hoist_msgs_py.scenario')
+    monkeypatch.setitem(sys.modules, 'hoist_experiments.figures', None)
+    short = scenario.packaged_scenario_path('short.yaml')
+    with pytest.warns(RuntimeWarning):
+        rc = experiment.main(['--mode', 'offline', '--controllers', 'none,mdobc',
+                              '--scenario', str(short), '--seed', '1',
+                              '--out', str(tmp_path)])
+    assert rc == 0
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    assert doc['mode'] == 'offline' and list(doc['controllers']) == ['none', 'mdobc']
+    entry = doc['controllers']['mdobc']
+    assert entry['steps'] > 0 and entry['sim_s'] == pytest.approx(entry['steps'] * 1e-3)
+    assert entry['wall_s'] > 0
+    assert doc['controllers']['none']['peak_n'] > entry['peak_n']
+    out = capsys.readouterr().out
+    assert 'Table 3' in out and 'MDOBC' in out
+
+
+def _graph_stand_in(run_graph, error):
+    """A stand-in for hoist_experiments.graph: the runner given, its signal handling left out."""
+    import types
+
+    from hoist_experiments import graph
+
+    return types.SimpleNamespace(run_graph=run_graph, GraphError=error,
+                                 stop_on_signals=lambda: None,
+                                 interrupted_exit_code=graph.interrupted_exit_code)
+
+
+def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
+    scenario = pytest.importorskip('hoist_msgs_py.scenario')
+    from hoist_experiments.offline import run_offline
+    calls = {}
+
+    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True,
+                  layout='composed', **options):
+        calls.update(names=names, out_dir=out_dir, seed=seed, timing=timing, layout=layout,
+                     **options)
+        records = {n: run_offline(scen, n, seed=seed) for n in names}
+        for rec in records.values():         # what graph.run_one puts there
+            rec.meta['metrics_extra'] = {'layout': layout, 'timing': timing,
+                                         'realtime': {'ticks': 3, 'share_age_ge_1': 0.0}}
+        return records, {n: 1.0 for n in names}
+
+    monkeypatch.setitem(sys.modules, 'hoist_experiments.graph',
+                        _graph_stand_in(run_graph, RuntimeError))
+    monkeypatch.setitem(sys.modules, 'hoist_experiments.figures', None)
+    short = scenario.packaged_scenario_path('short.yaml')
+    with pytest.warns(RuntimeWarning):
+        rc = experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
+                              str(short), '--out', str(tmp_path), '--seed', '2'])
+    assert rc == 0
+    assert calls == dict(names=['pi'], out_dir=str(tmp_path), seed=2, timing='lockstep',
+                         layout='composed')
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    assert doc['mode'] == 'graph' and doc['controllers']['pi']['wall_s'] == 1.0
+    pi = doc['controllers']['pi']
+    assert pi['layout'] == 'composed' and pi['timing'] == 'lockstep'
+    assert pi['realtime'] == {'ticks': 3, 'share_age_ge_1': 0.0}
+    # real time: the priority given goes to the graph runner (none given: the processes' own)
+    with pytest.warns(RuntimeWarning):
+        assert experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
+                                str(short), '--out', str(tmp_path / 'rt'), '--timing',
+                                'realtime', '--rt-priority', '0']) == 0
+    assert calls['timing'] == 'realtime' and calls['rt_priority'] == 0
+
+
+def _fake_graph(monkeypatch, run_graph):
+    class GraphError(RuntimeError):
+        pass
+
+    monkeypatch.setitem(sys.modules, 'hoist_experiments.graph',
+                        _graph_stand_in(run_graph, GraphError))
+    monkeypatch.setitem(sys.modules, 'hoist_experiments.figures', None)
+    return GraphError
+
+
+def test_aborted_graph_run_is_reported_and_its_results_kept(tmp_path, capsys, monkeypatch):
+    scenario = pytest.importorskip('hoist_msgs_py.scenario')
+    from hoist_experiments.offline import run_offline
+
+    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True, **kw):
+        records = {n: run_offline(scen, n, seed=seed) for n in names}
+        records['pi'].meta['aborted'] = "node 'controller' exited with code -9 mid-run"
+        return records, {n: 1.0 for n in names}
+
+    _fake_graph(monkeypatch, run_graph)
+    short = scenario.packaged_scenario_path('short.yaml')
+    with pytest.warns(RuntimeWarning):
+        rc = experiment.main(['--mode', 'graph', '--controllers', 'none,pi', '--scenario',
+                              str(short), '--out', str(tmp_path)])
+    assert rc == experiment.EXIT_ABORTED
+    doc = json.loads((tmp_path / 'metrics.json').read_text())
+    assert 'code -9' in doc['controllers']['pi']['aborted']
+    assert 'aborted' not in doc['controllers']['none']
+    table = (tmp_path / 'table3.md').read_text()
+    assert 'PI (aborted)' in table and 'Aborted: PI: node' in table
+    assert "run 'pi' was aborted" in capsys.readouterr().err
+
+
+def test_graph_that_cannot_run_exits_1_naming_the_cause(tmp_path, capsys, monkeypatch):
+    pytest.importorskip('hoist_msgs_py.scenario')
+    holder = {}
+
+    def run_graph(*args, **kwargs):
+        raise holder['error']("node 'tdo' exited with code 2 at start: parameter lambda_s")
+
+    holder['error'] = _fake_graph(monkeypatch, run_graph)
+    rc = experiment.main(['--mode', 'graph', '--controllers', 'pi', '--out', str(tmp_path)])
+    assert rc == 1
+    assert "node 'tdo' exited with code 2" in capsys.readouterr().err
+    assert not (tmp_path / 'metrics.json').exists()
