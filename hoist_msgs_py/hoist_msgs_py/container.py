@@ -191,15 +191,15 @@ def share_sim_time(nodes: Sequence[Any]) -> List[Any]:
     stay true, and a node's own time source still turns its clock off if its ``use_sim_time``
     is set false later.
 
-    The node's time source is rclpy's private ``Node._time_source`` (rclpy has no public
-    accessor); where it is missing, the nodes are left as they are (each with its own
-    subscription) and an empty list is returned.
+    The time source is private to rclpy: :func:`hoist_msgs_py.rclpy_internals.time_source`.
     """
+    from hoist_msgs_py.rclpy_internals import time_source
+
     on_sim = [n for n in nodes if n.has_parameter('use_sim_time')
               and n.get_parameter('use_sim_time').value is True]
-    sources = [getattr(n, '_time_source', None) for n in on_sim]
-    if len(on_sim) < 2 or any(s is None for s in sources):
+    if len(on_sim) < 2:
         return []
+    sources = [time_source(n) for n in on_sim]
     owner = sources[0]
     for source, node in zip(sources[1:], on_sim[1:]):
         source.detach_node()

@@ -238,7 +238,8 @@ def declare(node: Any, name: str, default: Any, description: str, *,
 
 def _given(node: Any, name: str) -> Any:
     """Return the value given for ``name`` at start (params file, ``-p``), or None."""
-    p = (getattr(node, '_parameter_overrides', {}) or {}).get(name)
+    from hoist_msgs_py.rclpy_internals import parameter_overrides
+    p = parameter_overrides(node).get(name)
     return None if p is None else p.value
 
 
@@ -266,7 +267,8 @@ def warn_unknown_overrides(node: Any, known_prefixes: Sequence[str] = ()) -> Tup
 
     A typo in a params file would otherwise pass silently. Returns the unknown names.
     """
-    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    from hoist_msgs_py.rclpy_internals import parameter_overrides
+    overrides = parameter_overrides(node)
     skip = ('qos_overrides.', 'use_sim_time', 'start_type_description_service') \
         + tuple(known_prefixes)
     unknown = tuple(sorted(n for n in overrides

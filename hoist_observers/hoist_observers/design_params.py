@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Dict, Mapping, Optional, Tuple
 
 from hoist_msgs_py.node_runtime import ParameterRuleError, declare, finite_rule
+from hoist_msgs_py.rclpy_internals import parameter_overrides
 from hoist_observers.design_model import DesignModel
 
 
@@ -84,7 +85,7 @@ def declare_design(node: Any, defaults: Optional[Mapping[str, float]] = None) ->
             'Scenario YAML whose design section gives the defaults of the design.* parameters '
             '(empty: the packaged paper rig); a design.* parameter given explicitly wins.',
             read_only=True)
-        overrides = getattr(node, '_parameter_overrides', {}) or {}
+        overrides = parameter_overrides(node)
         given = {k.key: overrides[f'design.{k.key}'].value for k in DESIGN_KEYS
                  if f'design.{k.key}' in overrides}
         if len(given) == len(DESIGN_KEYS) and not scenario_file:
