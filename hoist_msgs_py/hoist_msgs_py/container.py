@@ -49,9 +49,8 @@ says so once and the container goes on (:func:`hoist_msgs_py.node_runtime.real_t
 Combine with ``--gc freeze`` (the default). See docs/timing.md.
 
 Sim time (``--sim-time``): every node on ``use_sim_time`` would subscribe to ``/clock`` on its
-own, and each of those deliveries is a Python callback at every sample (in lock-step the four
-of tdo, cdo, controller and recorder cost about a third of the process's CPU per step,
-``bench/graph_lockstep.py --sim-time``). ``shared`` (the default) gives the process ONE
+own, and each of those deliveries is a Python callback at every sample (docs/timing.md, Third
+round). ``shared`` (the default) gives the process ONE
 ``/clock`` subscription: :func:`share_sim_time` keeps the time source of the first node on sim
 time and attaches the clocks of the others to it (rclpy's ``TimeSource.attach_clock``, the way
 one time source drives several clocks), so every node reads the same time as before, set by

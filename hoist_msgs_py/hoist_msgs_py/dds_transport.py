@@ -3,9 +3,8 @@
 Why: a reader process killed with SIGKILL can die holding the inter-process mutex of its
 shared-memory port. Every writer that then pushes a sample to that port waits in
 ``SharedMemManager::Port::try_push`` -> ``boost::interprocess::interprocess_mutex::lock()``
-for the lock timeout Fast DDS is built with (1 s), inside ``publish()`` and with the GIL held:
-the rig's loop stood still for 1.0 s to 2.7 s after ``kill -9`` of a reader (gdb backtrace and
-figures in docs/real-rig.md). Over UDP a dead reader costs nothing. With
+for the lock timeout Fast DDS is built with (1 s), inside ``publish()`` and with the GIL held
+(docs/real-rig.md, Known limits of the host side). Over UDP a dead reader costs nothing. With
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps (8.4) always adds the shared-memory
 transport and ignores ``FASTDDS_BUILTIN_TRANSPORTS`` and any XML profile, so on one host this
 module swaps ``LOCALHOST`` for an equivalent packaged profile (UDP on 127.0.0.1 only, unicast

@@ -559,16 +559,11 @@ def diagnostic_array(stamp_ns: int, statuses: Sequence[Any]) -> Any:
 class StatusSlot:
     """When a node's periodic ``/diagnostics`` status is built and published.
 
-    Building and publishing a status costs a node 0.1-0.9 ms (cold code, the message's key-value
-    strings, a graph query or two). Published from its own timer it lands wherever the timer
-    fires, often between a measurement and the command of that sample, and in a composed
-    process every node's 1 s timer fires in the same millisecond. So the timer only makes the
-    status due (:meth:`due`); the node calls :meth:`after_output` with the sample ``k`` it has
-    just published its output of, and the status goes out then, in the slack before the next
-    tick, and only if no other node of the process has sent its status in sample ``k`` (the
-    slot is process-wide: the statuses of a composed process fall in successive samples). A
-    node that publishes nothing (idle, before the run, after it) sends its status from the
-    timer at once, as before. Content, period and stamp are the node's, unchanged.
+    A status must not land between a measurement and its command (docs/timing.md, Second
+    round). The timer only makes it due (:meth:`due`); the node calls :meth:`after_output`
+    with the sample ``k`` it has just published its output of, and the status goes out then,
+    unless another node of the process sent one in sample ``k`` (the slot is process-wide). An
+    idle node sends its status from the timer at once.
 
     Parameters
     ----------
@@ -703,9 +698,8 @@ def normal_scheduling() -> int:
 
     For the teardown after a real-time spin: the executor's thread and the threads it started
     (which inherited SCHED_FIFO) go back to ``SCHED_OTHER`` before the executor and the nodes
-    are destroyed (lowering a priority needs no permission). A composed real-time container
-    destroyed under SCHED_FIFO died in it now and then (``malloc_consolidate(): unaligned
-    fastbin chunk detected``, docs/timing.md); at normal priority it did not.
+    are destroyed (lowering a priority needs no permission): a teardown under SCHED_FIFO can
+    crash (docs/timing.md, Before sample 0).
     """
     import os
 
@@ -826,8 +820,8 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1,
 
     The ``EventsExecutor`` is spun in batches: ``spin_until_future_complete`` of a future
     nobody completes, ``timeout_s`` at a time, handles every event of that time in C++ before
-    it returns, where ``spin_once`` came back to Python after each callback (in a composed
-    process, 30 times a sample: about a quarter of its CPU, docs/timing.md). Other executors
+    it returns, where ``spin_once`` came back to Python after each callback (docs/timing.md,
+    Composition). Other executors
     get ``spin_once(timeout_s)``. Only the nodes that have an ``exit_code`` attribute when the
     loop starts are asked. ``until`` (an ``rclpy.task.Future``): once it is done, its result
     is returned or its exception raised (the intra-process delivery's failure,
@@ -866,10 +860,9 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1,
 def teardown_deadline(timeout_s: float = TEARDOWN_TIMEOUT_S) -> Iterator[None]:
     """Bound the teardown in the block: past ``timeout_s``, print every stack and exit 1.
 
-    A node process hung at shutdown twice in the loaded test runs of issue 10: its main thread
-    stayed inside ``Node.destroy_node``'s native call, holding the GIL, so neither SIGINT nor
-    SIGTERM could end it (Python signal handlers run only between bytecodes) and no Python
-    thread could time it out. ``faulthandler``'s watchdog is a C thread that needs no GIL: it
+    A teardown blocked in a native call holding the GIL can be ended neither by a signal
+    handler nor by a Python thread (docs/real-rig.md, Known limits of the host side).
+    ``faulthandler``'s watchdog is a C thread that needs no GIL: it
     writes ``Timeout (0:00:08)!`` and every thread's Python stack to stderr, then calls
     ``_exit(1)`` (:data:`EXIT_TEARDOWN_HUNG`). Whatever the block finished before (a recorder
     closes its bag first in its ``destroy_node``) is kept; a normal teardown cancels the timer.

@@ -11,10 +11,8 @@ def refuse_and_exit(label: str, message: str, code: int) -> NoReturn:
     """Print why a node refused to start (``<label>: <message>`` on stderr) and end at once.
 
     The half-built node is not destroyed and rclpy is not shut down: tearing down a Fast DDS
-    participant a moment after creating it can livelock inside Fast DDS
-    (``DomainParticipant::set_listener`` spinning while discovery callbacks run; a
-    ``controller`` refusing its parameter hung there in a CI rehearsal). A process that
-    refuses its parameters holds nothing else to release, and its peers see it leave.
+    participant just created can livelock (docs/real-rig.md, Known limits of the host side).
+    The process holds nothing else to release, and its peers see it leave.
 
     Parameters
     ----------
