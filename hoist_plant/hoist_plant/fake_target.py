@@ -369,8 +369,8 @@ def _parse_overrides(text: str, items: Sequence[str]) -> Dict[str, Any]:
 def warm_up(backend_factory: Callable[[], Any]) -> None:
     """Open and step a throw-away backend once, so the first real step is not slow.
 
-    The rig model's compiled kernels load on first use (about 10 ms); a real-time target is
-    warm before the host connects, and so is the fake one.
+    The rig model's compiled kernels load on first use; a real-time target is warm before the
+    host connects, and so is the fake one.
     """
     b = backend_factory()
     try:

@@ -13,9 +13,8 @@ The supervisor's rules (see ``docs/timing.md``):
 - A command must be stamped within a plausible window around the rig's own sample ``k`` (when the
   caller says which sample that is): never after ``k`` (no command can be computed from a
   sample not yet published: counted *future*), and not more than ``max_lag_samples`` before it
-  nor before sample 0 (counted *stale*). Without the window one command stamped hours ahead
-  was taken as fresh and made every later, correct command stale: the watchdog then tripped
-  on a living controller.
+  nor before sample 0 (counted *stale*), so that one rogue stamp cannot make every later,
+  correct command stale.
 - The watchdog is armed by the first fresh command (or :meth:`SafetySupervisor.arm`). When
   armed and no fresh command came for ``command_timeout_s`` of wall time, it latches a fault;
   the fault text says how many commands came meanwhile and were refused, by reason (a
