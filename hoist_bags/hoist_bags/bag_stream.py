@@ -1,7 +1,7 @@
 """Read a bag's channel records in batches, with memory bounded whatever the bag's length (pure).
 
-:func:`~hoist_bags.bag_reader.read_run` holds a whole bag in memory (about 8 GB for an hour
-at 1 kHz). :class:`BagStream` yields it as batches of decoded samples instead, each
+:func:`~hoist_bags.bag_reader.read_run` holds a whole bag in memory (docs/bags.md,
+Streaming). :class:`BagStream` yields it as batches of decoded samples instead, each
 ``{topic name: TopicSeries}`` for a few megabytes of the bag, so that an analysis can
 accumulate what it needs and drop the samples:
 

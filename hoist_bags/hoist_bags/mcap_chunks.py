@@ -1,8 +1,8 @@
 """A lean sequential walk over MCAP files, chunk by chunk, for reading long bags fast (pure).
 
-mcap's ``StreamReader`` builds one Python object per message and per message-index entry, which
-costs about 5 us a message: an hour at 1 kHz (22 million messages) would take two minutes just
-to walk. This walker reads the top-level records itself and hands out each chunk's records as
+mcap's ``StreamReader`` builds one Python object per message and per message-index entry, too
+slow for an hour-long bag (docs/bags.md, Streaming). This walker reads the top-level records
+itself and hands out each chunk's records as
 one buffer with the record offsets of its messages per channel, taken from the chunk's
 ``MessageIndex`` records with numpy (no Python step per message); a chunk without them, or one
 that brings new channels, is walked record by record. A reader then cuts the messages of one
@@ -90,7 +90,7 @@ class McapChunks:
     files : sequence of Path
         The storage files, in order.
     validate_crc : bool
-        Check each chunk's CRC (zlib.crc32, about 1 GB/s).
+        Check each chunk's CRC (zlib.crc32).
     """
 
     def __init__(self, files: Sequence[Path], validate_crc: bool = True) -> None:
