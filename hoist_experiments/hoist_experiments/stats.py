@@ -1,4 +1,4 @@
-r"""Shares with Wilson intervals, the paper's claims, rank correlations (issue 11).
+r"""Shares with Wilson intervals, the paper's claims, rank correlations (docs/robustness.md).
 
 The Wilson score interval of a share :math:`\hat p = k / n` (Wilson 1927; Agresti and Coull
 1998):
