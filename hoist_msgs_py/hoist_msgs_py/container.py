@@ -50,9 +50,9 @@ Combine with ``--gc freeze`` (the default). See docs/timing.md.
 
 Sim time (``--sim-time``): every node on ``use_sim_time`` would subscribe to ``/clock`` on its
 own, and each of those deliveries is a Python callback at every sample (docs/timing.md, Third
-round). ``shared`` (the default) gives the process ONE
-``/clock`` subscription: :func:`share_sim_time` keeps the time source of the first node on sim
-time and attaches the clocks of the others to it (rclpy's ``TimeSource.attach_clock``, the way
+round). ``shared`` (the default) gives the process ONE ``/clock`` subscription:
+:func:`share_sim_time` keeps the time source of the first node on sim time and attaches the
+clocks of the others to it (rclpy's ``TimeSource.attach_clock``, the way
 one time source drives several clocks), so every node reads the same time as before, set by
 one callback. ``per-node`` leaves each node its own subscription (what a node gets when it runs
 alone). The first node's ``use_sim_time`` then governs the shared subscription.

@@ -821,9 +821,9 @@ def spin(executor: Any, nodes: Sequence[Any], timeout_s: float = 0.1,
     The ``EventsExecutor`` is spun in batches: ``spin_until_future_complete`` of a future
     nobody completes, ``timeout_s`` at a time, handles every event of that time in C++ before
     it returns, where ``spin_once`` came back to Python after each callback (docs/timing.md,
-    Composition). Other executors
-    get ``spin_once(timeout_s)``. Only the nodes that have an ``exit_code`` attribute when the
-    loop starts are asked. ``until`` (an ``rclpy.task.Future``): once it is done, its result
+    Composition). Other executors get ``spin_once(timeout_s)``. Only the nodes that have an
+    ``exit_code`` attribute when the loop starts are asked. ``until`` (an
+    ``rclpy.task.Future``): once it is done, its result
     is returned or its exception raised (the intra-process delivery's failure,
     :attr:`hoist_msgs_py.intra_process.IntraProcess.failed`).
     """
@@ -862,9 +862,9 @@ def teardown_deadline(timeout_s: float = TEARDOWN_TIMEOUT_S) -> Iterator[None]:
 
     A teardown blocked in a native call holding the GIL can be ended neither by a signal
     handler nor by a Python thread (docs/real-rig.md, Known limits of the host side).
-    ``faulthandler``'s watchdog is a C thread that needs no GIL: it
-    writes ``Timeout (0:00:08)!`` and every thread's Python stack to stderr, then calls
-    ``_exit(1)`` (:data:`EXIT_TEARDOWN_HUNG`). Whatever the block finished before (a recorder
+    ``faulthandler``'s watchdog is a C thread that needs no GIL: it writes ``Timeout
+    (0:00:08)!`` and every thread's Python stack to stderr, then calls ``_exit(1)``
+    (:data:`EXIT_TEARDOWN_HUNG`). Whatever the block finished before (a recorder
     closes its bag first in its ``destroy_node``) is kept; a normal teardown cancels the timer.
     """
     out = sys.stderr
