@@ -24,7 +24,6 @@ import warnings
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'hoist_bags' / 'test'))
 
 from hoist_experiments.analyze import analyze  # noqa: E402
 from hoist_msgs_py import contract as c  # noqa: E402
@@ -107,7 +106,7 @@ def bench_recorder(tmp: Path, seconds: float, kill: bool) -> None:
     rec = subprocess.Popen([str(Path(sys.executable).parent / 'recorder'), '--ros-args', '-p',
                             f'output:={bag}'], env=env, stdout=log, stderr=subprocess.STDOUT,
                            preexec_fn=child_setup())
-    graph = subprocess.Popen([sys.executable, str(ROOT / 'hoist_bags/test/fake_graph.py'),
+    graph = subprocess.Popen([sys.executable, str(ROOT / 'tests/fake_graph.py'),
                               '--samples', str(samples), '--wait-subscribers', '1'], env=env,
                              stdout=subprocess.PIPE, text=True, preexec_fn=child_setup())
     rss, published = [], 0

@@ -34,7 +34,6 @@ import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'hoist_bags' / 'test'))
 
 from hoist_msgs_py import contract as c  # noqa: E402
 from hoist_bags.bag_writer import write_run  # noqa: E402

@@ -9,10 +9,6 @@ other.
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional
@@ -22,9 +18,8 @@ import pytest
 
 from hoist_msgs_py.contract import RIG_STATUS
 from hoist_msgs_py.domains import DomainLeases, allocate_domain
+from toolkit import Procs, isolated_env
 
-REPO = Path(__file__).resolve().parents[1]
-VENV_BIN = Path(sys.executable).parent
 #: Domain ids held for the whole session (module- and session-scoped fixtures).
 SESSION_DOMAINS = DomainLeases()
 _session_keys = iter(range(10**9))
@@ -59,11 +54,9 @@ def domain_id() -> Any:
 @pytest.fixture
 def ros_env(monkeypatch: pytest.MonkeyPatch, domain_id: int) -> Dict[str, str]:
     """Environment of an isolated ROS graph (also applied to this process)."""
-    dom = str(domain_id)
-    monkeypatch.setenv('ROS_DOMAIN_ID', dom)
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env = dict(os.environ)
-    env['PYTHONUNBUFFERED'] = '1'
+    env = isolated_env(domain_id)
+    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        monkeypatch.setenv(key, env[key])
     return env
 
 
@@ -82,41 +75,6 @@ def new_domain_id() -> Callable[[], int]:
 def tiny_scenario() -> Any:
     from hoist_msgs_py.scenario import load_scenario
     return load_scenario(overrides=TINY_OVERRIDES)
-
-
-class Procs:
-    """Node processes a test started; all are stopped (SIGINT, then SIGKILL) at teardown."""
-
-    def __init__(self, env: Dict[str, str], log_dir: Path) -> None:
-        self.env = env
-        self.log_dir = log_dir
-        self.procs: List[subprocess.Popen] = []
-        self.logs: Dict[int, Path] = {}
-
-    def start(self, exe: str, *ros_args: str, name: Optional[str] = None) -> subprocess.Popen:
-        path = VENV_BIN / exe if not os.path.isabs(exe) else Path(exe)
-        log = self.log_dir / f'{name or Path(exe).name}-{len(self.procs)}.log'
-        fh = open(log, 'w')
-        argv = [str(path)] + (['--ros-args', *ros_args] if ros_args else [])
-        p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env)
-        fh.close()
-        self.procs.append(p)
-        self.logs[p.pid] = log
-        return p
-
-    def output(self, p: subprocess.Popen) -> str:
-        return self.logs[p.pid].read_text(errors='replace')
-
-    def stop_all(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
 
 
 @pytest.fixture

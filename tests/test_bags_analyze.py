@@ -12,11 +12,10 @@ from hoist_experiments.figures import phase_spans, write_figures
 from hoist_msgs_py import contract as c
 from hoist_bags.bag_reader import read_run
 from hoist_bags.bag_writer import write_run
+from hoist_bags.synthetic import synthetic_run
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'hoist_bags' / 'test'))
-sys.path.insert(0, str(ROOT / 'bags' / 'fixtures'))
-from synthetic import synthetic_run  # noqa: E402
+sys.path.insert(0, str(ROOT / 'bags' / 'fixtures'))     # make_fixture.py, a script
 
 TINY = {'profile.idle_start_s': 0.05, 'profile.hoist_height_m': 0.1,
         'profile.peak_speed_mps': 0.5, 'profile.accel_time_s': 0.1, 'profile.stop_s': 0.05,

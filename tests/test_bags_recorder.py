@@ -1,10 +1,8 @@
 """The recorder as a process, fed by a fake 1 kHz graph: format, clean close, kill -9, drops."""
 
 import json
-import pathlib
 import signal
 import socket
-import sys
 import time
 
 import numpy as np
@@ -13,15 +11,14 @@ import yaml
 
 from hoist_msgs_py import contract as c
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'hoist_bags' / 'test'))
-from rosproc import Procs, published_by, ros_env, wait_for  # noqa: E402
+from toolkit import Procs, isolated_env, published_by, wait_for
 
 SAMPLES = 2000
 
 
 def _record(tmp, domain, samples, stop_signal):
     """Record a fake graph run of ``samples`` at 1 kHz, stop the recorder with a signal."""
-    procs = Procs(ros_env(domain), tmp)
+    procs = Procs(isolated_env(domain), tmp)
     try:
         rec = procs.recorder(tmp / 'bag', 'label:=pi')
         graph = procs.fake_graph(samples)
@@ -107,7 +104,7 @@ def test_sigterm_closes_the_bag_cleanly(tmp_path, domain_id):
 
 
 def test_kill_9_mid_run_loses_under_10_percent(tmp_path, domain_id):
-    procs = Procs(ros_env(domain_id), tmp_path)
+    procs = Procs(isolated_env(domain_id), tmp_path)
     try:
         rec = procs.recorder(tmp_path / 'bag')
         graph = procs.fake_graph(4000)
@@ -137,7 +134,7 @@ def test_kill_9_mid_run_loses_under_10_percent(tmp_path, domain_id):
 def test_recorder_refuses_a_non_empty_output_and_bad_parameters(tmp_path, domain_id):
     (tmp_path / 'old').mkdir()
     (tmp_path / 'old' / 'keep.txt').write_text('precious')
-    procs = Procs(ros_env(domain_id), tmp_path)
+    procs = Procs(isolated_env(domain_id), tmp_path)
     try:
         p = procs.recorder(tmp_path / 'old', name='old')
         assert p.wait(20) == 2

@@ -4,7 +4,6 @@ import csv
 import json
 import math
 import pathlib
-import sys
 import warnings
 
 import numpy as np
@@ -19,10 +18,9 @@ from hoist_bags.bag_reader import BagSkippedWarning, read_run
 from hoist_bags.bag_writer import BagWriter, write_run
 from hoist_msgs_py.cdr import encode_joint_state
 from hoist_bags.run_record import TopicSeries, record_from_arrays
+from hoist_bags.synthetic import synthetic_run
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'hoist_bags' / 'test'))
-from synthetic import synthetic_run  # noqa: E402
 
 FIXTURE = ROOT / 'bags' / 'fixtures' / 'tiny'
 H, S, L, I0 = (int(c.HoistPhase.HOIST), int(c.HoistPhase.STOP), int(c.HoistPhase.LOWER),

@@ -1,8 +1,6 @@
 """hoist-replay: recorded timing and /clock, bad flags, and the re-run-an-observer workflow."""
 
 import json
-import pathlib
-import sys
 import time
 
 import numpy as np
@@ -13,9 +11,8 @@ from hoist_bags.bag_reader import read_run
 from hoist_bags.bag_writer import write_run
 from hoist_bags.replay_node import main as replay_main
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / 'hoist_bags' / 'test'))
-from rosproc import BIN, Procs, ros_env, wait_for  # noqa: E402
-from synthetic import synthetic_run  # noqa: E402
+from toolkit import Procs, VENV_BIN, isolated_env, wait_for
+from hoist_bags.synthetic import synthetic_run
 
 
 @pytest.fixture(scope='module')
@@ -69,12 +66,12 @@ class Listener:
 
 
 def _replay_and_listen(tmp_path, domain, bag, *flags, expect):
-    env = ros_env(domain)
+    env = isolated_env(domain)
     listener = Listener(domain)
     procs = Procs(env, tmp_path)
     try:
-        p = procs.start([BIN / 'hoist-replay', bag, '--wait-for-subscribers', '1',
-                         '--delay', '0.3', *flags], 'replay')
+        p = procs.run([VENV_BIN / 'hoist-replay', bag, '--wait-for-subscribers', '1',
+                      '--delay', '0.3', *flags], 'replay')
         listener.spin_until(lambda: len(listener.y) >= expect or p.poll() is not None, 30)
         listener.spin_until(lambda: p.poll() is not None, 10)
         listener.spin_until(lambda: False, 0.2)
@@ -179,20 +176,20 @@ def _rerun(tmp_path, domain, bag, node_argv, name, replayed, recorded):
     A warm-up pass over the last 0.1 s first: a node's first sample is slow (its numba core
     loads then) and it would miss the first few hundred samples of a 1 kHz replay.
     """
-    procs = Procs(ros_env(domain), tmp_path)
+    procs = Procs(isolated_env(domain), tmp_path)
     new = tmp_path / f'rerun_{name}'
     try:
-        node = procs.start([BIN / name, '--ros-args', '-p', 'use_sim_time:=true', *node_argv],
-                           name)
-        warm = procs.start([BIN / 'hoist-replay', bag, '--topics', *replayed,
-                            '--start-offset', '0.9', '--wait-for-subscribers', '1'], 'warm')
+        node = procs.run([VENV_BIN / name, '--ros-args', '-p', 'use_sim_time:=true', *node_argv],
+                         name)
+        warm = procs.run([VENV_BIN / 'hoist-replay', bag, '--topics', *replayed,
+                         '--start-offset', '0.9', '--wait-for-subscribers', '1'], 'warm')
         assert warm.wait(60) == 0, procs.output(warm)
         rec = procs.recorder(new, f'label:=rerun_{name}',
                              f'topics:=[{", ".join(recorded)}, /clock]')
         _wait_recorder_matched(domain, recorded[-1])     # the node's output is recorded
         # half speed: headroom for the node and the recorder on a loaded 2-core machine
-        rp = procs.start([BIN / 'hoist-replay', bag, '--topics', *replayed,
-                          '--wait-for-subscribers', '2', '--rate', '0.5'], 'replay')
+        rp = procs.run([VENV_BIN / 'hoist-replay', bag, '--topics', *replayed,
+                       '--wait-for-subscribers', '2', '--rate', '0.5'], 'replay')
         assert rp.wait(60) == 0, procs.output(rp)
         wait_for(lambda: 'replayed' in procs.output(rp), 5, 'replay done')
         time.sleep(0.5)

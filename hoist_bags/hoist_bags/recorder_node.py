@@ -146,8 +146,12 @@ class Recorder(Node):
             raise ParameterRuleError(f'parameter {err}') from None
         output = Path(p_out) if p_out else default_output(p_label)
         self._topics: List[Topic] = [known[n] for n in p_topics]
-        self.writer = BagWriter(output, namespace=self.get_namespace(), topics=self._topics,
-                                label=p_label or None, custom_data=custom, params=params)
+        try:        # an output that exists or cannot be made: a refused parameter
+            self.writer = BagWriter(output, namespace=self.get_namespace(),
+                                    topics=self._topics, label=p_label or None,
+                                    custom_data=custom, params=params)
+        except BagWriteError as err:
+            raise ParameterRuleError(str(err)) from None
         self.live: Optional[LiveViewServer] = None
         if p_live >= 0:
             self.live = LiveViewServer(live_channels(self.get_namespace(), list(p_topics)),
@@ -155,9 +159,9 @@ class Recorder(Node):
                                        **live_args).start()
         try:
             self.writer.open()
-        except BagWriteError as err:        # e.g. the output exists: a refused parameter
+        except BagWriteError as err:
             self._stop_live()
-            raise ParameterRuleError(f'parameter output: {err}') from None
+            raise ParameterRuleError(str(err)) from None
         except BaseException:
             self._stop_live()
             raise

@@ -1,8 +1,6 @@
 """Bag writer and reader without ROS: encoding, determinism, recovery, bad input."""
 
-import pathlib
 import random
-import sys
 import warnings
 
 import numpy as np
@@ -13,8 +11,7 @@ from hoist_bags.bag_reader import BagError, BagTruncatedWarning, read_run
 from hoist_bags.bag_writer import (BagWriteError, BagWriter, WriterParams, check_output_path,
                                    encode_clock, encode_record, header_stamp_ns, write_run)
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from synthetic import synthetic_run  # noqa: E402
+from hoist_bags.synthetic import synthetic_run
 
 
 def _ts():

@@ -13,7 +13,7 @@ from hoist_bags.bag_writer import BagWriter, write_run
 from hoist_msgs_py.cdr import encode_joint_state as encode_record
 from hoist_bags.mcap_chunks import McapChunks
 
-from synthetic import synthetic_run
+from hoist_bags.synthetic import synthetic_run
 
 FIXTURE = pathlib.Path(__file__).resolve().parents[2] / 'bags' / 'fixtures' / 'tiny'
 

@@ -1,7 +1,5 @@
 """The replay loop without ROS: pacing, /clock before each stamp, offset, loop."""
 
-import pathlib
-import sys
 import time
 
 import pytest
@@ -11,8 +9,7 @@ from hoist_bags.bag_reader import BagSource
 from hoist_bags.bag_writer import header_stamp_ns, write_run
 from hoist_bags.replay_node import ReplayError, replay, select_topics
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from synthetic import synthetic_run  # noqa: E402
+from hoist_bags.synthetic import synthetic_run
 
 
 class Pub:

@@ -1,12 +1,14 @@
-"""A synthetic run (no ROS, no rig model) for the bag tests and benchmarks."""
+"""A synthetic run (no ROS, no rig model) for the bag tests, benchmarks and the fixture bag."""
 
 import numpy as np
 
+from hoist_bags.run_record import RunRecord, record_from_arrays
 from hoist_msgs_py import contract as c
-from hoist_bags.run_record import record_from_arrays
+
+__all__ = ['synthetic_run']
 
 
-def synthetic_run(n: int, controller: str = 'synthetic', seed: int = 0):
+def synthetic_run(n: int, controller: str = 'synthetic', seed: int = 0) -> RunRecord:
     """Return a RunRecord of n samples whose channels look like a hoisting run."""
     rng = np.random.default_rng(seed)
     k = np.arange(n)
