@@ -21,6 +21,7 @@ import pytest
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
 from hoist_plant.backend import RigBackend
+from hoist_plant.rig_states import LIFECYCLE_STATES
 
 A_AGE = RIG_APPLIED.index('command_age_samples')
 A_LAT = RIG_APPLIED.index('command_latency_s')
@@ -357,15 +358,17 @@ def test_every_transition_id_from_every_primary_state_is_answered(lifecycle_clie
             answered[state, tid] = ok
             assert ok is (goal is not None), (state, tid)
             assert rig.lifecycle_state == (goal or state), (state, tid)
+            assert rig.state in LIFECYCLE_STATES[rig.lifecycle_state], (state, tid, rig.state)
             if goal is not None:
                 getattr(rig, BACK[tid])()
                 assert rig.lifecycle_state == state, (state, tid)
+                assert rig.state in LIFECYCLE_STATES[state], (state, tid, rig.state)
             assert rig.exit_code is None, (state, tid)
         # a label the state lacks: refused by label too
         assert c.change(0, 'configure' if state != 'unconfigured' else 'activate') is False
         assert rig.lifecycle_state == state
     assert c.change(7)                              # active -> shutdown
-    assert rig.lifecycle_state == 'finalized'
+    assert rig.lifecycle_state == 'finalized' and rig.state in LIFECYCLE_STATES['finalized']
     for tid in range(256):
         assert c.change(tid) is False, ('finalized', tid)
         assert rig.lifecycle_state == 'finalized'

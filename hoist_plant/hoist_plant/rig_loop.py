@@ -7,6 +7,14 @@ spins: the node calls it from its callbacks and the process owns the executor
 Clock, publishing, logging and the graph's connection counts are injected, as
 :class:`hoist_plant.safety.SafetySupervisor` takes its clock.
 
+Its state (:class:`hoist_plant.rig_states.RigState`) moves only by the one transition table,
+:data:`hoist_plant.rig_states.TRANSITIONS`; what each state does on a tick is the loop's table
+``_tick_of``. The parts it is made of are pure and tested alone: the start conditions
+(:class:`hoist_plant.start_gate.StartGate`), the real-time schedule and its catch-up rule
+(:class:`hoist_plant.realtime_schedule.RealtimeSchedule`), the timing statistics
+(:class:`hoist_plant.rig_stats.RigStats`), the summary of refused commands
+(:class:`hoist_plant.rejection_log.RejectionLog`) and the safety layer.
+
 Who calls what:
 
 - :meth:`RigLoop.command` on every valve command (the subscription callback): the safety layer
@@ -28,7 +36,7 @@ Who calls what:
 What the rig refuses (malformed, non-finite, stale, future) or clamps is counted on the status
 and summed up in one WARN line at most every :data:`REJECTION_LOG_PERIOD_S` while it keeps
 coming (counts by reason since the last line, the newest offender). After a successful reset
-the state is :data:`RESET_WAITING` until a command is applied again, then ``running``.
+the status says :data:`RESET_WAITING` until a command is applied again, then ``running``.
 
 Timing (``docs/timing.md``):
 
@@ -50,7 +58,8 @@ Where this departs from the node loop it replaces: the wait for the command in l
 longer a ``spin_once`` with a timeout up to the watchdog's deadline but a timer tick of
 :attr:`RigLoop.tick_period_s` (at most 5 ms), so the watchdog trips up to one tick late; the
 real-time tick is the node's timer of period dt; rcl skips the periods a late timer missed, so a
-loop behind its schedule steps up to :data:`CATCH_UP_STEPS` samples per timer call while a step
+loop behind its schedule steps up to
+:data:`hoist_plant.realtime_schedule.CATCH_UP_STEPS` samples per timer call while a step
 costs less than a period (the old loop stepped back to back and took one callback between
 two steps; a subscription takes one message per executor round, so a slow loop that stepped
 twice per round would fall behind its commands), and counts an overrun. (A guard condition the
@@ -69,7 +78,12 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 import numpy as np
 
 from hoist_plant.backend import RigBackend, RigBackendError
-from hoist_plant.safety import SafetyLimits, SafetySupervisor, refusal_text
+from hoist_plant.realtime_schedule import RealtimeSchedule
+from hoist_plant.rejection_log import REJECTION_LOG_PERIOD_S, RejectionLog
+from hoist_plant.rig_states import RigEvent, RigState, RigStateMachine
+from hoist_plant.rig_stats import RigStats
+from hoist_plant.safety import SafetyLimits, SafetySupervisor
+from hoist_plant.start_gate import GO, TIMEOUT, StartGate
 
 __all__ = ['RigLoop', 'RigLoopParams', 'TIMING_MODES', 'EXIT_OK', 'EXIT_FAULT',
            'EXIT_BACKEND_ERROR', 'EXIT_START_TIMEOUT', 'WARMUP_WATCHDOG_S', 'LOCKSTEP_TICK_S',
@@ -86,13 +100,13 @@ TIMING_MODES = ('lockstep', 'realtime')
 WARMUP_WATCHDOG_S = 2.0
 #: Longest tick period in lock-step (watchdog, first-command timeout, start, status), s.
 LOCKSTEP_TICK_S = 0.005
-#: Real time: samples stepped at most per timer call when the loop is behind its schedule
-#: and a step is cheap (rcl skips the periods a late timer missed).
-CATCH_UP_STEPS = 2
-#: At most one WARN line summing up refused (and clamped) commands per this wall time, s.
-REJECTION_LOG_PERIOD_S = 1.0
-#: The state after a successful reset until a command is applied again.
+#: The status text after a successful reset until a command is applied again.
 RESET_WAITING = 'reset: waiting for a fresh command'
+
+# The states the hot path compares with (module globals: no enum attribute lookup per tick).
+_INACTIVE, _START, _LOCKSTEP = RigState.INACTIVE, RigState.START, RigState.LOCKSTEP
+_REALTIME, _FAULT, _EXIT = RigState.REALTIME, RigState.FAULT, RigState.EXIT
+_OPEN, _CLOSED = RigState.OPEN, RigState.CLOSED
 
 
 @dataclass(frozen=True)
@@ -124,44 +138,12 @@ class _NullLog:
     warning = error = info
 
 
-class _Series:
-    """A growing numpy series (amortised doubling): the status reads it without a list copy.
-
-    The rig's status reads every latency and command age of the run twice a second; from a
-    list that was a conversion of 30 000 floats (0.7 ms here at the end of the paper profile)
-    on top of the quantiles, in the 1 ms tick.
-    """
-
-    __slots__ = ('_buf', '_n')
-
-    def __init__(self, dtype: Any) -> None:
-        self._buf = np.empty(1024, dtype=dtype)
-        self._n = 0
-
-    def reserve(self, n: int) -> None:
-        """Hold ``n`` values without growing, every page touched now (not in a tick)."""
-        if n > self._buf.size:
-            buf = np.zeros(n, dtype=self._buf.dtype)
-            buf[:] = 0                              # fault the pages in before sample 0
-            buf[:self._n] = self._buf[:self._n]
-            self._buf = buf
-
-    def append(self, value: float) -> None:
-        if self._n == self._buf.size:
-            self._buf = np.concatenate([self._buf, np.empty_like(self._buf)])
-        self._buf[self._n] = value
-        self._n += 1
-
-    def __len__(self) -> int:
-        return self._n
-
-    def since(self, start: int) -> np.ndarray:
-        """Return a view of the values from index ``start`` on."""
-        return self._buf[start:self._n]
-
-
-class RigLoop:
+class RigLoop(RigStateMachine):
     """Timing, safety and statistics of the rig, driven by callbacks (see the module docstring).
+
+    Its :attr:`state` (a :class:`hoist_plant.rig_states.RigState`) changes only through the
+    transition table :data:`hoist_plant.rig_states.TRANSITIONS`; :attr:`status_text` is what
+    the status says about it (``running``, ``fault``, ``profile complete`` ...).
 
     Parameters
     ----------
@@ -190,6 +172,7 @@ class RigLoop:
                  report: Callable[[str, str, Dict[str, Any], int], None],
                  connections: Callable[[], Tuple[int, int]] = lambda: (0, 0),
                  log: Any = None, hardware_id: str = '') -> None:
+        super().__init__(RigState.OPEN)
         self.backend = backend
         self.params = params
         self._wall = clock
@@ -202,44 +185,47 @@ class RigLoop:
         if not (math.isfinite(self.dt_s) and self.dt_s > 0):
             raise ValueError(f'backend dt_s must be > 0, got {self.dt_s!r}')
         self.safety = SafetySupervisor(params.limits, clock, self._command_window())
+        self.stats = RigStats(params.timing == 'lockstep', params.realtime_warmup_samples,
+                              clock)
+        self._schedule = RealtimeSchedule(clock, self._step_realtime)
+        self._rejections = RejectionLog(clock, self._log)
+        self._gate = StartGate(params.start_measurement_subscribers,
+                               params.start_command_publishers, params.start_settle_s,
+                               params.start_timeout_s, params.start_hold)
         # Provisional until the backend is open (a driver learns both from its target).
         self.n_steps: Optional[int] = self._profile_length()
         self.k = 0
-        self.state = 'starting'
-        self.phase = 'open'  # open, inactive, start, lockstep, realtime, fault, done, linger, exit
+        #: The status's ``state``: what the rig is doing, for people.
+        self.status_text = 'starting'
         self.exit_code: Optional[int] = None
         self.malformed = 0
-        # The rejection summary: counts by reason since the last WARN line, newest offender.
-        self._rej: Dict[str, int] = {}
-        self._rej_newest: str = ''
-        self._t_rej_log = -math.inf
         self._y: Optional[np.ndarray] = None
         self._cmd_stamp: Optional[int] = None        # newest valid command's sample
-        self._t_pub: Dict[int, float] = {}           # k -> wall time y[k] was published
-        self._latency_s = _Series(np.float64)        # sample-to-command latencies received
-        self._ages = _Series(np.int64)               # age of the applied command, per sample
-        self._lat_of_k: Dict[int, float] = {}        # k -> latency of the command stamped k
-        self._overruns = 0
         self._t_last_diag = -math.inf
         #: Real time: the routine status is due; :meth:`command` sends it once the next
         #: command is in (the slack before the next tick), not the tick.
         self.status_due = False
-        self._t_run0: Optional[float] = None
-        self._t0_start = 0.0
-        self._t_met: Optional[float] = None
-        self._released = False                        # start.hold: rig/start was called
         self._first_deadline: Optional[float] = None
-        self._k_stop: Optional[int] = None
+        self._k_stop: Optional[int] = None           # lock-step until this sample (warm-up)
         self._t_wait0 = 0.0
-        self._t_next = 0.0
         self._exit_at: Optional[float] = None
         self._exit_pending: Optional[int] = None
-        # Lock-step time per step, s summed: publish y+clock, wait for the command (k >= 1),
-        # apply (safety + RIG_APPLIED), backend step + limit check.
-        self._profile_s = [0.0, 0.0, 0.0, 0.0]
-        self._rt_from = (0, 0)          # real time: statistics from the end of the warm-up
         self._started = False           # sample 0 has been published (start counts met)
         self._stepped_since_activate = False
+        # What a tick does in each state; the one for the current state is bound at each
+        # transition, so a tick does not look its state up.
+        nothing: Callable[[], None] = lambda: None  # noqa: E731
+        self._tick_of: Dict[RigState, Callable[[], None]] = {
+            RigState.OPEN: self._open, RigState.INACTIVE: self.publish_status,
+            RigState.START: self._wait_for_start, RigState.LOCKSTEP: self._check_fault,
+            RigState.REALTIME: self._tick_realtime, RigState.FAULT: self.publish_status,
+            RigState.DONE: self._tick_done, RigState.LINGER: self._tick_linger,
+            RigState.EXIT: nothing, RigState.CLOSED: nothing}
+        self._tick_state = self._tick_of[self.state]
+
+    def _go(self, event: RigEvent) -> None:
+        """Take ``event`` by the transition table; bind the new state's tick."""
+        self._tick_state = self._tick_of[self.fire(event)]
 
     @property
     def tick_period_s(self) -> float:
@@ -270,21 +256,18 @@ class RigLoop:
         time a routine status that fell due in a tick goes out now (:meth:`publish_status`).
         """
         now = self._wall()
-        if not self.safety.command(u_v, k, now_k=self.k):
-            self._note_rejection(self.safety.verdict or 'refused',
-                                 f'command stamped {k} (rig at sample {self.k})')
+        safety = self.safety
+        if not safety.command(u_v, k, now_k=self.k):
+            self._rejections.note(safety.verdict or 'refused',
+                                  f'command stamped {k} (rig at sample {self.k})')
             return False
-        if self.safety.verdict == 'clamped':
-            self._note_rejection('clamped', f'command stamped {k} (rig at sample {self.k})')
-        if self.state == RESET_WAITING:
-            self.state = 'running'
+        if safety.verdict == 'clamped':
+            self._rejections.note('clamped', f'command stamped {k} (rig at sample {self.k})')
+        if self.status_text == RESET_WAITING:
+            self.status_text = 'running'
         self._cmd_stamp = k
-        t_pub = self._t_pub.pop(k, None)
-        if t_pub is not None:
-            lat = now - t_pub
-            self._latency_s.append(lat)
-            self._lat_of_k[k] = lat
-        if self.phase == 'lockstep' and k == self.k and not self.safety.faulted:
+        self.stats.command_in(k, now)
+        if self.state is _LOCKSTEP and k == self.k and not safety.faulted:
             self._guard(self._step_lockstep)
         if self.status_due:
             self.publish_status(force=True)     # real time: the routine status, in the slack
@@ -294,51 +277,25 @@ class RigLoop:
         """Count a valve command the contract refused (logged in the rejection summary)."""
         self.malformed += 1
         self.safety.note_refused('malformed')
-        self._note_rejection('malformed', reason)
-
-    def _note_rejection(self, reason: str, what: str) -> None:
-        """Count a refused or clamped command; log the summary if one is due."""
-        self._rej[reason] = self._rej.get(reason, 0) + 1
-        self._rej_newest = f'{reason}: {what}'
-        self._log_rejections()
-
-    def _log_rejections(self) -> None:
-        """Log one WARN line with the counts since the last one, at most every second."""
-        if not self._rej:
-            return
-        now = self._wall()
-        if now - self._t_rej_log < REJECTION_LOG_PERIOD_S:
-            return
-        since = ('' if not math.isfinite(self._t_rej_log)
-                 else f' in the last {now - self._t_rej_log:.1f} s')
-        refused = {r: n for r, n in self._rej.items() if r != 'clamped'}
-        parts = []
-        if refused:
-            parts.append(f'{sum(refused.values())} refused ({refusal_text(refused)})')
-        if self._rej.get('clamped'):
-            parts.append(f'{self._rej["clamped"]} clamped')
-        self._log.warning(f'valve commands{since}: {", ".join(parts)}; newest: '
-                          f'{self._rej_newest}')
-        self._t_rej_log = now
-        self._rej = {}
+        self._rejections.note('malformed', reason)
 
     def reset_fault(self) -> Tuple[bool, str]:
         """Clear a latched fault (the reset service); in lock-step y[k] is published again."""
         was_faulted = self.safety.faulted
         ok, message = self.safety.reset()
         self._log.info(f'reset_fault: {message}')
-        if ok and was_faulted and self.state == 'fault':
-            self.state = RESET_WAITING         # 'running' again with the next applied command
-        if ok and self.phase == 'fault':
+        if ok and was_faulted and self.status_text == 'fault':
+            self.status_text = RESET_WAITING   # 'running' again with the next applied command
+        if ok and self.state is _FAULT:
             self._resume()
         self.publish_status(force=True)
         return ok, message
 
     def release_start(self) -> Tuple[bool, str]:
         """Let a rig held by ``start_hold`` begin (the start service); idempotent."""
-        if self.phase not in ('open', 'start'):
-            return True, f'already started (state {self.state})'
-        self._released = True
+        if self.state not in (_OPEN, _START):
+            return True, f'already started (state {self.status_text})'
+        self._gate.release()
         self._log.info('rig/start: released')
         return True, 'released: sample 0 follows once the start counts and settle time are met'
 
@@ -359,11 +316,19 @@ class RigLoop:
 
     def tick(self) -> None:
         """Start, check the watchdog, step in real time, report, exit (never waits)."""
-        self._guard(self._tick)
+        if self.state is _EXIT:
+            return
+        try:
+            self._rejections.flush()
+            self._tick_state()
+        except RigBackendError as exc:
+            self._backend_error(exc)
 
     def close(self) -> None:
-        """Release the backend (idempotent)."""
+        """Release the backend (idempotent); the loop is then :attr:`RigState.CLOSED`."""
         self.backend.close()
+        if self.state is not _CLOSED:
+            self._go(RigEvent.CLOSE)
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -376,10 +341,13 @@ class RigLoop:
         ------
         RigBackendError
             If the backend cannot be opened (a driver: target unreachable, handshake refused).
+        RigTransitionError
+            If the loop is not :attr:`RigState.OPEN` (a loop is opened once).
         """
+        self.target(RigEvent.CONFIGURE)
         self._open_backend()
-        self.phase = 'inactive'
-        self.state = 'inactive'
+        self._go(RigEvent.CONFIGURE)
+        self.status_text = 'inactive'
 
     def activate(self) -> None:
         """Apply commands from now on (the node's activate); see :meth:`deactivate`.
@@ -387,16 +355,16 @@ class RigLoop:
         The first activation waits for the graph (``start_*``) before sample 0. After a
         deactivation the run carries on where it stood: y[k] is published again and the
         watchdog arms with the next fresh command (the start counts are not waited for again).
+        Only an inactive loop is activated (else nothing happens).
         """
-        if self.phase != 'inactive':
+        if self.state is not _INACTIVE:
             return
+        self._go(RigEvent.ACTIVATE)
         if not self._started:
-            self.state = 'waiting for graph'
-            self.phase = 'start'
-            self._t0_start = self._wall()
-            self._t_met = None
+            self.status_text = 'waiting for graph'
+            self._gate.begin(self._wall())
             return
-        self.state = 'fault' if self.safety.faulted else 'running'
+        self.status_text = 'fault' if self.safety.faulted else 'running'
         if self._profile_done(self.k):
             self._finish()
         elif self.params.timing == 'lockstep' or self._k_stop is not None:
@@ -412,21 +380,21 @@ class RigLoop:
         holds 0 V, a real-time target applies it and its own watchdog holds it) and the
         ``RIG_APPLIED`` record of that sample says 0 V in the safe state; its measurement is
         kept for the next activation. Then no sample is stepped or published until
-        :meth:`activate`; a latched fault stays latched.
+        :meth:`activate`; a latched fault stays latched. A loop not running (inactive, done,
+        ending, closed) is left as it is.
 
         Raises
         ------
         RigBackendError
             If that last 0 V step fails (the valves are then the target's watchdog's).
         """
-        if self.phase in ('inactive', 'exit', 'linger', 'open', 'done'):
-            return                # 'done': the profile is over and the backend closed
-        stepped = (self._stepped_since_activate
-                   and self.phase in ('lockstep', 'realtime', 'fault'))
+        if not self.can(RigEvent.DEACTIVATE):
+            return                # DONE: the profile is over and the backend closed
+        stepped = self._stepped_since_activate and self.state is not _START
         self._stepped_since_activate = False
         self.safety.disarm()
-        self.phase = 'inactive'
-        self.state = 'inactive'
+        self._go(RigEvent.DEACTIVATE)
+        self.status_text = 'inactive'
         if stepped:
             u = np.zeros(2)
             y = np.asarray(self.backend.step(u), dtype=np.float64)
@@ -436,39 +404,21 @@ class RigLoop:
             if self._profile_done(self.k):
                 self._finish()                  # the 0 V step was the profile's last
 
-    # ------------------------------------------------------------------ the machine
+    # ------------------------------------------------------------------ start
     def _guard(self, step: Callable[[], None]) -> None:
         """Run ``step``; a backend error releases the valves and ends the process (4)."""
-        if self.phase == 'exit':
+        if self.state is _EXIT:
             return
         try:
             step()
         except RigBackendError as exc:
-            self._log.error(f'backend error: {exc}; valves released')
-            self.state = 'backend error'
-            self.publish_status(force=True, message=f'backend error: {exc}')
-            self._end(EXIT_BACKEND_ERROR, linger=False)
+            self._backend_error(exc)
 
-    def _tick(self) -> None:
-        self._log_rejections()
-        phase = self.phase
-        if phase == 'open':
-            self._open()
-        elif phase == 'start':
-            self._wait_for_start()
-        elif phase == 'lockstep':
-            self._check_fault()
-        elif phase == 'realtime':
-            self._tick_realtime()
-        elif phase in ('fault', 'inactive'):
-            self.publish_status()
-        elif phase == 'done':
-            self.publish_status(message='profile complete')
-        elif phase == 'linger':
-            if self._wall() >= self._exit_at:
-                if self._exit_pending == EXIT_FAULT:
-                    self.publish_status(force=True)
-                self._end(self._exit_pending, linger=False)
+    def _backend_error(self, exc: RigBackendError) -> None:
+        self._log.error(f'backend error: {exc}; valves released')
+        self.status_text = 'backend error'
+        self.publish_status(force=True, message=f'backend error: {exc}')
+        self._end(EXIT_BACKEND_ERROR, linger=False, event=RigEvent.BACKEND_ERROR)
 
     def _open_backend(self) -> None:
         self._y = np.asarray(self.backend.open(), dtype=np.float64)
@@ -479,56 +429,31 @@ class RigLoop:
         self.n_steps = self._profile_length()
         self.safety.max_lag_samples = self._command_window()
         if self.n_steps is not None:        # the run's statistics, allocated before sample 0
-            self._latency_s.reserve(self.n_steps + 1)
-            self._ages.reserve(self.n_steps + 1)
+            self.stats.reserve(self.n_steps)
 
     def _open(self) -> None:
-        self._open_backend()
-        self.state = 'waiting for graph'
-        self.phase = 'start'
-        self._t0_start = self._wall()
+        """Open, activate and wait for the graph (the first tick of a loop never opened)."""
+        self.open()
+        self.activate()
         self._wait_for_start()
 
     def _wait_for_start(self) -> None:
-        p = self.params
         n_sub, n_pub = self._connections()
-        met = n_sub >= p.start_measurement_subscribers and n_pub >= p.start_command_publishers
-        now = self._wall()
-        held = p.start_hold and not self._released
-        self.state = 'waiting for rig/start' if met and held else 'waiting for graph'
-        if met and held:
-            met = False
-            self._t_met = now if self._t_met is None else self._t_met   # settle meanwhile
-            if p.start_timeout_s > 0 and now - self._t0_start > p.start_timeout_s:
-                msg = (f'not released within start.timeout_s = {p.start_timeout_s:g} s '
-                       '(start.hold: nobody called rig/start)')
-                self._log.error(msg)
-                self.publish_status(force=True, message=msg)
-                self._end(EXIT_START_TIMEOUT, linger=False)
-                return
-            self.publish_status()
-            return
-        if met:
-            self._t_met = now if self._t_met is None else self._t_met
-            if now - self._t_met >= p.start_settle_s:
-                self._run()
-                return
-        else:
-            self._t_met = None
-        if p.start_timeout_s > 0 and now - self._t0_start > p.start_timeout_s:
-            msg = (f'graph not connected after {p.start_timeout_s:g} s: measurement has '
-                   f'{n_sub} of {p.start_measurement_subscribers} subscriptions, valve command '
-                   f'{n_pub} of {p.start_command_publishers} publishers')
-            self._log.error(msg)
-            self.publish_status(force=True, message=msg)
+        verdict = self._gate.check(n_sub, n_pub, self._wall())
+        self.status_text = self._gate.label
+        if verdict == GO:
+            self._run()
+        elif verdict == TIMEOUT:
+            self._log.error(self._gate.message)
+            self.publish_status(force=True, message=self._gate.message)
             self._end(EXIT_START_TIMEOUT, linger=False)
-            return
-        self.publish_status()
+        else:
+            self.publish_status()
 
     def _run(self) -> None:
         self._started = True
-        self._t_run0 = self._wall()                     # lock-step: reset at k = 0's command
-        self.state = 'running'
+        self.stats.t_run0 = self._wall()                # lock-step: reset at k = 0's command
+        self.status_text = 'running'
         self._log.info(
             f'running {self.params.timing}, dt = {self.dt_s * 1e3:g} ms, '
             f'{self.n_steps if self.n_steps is not None else "endless"} samples')
@@ -545,7 +470,7 @@ class RigLoop:
 
     # ------------------------------------------------------------------ lock-step
     def _begin_lockstep(self, k_stop: Optional[int]) -> None:
-        self.phase = 'lockstep'
+        self._go(RigEvent.RUN_LOCKSTEP)
         self._k_stop = k_stop
         self._first_deadline = (self._wall() + self.params.first_command_timeout_s
                                 if self.params.first_command_timeout_s > 0 else None)
@@ -554,7 +479,7 @@ class RigLoop:
             return
         t1 = time.perf_counter()
         self._publish_sample(self.k, self._y)
-        self._profile_s[0] += time.perf_counter() - t1
+        self.stats.step_s[0] += time.perf_counter() - t1
         self._t_wait0 = time.perf_counter()
         self.safety.check_measurement(self._y)
         self._check_fault()
@@ -564,35 +489,33 @@ class RigLoop:
 
     def _check_fault(self) -> None:
         """Lock-step wait: the watchdog, the first-command timeout and a latched fault."""
-        if self.phase == 'realtime':
+        state = self.state
+        if state is _REALTIME:
             return
-        if self.phase != 'lockstep':
+        if state is not _LOCKSTEP:
             self.publish_status()
             return
         k = self.k
-        if not self.safety.faulted and not self.safety.check_watchdog():
-            if (self.safety.watchdog_deadline() is None and self._first_deadline is not None
+        safety = self.safety
+        if not safety.faulted and not safety.check_watchdog():
+            if (safety.watchdog_deadline() is None and self._first_deadline is not None
                     and k == 0 and self._wall() > self._first_deadline):
-                self.safety.latch('watchdog', 'no first command within '
-                                  f'first_command_timeout_s = '
-                                  f'{self.params.first_command_timeout_s:g} s')
-        if self.safety.faulted:
+                safety.latch('watchdog', 'no first command within '
+                             f'first_command_timeout_s = '
+                             f'{self.params.first_command_timeout_s:g} s')
+        if safety.faulted:
             self._publish_applied(k, np.zeros(2), lockstep=True)
-            self._fault()
+            self._go(RigEvent.FAULT)            # hold (until reset_fault) or end the process
+            self._report_fault(k)
             return
         if self._cmd_stamp == k:            # the command came before y[k] was checked
             self._step_lockstep()
             return
         self.publish_status()
 
-    def _fault(self) -> None:
-        """Lock-step: report a latched fault; hold (until reset_fault) or end the process."""
-        self.phase = 'fault'
-        self._report_fault(self.k)
-
     def _report_fault(self, k: int) -> None:
         """Log and report the fault latched at sample k; with exit_on_fault end with 3."""
-        self.state = 'fault'
+        self.status_text = 'fault'
         self._log.error(f'rig fault at sample {k}: {self.safety.fault_reason}; valves at 0 V')
         self.publish_status(force=True)
         if self.params.exit_on_fault:
@@ -600,9 +523,9 @@ class RigLoop:
 
     def _resume(self) -> None:
         """After a reset in lock-step: publish y[k] again and wait for its command."""
-        self.phase = 'lockstep'
+        self._go(RigEvent.RESET)
         k = self.k
-        self._t_pub.pop(k, None)
+        self.stats.forget_publication(k)
         self._cmd_stamp = None if self._cmd_stamp == k else self._cmd_stamp
         self._publish_sample(k, self._y)
         self._t_wait0 = time.perf_counter()
@@ -610,11 +533,11 @@ class RigLoop:
     def _step_lockstep(self) -> None:
         """Step with the command stamped k; publish y[k+1] first, then RIG_APPLIED of k."""
         perf = time.perf_counter
-        prof = self._profile_s
+        prof = self.stats.step_s
         k = self.k
         t2 = perf()
         if k == 0:
-            self._t_run0 = self._wall()                 # steps/s from the first command on
+            self.stats.t_run0 = self._wall()            # steps/s from the first command on
         else:
             prof[1] += t2 - self._t_wait0
         u = self.safety.output()
@@ -650,43 +573,24 @@ class RigLoop:
 
     # ------------------------------------------------------------------ real time
     def _begin_realtime(self) -> None:
-        self.phase = 'realtime'
-        k = self.k
-        self._rt_from = (len(self._ages), len(self._latency_s))
-        self._t_run0 = self._wall()
-        self._publish_sample(k, self._y)
+        self._go(RigEvent.RUN_REALTIME)
+        self.stats.begin_realtime()
+        self._publish_sample(self.k, self._y)
         self.safety.check_measurement(self._y)
-        self._t_next = self._wall() + self.dt_s
+        self._schedule.start(self.dt_s)
 
     def _tick_realtime(self) -> None:
-        """Step the samples whose tick is due, at most :data:`CATCH_UP_STEPS` per call.
-
-        The first step of a call is due within half a period of its time (the timer's phase
-        is not the schedule's); a further one, catching up, only once its time has come. With
-        half a period for both, a timer near half a period off the schedule (where the
-        warm-up's last command may leave it) took two steps in one call, the first one's
-        command then a tick late: up to half the ticks late at the same CPU.
-        """
-        for i in range(CATCH_UP_STEPS):
-            t0 = self._wall()
-            slack = 0.5 * self.dt_s if i == 0 else 0.0
-            if self.phase != 'realtime' or t0 < self._t_next - slack:
-                break
-            self._step_realtime()
-            if self._wall() - t0 > self.dt_s:
-                break           # a slow step: take the callbacks (commands) before the next
-        if self.phase == 'realtime':
+        """Step the samples whose tick is due (:class:`RealtimeSchedule`), then report."""
+        self._schedule.run()
+        if self.state is _REALTIME:
             self.publish_status()
 
-    def _step_realtime(self) -> None:
-        now = self._wall()
-        dt = self.dt_s
-        # The tick of sample k -> k + 1.
-        if now - self._t_next > dt:
-            self._overruns += 1
-        was_faulted = self.safety.faulted
-        self.safety.check_watchdog()
-        u = self.safety.output()
+    def _step_realtime(self) -> bool:
+        """Step sample k -> k + 1 with the newest command; return whether still real time."""
+        safety = self.safety
+        was_faulted = safety.faulted
+        safety.check_watchdog()
+        u = safety.output()
         y = np.asarray(self.backend.step(u), dtype=np.float64)
         self._stepped_since_activate = True
         k = self.k + 1
@@ -694,28 +598,28 @@ class RigLoop:
         if k_backend is not None and k_backend > k:
             # The target ran on its own clock while this step was late: y is its sample
             # k_backend, and the samples in between were never measured (a gap downstream).
-            self._t_next += (k_backend - k) * dt
+            self._schedule.skip(k_backend - k)
             k = k_backend
         self.k = k
         self._y = y
-        self._t_next += dt
         done = self._profile_done(k)
         if not done:
             self._publish_sample(k, y)
         self._publish_applied(k - 1, u)
-        if self.safety.faulted and not was_faulted:
+        if safety.faulted and not was_faulted:
             self._report_fault(k - 1)
-            if self.phase != 'realtime':
-                return                                  # lingering before exit 3
+            if self.state is not _REALTIME:
+                return False                            # lingering before exit 3
         if done:
             self._finish()
-            return
-        self.safety.check_measurement(y)
+            return False
+        safety.check_measurement(y)
+        return True
 
     # ------------------------------------------------------------------ the end
     def _finish(self) -> None:
-        self.state = 'profile complete'
-        self.phase = 'done'
+        self._go(RigEvent.FINISH)
+        self.status_text = 'profile complete'
         st = self.timing_stats()
         self._log.info(
             f'profile complete: {self.k} samples, '
@@ -727,69 +631,47 @@ class RigLoop:
         if self.params.exit_at_end:
             self._end(EXIT_OK, linger=True)
 
-    def _end(self, code: int, linger: bool) -> None:
+    def _tick_done(self) -> None:
+        self.publish_status(message='profile complete')
+
+    def _end(self, code: int, linger: bool, event: RigEvent = RigEvent.EXIT) -> None:
         """End the process with ``code``, after ``exit_linger_s`` if ``linger``."""
         if linger and self.params.exit_linger_s > 0:
-            self.phase = 'linger'
+            self._go(RigEvent.LINGER)
             self._exit_pending = code
             self._exit_at = self._wall() + self.params.exit_linger_s
             return
-        self.phase = 'exit'
+        self._go(event)
         self.exit_code = code
         self.backend.close()
 
+    def _tick_linger(self) -> None:
+        if self._wall() >= self._exit_at:
+            if self._exit_pending == EXIT_FAULT:
+                self.publish_status(force=True)
+            self._end(self._exit_pending, linger=False)
+
     # ------------------------------------------------------------------ publishing
     def _publish_sample(self, k: int, y: np.ndarray) -> None:
-        self._t_pub[k] = self._wall()
+        self.stats.published(k, self._wall())
         p = self.params
         self._publish_sample_cb(k, y, p.publish_clock and k % p.clock_period_samples == 0)
-        if len(self._t_pub) > 4096:                   # commands that never came
-            for old in sorted(self._t_pub)[:2048]:
-                del self._t_pub[old]
 
     def _publish_applied(self, k: int, u: np.ndarray, lockstep: bool = False,
                          safe: bool = False) -> None:
-        age = -1 if self._cmd_stamp is None else k - self._cmd_stamp
-        lat = self._lat_of_k.pop(k, math.nan)
-        if lockstep:
-            lat = math.nan
-        self._ages.append(age)
+        age, lat = self.stats.applied(k, self._cmd_stamp, lockstep)
         self._publish_applied_cb(k, (float(u[0]), float(u[1]), float(age), lat,
                                      1.0 if safe or self.safety.faulted else 0.0))
-        if len(self._lat_of_k) > 4096:
-            self._lat_of_k.clear()
 
     def timing_stats(self) -> Dict[str, Any]:
         """Return the timing statistics so far (latency quantiles, command ages, overruns)."""
-        i_age, i_lat = self._rt_from
-        lat = self._latency_s.since(i_lat)
-        ages = self._ages.since(i_age)
-        valid = ages[ages >= 0] if ages.size else ages
-        out: Dict[str, Any] = {'latency_n': int(lat.size), 'overruns': self._overruns,
-                               'ticks': int(ages.size)}
-        if lat.size:
-            p50, p99 = np.percentile(lat, (50, 99))         # one partition for both
-            out.update(latency_p50_ms=float(p50 * 1e3), latency_p99_ms=float(p99 * 1e3),
-                       latency_max_ms=float(lat.max() * 1e3))
-        if valid.size:
-            out.update(share_age_ge_1=float(np.mean(valid >= 1)),
-                       share_age_ge_2=float(np.mean(valid >= 2)),
-                       max_age_samples=int(valid.max()))
-        if self._t_run0 is not None and self.k > 1:
-            k0 = 1 if self.params.timing == 'lockstep' else self.params.realtime_warmup_samples
-            out['steps_per_s'] = (self.k - k0) / max(self._wall() - self._t_run0, 1e-9)
-        if self.params.timing == 'lockstep' and self.k > 1:
-            n = self.k - 1
-            p = self._profile_s
-            out.update(step_publish_us=p[0] / n * 1e6, step_wait_command_us=p[1] / n * 1e6,
-                       step_apply_us=p[2] / n * 1e6, step_backend_us=p[3] / n * 1e6)
-        return out
+        return self.stats.summary(self.k, self._schedule.overruns)
 
     def diagnostic_values(self) -> Dict[str, Any]:
         """Return the status values: state, counters, timing, then the backend's own."""
         c = self.safety.counters
         values: Dict[str, Any] = {
-            'state': self.state, 'timing': self.params.timing,
+            'state': self.status_text, 'timing': self.params.timing,
             'sample_index': self.k, 'n_steps': self.n_steps,
             'safe_state': int(self.safety.faulted),
             'fault_kind': self.safety.fault_kind or '',
@@ -811,7 +693,7 @@ class RigLoop:
         now = self._wall()
         if not force and now - self._t_last_diag < self.params.diagnostics_period_s:
             return
-        if not force and self.phase == 'realtime' and not self.safety.faulted:
+        if not force and self.state is _REALTIME and not self.safety.faulted:
             self.status_due = True      # built and sent after the next command (the slack)
             return
         self._t_last_diag = now
@@ -819,5 +701,5 @@ class RigLoop:
         if self.safety.faulted:
             level, text = 'error', f'fault: {self.safety.fault_reason}'
         else:
-            level, text = 'ok', message or self.state
+            level, text = 'ok', message or self.status_text
         self._report(level, text, self.diagnostic_values(), self.k)

@@ -76,6 +76,7 @@ from hoist_msgs_py.ros_qos import qos_profile
 from hoist_plant.backend import RigBackend, RigBackendError
 from hoist_plant.rig_loop import (EXIT_BACKEND_ERROR, EXIT_FAULT, EXIT_OK,  # noqa: F401
                                   EXIT_START_TIMEOUT, TIMING_MODES, RigLoop, RigLoopParams)
+from hoist_plant.rig_states import RigState
 from hoist_plant.safety import SafetyConfigError, SafetyLimits
 
 # name, default, rule, description (the descriptions are what `ros2 param describe` shows).
@@ -218,7 +219,6 @@ class RigNode(ManagedNode):
         self._cmd_codec = RecordCodec(VALVE_COMMAND)
         self.loop = self._new_loop()
         self.loop.warm_up()                # compiled now, not in the first tick
-        self._loop_opened = False          # a loop is opened once; configure builds a new one
         self._exit_code: Optional[int] = None
         self._autostart_pending = self.autostart
         self._configure_error = ''
@@ -269,8 +269,12 @@ class RigNode(ManagedNode):
         return self.loop.safety
 
     @property
-    def state(self) -> str:
-        """The loop's state (``starting``, ``running``, ``fault``, ``profile complete`` ...)."""
+    def state(self) -> RigState:
+        """The loop's :class:`~hoist_plant.rig_states.RigState` (one of the lifecycle state's).
+
+        :data:`hoist_plant.rig_states.LIFECYCLE_STATES` lists the loop states of each lifecycle
+        state.
+        """
         return self.loop.state
 
     @property
@@ -286,9 +290,8 @@ class RigNode(ManagedNode):
     # ------------------------------------------------------------- lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the backend in a fresh loop; FAILURE (still unconfigured) if it cannot."""
-        if self._loop_opened:
+        if self.loop.state is not RigState.OPEN:     # a loop is opened once
             self.loop = self._new_loop()
-        self._loop_opened = True
         try:
             self.loop.open()
         except RigBackendError as exc:

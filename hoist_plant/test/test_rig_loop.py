@@ -18,6 +18,7 @@ from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
 from hoist_plant.backend import RigBackend, RigBackendError
 from hoist_plant.rig_loop import (EXIT_BACKEND_ERROR, EXIT_FAULT, EXIT_OK, EXIT_START_TIMEOUT,
                                   RESET_WAITING, RigLoop, RigLoopParams)
+from hoist_plant.rig_states import RigState, RigTransitionError
 from hoist_plant.safety import SafetyLimits
 
 A_V1 = RIG_APPLIED.index('valve_voltage_1')
@@ -158,24 +159,24 @@ def test_the_loop_waits_for_the_graph_and_gives_up_after_start_timeout():
     w = World(connections=(0, 1), start_settle_s=0.2)
     w.advance(0.01)
     w.advance(0.01)
-    assert w.y == [] and w.loop.state == 'waiting for graph'
+    assert w.y == [] and w.loop.status_text == 'waiting for graph'
     w.conn[0] = 1
     w.advance(0.01)
     w.advance(0.1)
     assert w.y == []                              # settling
     w.advance(0.15)
-    assert w.y == [0] and w.loop.state == 'running'
+    assert w.y == [0] and w.loop.status_text == 'running'
 
 
 def test_start_hold_waits_for_the_release_and_is_bounded_by_start_timeout():
     w = World(start_settle_s=0.1, start_hold=True, start_timeout_s=1.0)
     for _ in range(30):
         w.advance(0.01)
-    assert w.y == [] and w.loop.state == 'waiting for rig/start'
+    assert w.y == [] and w.loop.status_text == 'waiting for rig/start'
     ok, _ = w.loop.release_start()
     assert ok
     w.advance(0.01)
-    assert w.y == [0] and w.loop.state == 'running'      # settled meanwhile: at once
+    assert w.y == [0] and w.loop.status_text == 'running'      # settled meanwhile: at once
     ok, msg = w.loop.release_start()
     assert ok and 'already started' in msg
     w = World(start_hold=True, start_timeout_s=0.5)
@@ -196,7 +197,7 @@ def test_lockstep_watchdog_latches_at_sample_k_until_reset_then_y_k_again():
     w.run_lockstep(policy, n_ticks=100)
     k_fault, v_fault = next((k, v) for k, v in w.applied if v[A_SAFE] == 1)
     assert k_fault == 5 and v_fault[A_V1] == 0.0
-    assert w.loop.state == 'fault' and max(w.y) == 5 and w.loop.exit_code is None
+    assert w.loop.status_text == 'fault' and max(w.y) == 5 and w.loop.exit_code is None
     assert w.loop.safety.fault_kind == 'watchdog'
     assert w.status[-1][2]['rejected_nonfinite'] == 1 and w.status[-1][0] == 'error'
     n_y = len(w.y)
@@ -214,14 +215,14 @@ def test_after_a_reset_the_status_stops_saying_fault_once_commands_are_applied()
     # lock-step: a watchdog fault at sample 5, then a reset
     w = World(backend=Backend(40))
     w.run_lockstep(lambda k: None if k == 5 else [1.0, 1.0], n_ticks=100)
-    assert w.loop.state == 'fault' and w.status[-1][0] == 'error'
+    assert w.loop.status_text == 'fault' and w.status[-1][0] == 'error'
     ok, _ = w.loop.reset_fault()
-    assert ok and w.loop.state == RESET_WAITING
+    assert ok and w.loop.status_text == RESET_WAITING
     level, text, values = w.status[-1]
     assert level == 'ok' and 'fault' not in text.replace('reset_fault', '')
     assert values['safe_state'] == 0 and values['state'] == RESET_WAITING
     w.loop.command([1.0, 1.0], 5)
-    assert w.loop.state == 'running' and w.loop.k == 6
+    assert w.loop.status_text == 'running' and w.loop.k == 6
     n_status = len(w.status)
     for k in range(6, 16):                          # 15 ms apart: the periodic status
         w.advance(0.015)
@@ -235,14 +236,14 @@ def test_after_a_reset_the_status_stops_saying_fault_once_commands_are_applied()
         w.advance(0.001)
     for _ in range(40):                             # silence: the watchdog trips
         w.advance(0.001)
-    assert w.loop.state == 'fault' and w.status[-1][0] == 'error'
-    assert w.loop.phase == 'realtime'
+    assert w.loop.status_text == 'fault' and w.status[-1][0] == 'error'
+    assert w.loop.state is RigState.REALTIME
     ok, _ = w.loop.reset_fault()
     assert ok and w.status[-1][0] == 'ok' and w.status[-1][1] == RESET_WAITING
     for _ in range(300):
         w.loop.command([2.0, 2.0], w.loop.k)
         w.advance(0.001)
-    assert w.loop.state == 'running' and not w.loop.safety.faulted
+    assert w.loop.status_text == 'running' and not w.loop.safety.faulted
     assert w.status[-1][:2] == ('ok', 'running')
     assert w.applied[-1][1][A_V1] == 2.0 and w.applied[-1][1][A_SAFE] == 0
 
@@ -330,7 +331,7 @@ def test_estop_latches_and_exit_on_fault_after_the_linger():
 def test_first_command_timeout_faults_sample_0():
     w = World(first_command_timeout_s=0.05)
     w.run_lockstep(lambda k: None, n_ticks=100)
-    assert w.loop.state == 'fault' and w.applied[0][0] == 0 and w.applied[0][1][A_SAFE] == 1
+    assert w.loop.status_text == 'fault' and w.applied[0][0] == 0 and w.applied[0][1][A_SAFE] == 1
     assert 'first_command_timeout_s' in w.loop.safety.fault_reason
 
 
@@ -342,7 +343,7 @@ def test_a_limit_crossing_faults_the_sample_it_is_seen_in():
             return y
     w = World(backend=Hot(10))
     w.run_lockstep(lambda k: [1.0, 1.0], n_ticks=50)
-    assert w.loop.state == 'fault' and w.loop.k == 3
+    assert w.loop.status_text == 'fault' and w.loop.k == 3
     assert w.applied[-1][0] == 3 and w.applied[-1][1][A_SAFE] == 1
 
 
@@ -376,21 +377,22 @@ def test_realtime_warmup_runs_lockstep_first():
               limits=SafetyLimits(command_timeout_s=0.02))
     w.advance(0.0005)
     for k in range(10):
-        assert w.y[-1] == k and w.loop.phase == 'lockstep'
+        assert w.y[-1] == k and w.loop.state is RigState.LOCKSTEP
         w.advance(0.1)                              # lock-step: slow commands are fine
         w.loop.command([1.0, 1.0], k)
-    assert w.loop.phase == 'realtime' and w.y[-1] == 10 and w.y.count(10) == 1
+    assert w.loop.state is RigState.REALTIME and w.y[-1] == 10 and w.y.count(10) == 1
 
 
 def test_a_backend_error_releases_and_exits_4():
     w = World(backend=Backend(20, fail_at=3))
     assert w.run_lockstep(lambda k: [1.0, 1.0]) == EXIT_BACKEND_ERROR
-    assert w.loop.state == 'backend error' and w.backend.closes >= 1
+    assert w.loop.status_text == 'backend error' and w.backend.closes >= 1
     assert 'target did not answer' in w.status[-1][1]
 
 
 def test_the_rig_loop_imports_without_rclpy():
-    code = 'import sys; sys.modules["rclpy"] = None; import hoist_plant.rig_loop; print("ok")'
+    code = ('import sys; sys.modules["rclpy"] = None; import hoist_plant.rig_loop; '
+            'import hoist_plant.rig_states; print("ok")')
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == 'ok', r.stderr
 
@@ -399,14 +401,15 @@ def test_the_rig_loop_imports_without_rclpy():
 def test_opened_loop_stays_inactive_until_activated_and_ignores_ticks():
     w = World(exit_at_end=False, limits=SafetyLimits(command_timeout_s=5.0))
     w.loop.open()
-    assert w.backend.opens == 1 and w.loop.phase == 'inactive' and w.loop.state == 'inactive'
+    assert w.backend.opens == 1 and w.loop.state is RigState.INACTIVE
+    assert w.loop.status_text == 'inactive'
     for _ in range(50):
         w.advance(0.01)
     assert w.y == [] and w.applied == [] and w.backend.applied == []
     assert w.status and w.status[-1][2]['state'] == 'inactive'
     w.loop.activate()
     w.run_lockstep(lambda k: [1.0, -1.0], n_ticks=30)
-    assert w.y == list(range(20)) and w.loop.state == 'profile complete'
+    assert w.y == list(range(20)) and w.loop.status_text == 'profile complete'
 
 
 def test_deactivate_steps_once_at_0v_in_the_safe_state_and_reactivation_carries_on():
@@ -437,7 +440,7 @@ def test_deactivate_before_any_command_does_not_step():
     w.loop.activate()
     w.run_lockstep(lambda k: None, n_ticks=5)       # y[0] out, no command
     w.loop.deactivate()
-    assert w.backend.applied == [] and w.applied == [] and w.loop.phase == 'inactive'
+    assert w.backend.applied == [] and w.applied == [] and w.loop.state is RigState.INACTIVE
 
 
 def test_deactivate_after_the_profile_keeps_its_state():
@@ -445,11 +448,11 @@ def test_deactivate_after_the_profile_keeps_its_state():
     w.loop.open()
     w.loop.activate()
     w.run_lockstep(lambda k: [1.0, -1.0], n_ticks=40)
-    assert w.loop.state == 'profile complete'
+    assert w.loop.status_text == 'profile complete'
     n = len(w.backend.applied)
     w.loop.deactivate()
     w.loop.activate()
-    assert w.loop.state == 'profile complete' and len(w.backend.applied) == n
+    assert w.loop.status_text == 'profile complete' and len(w.backend.applied) == n
 
 
 class RunningTarget(Backend):
@@ -498,7 +501,7 @@ def test_realtime_schedule_takes_the_timer_s_phase_whatever_the_warm_up_left(pha
     for k in range(5):
         w.t += 0.0002
         w.loop.command([1.0, 1.0], k)
-    assert w.loop.phase == 'realtime'
+    assert w.loop.state is RigState.REALTIME
     t_begin, answered = w.t, set(w.y)
     for m in range(1, 390):
         w.t = t_begin + (m + phase) * dt + (40e-6 if m % 2 else -40e-6)
@@ -510,3 +513,76 @@ def test_realtime_schedule_takes_the_timer_s_phase_whatever_the_warm_up_left(pha
     ages = np.array([v[A_AGE] for k, v in w.applied if k > 7])
     assert len(ages) > 300
     assert np.mean(ages >= 1) < 0.01, np.mean(ages >= 1)
+
+
+# ------------------------------------------------------------------------- the state table
+S = RigState
+
+
+def _record(w):
+    """Record every state the loop enters (it moves only through RigStateMachine.fire)."""
+    path = [w.loop.state]
+    fire = w.loop.fire
+
+    def spy(event):
+        path.append(fire(event))
+        return path[-1]
+    w.loop.fire = spy
+    return path
+
+
+def test_every_state_has_a_tick():
+    assert set(World().loop._tick_of) == set(RigState)
+
+
+def test_state_paths_of_a_lockstep_run_a_fault_and_its_reset():
+    w = World(backend=Backend(12))
+    path = _record(w)
+    w.run_lockstep(lambda k: None if k == 5 else [1.0, 1.0], n_ticks=100)
+    assert path == [S.OPEN, S.INACTIVE, S.START, S.LOCKSTEP, S.FAULT]
+    assert w.loop.reset_fault()[0]
+    assert w.run_lockstep(lambda k: [1.0, 1.0]) == EXIT_OK
+    assert path[5:] == [S.LOCKSTEP, S.DONE, S.LINGER, S.EXIT]
+    w.loop.close()
+    assert path[-1] is S.CLOSED and w.loop.exit_code == EXIT_OK
+    w.loop.close()                                  # idempotent
+    assert path[-1] is S.CLOSED and len(path) == 10
+
+
+def test_state_paths_of_a_realtime_run_with_a_warm_up_and_of_a_backend_error():
+    w = World(backend=Backend(30), timing='realtime', realtime_warmup_samples=3,
+              exit_linger_s=0.0)
+    path = _record(w)
+    w.advance(0.0005)
+    while w.loop.exit_code is None and w.t < 200.0:
+        w.t += 0.0002
+        w.loop.command([1.0, 1.0], w.y[-1])
+        w.advance(0.0008)
+    assert w.loop.exit_code == EXIT_OK
+    assert path == [S.OPEN, S.INACTIVE, S.START, S.LOCKSTEP, S.REALTIME, S.DONE, S.EXIT]
+    w = World(backend=Backend(20, fail_at=3))
+    path = _record(w)
+    assert w.run_lockstep(lambda k: [1.0, 1.0]) == EXIT_BACKEND_ERROR
+    assert path == [S.OPEN, S.INACTIVE, S.START, S.LOCKSTEP, S.EXIT]
+
+
+def test_state_paths_through_the_lifecycle_hooks():
+    w = World(exit_at_end=False, limits=SafetyLimits(command_timeout_s=5.0))
+    path = _record(w)
+    w.loop.open()
+    w.loop.activate()
+    w.run_lockstep(lambda k: [1.0, 1.0] if k < 5 else None, n_ticks=30)
+    w.loop.deactivate()
+    w.loop.deactivate()                             # not in the table from INACTIVE: no-op
+    w.loop.activate()
+    w.loop.activate()                               # running: not activated again
+    assert path == [S.OPEN, S.INACTIVE, S.START, S.LOCKSTEP, S.INACTIVE, S.START, S.LOCKSTEP]
+
+
+def test_a_loop_is_opened_once_and_the_refusal_names_the_transition():
+    w = World()
+    w.loop.open()
+    with pytest.raises(RigTransitionError, match="no transition 'configure' from state "
+                                                 "'inactive'"):
+        w.loop.open()
+    assert w.backend.opens == 1 and w.loop.state is RigState.INACTIVE
