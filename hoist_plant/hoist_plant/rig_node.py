@@ -36,6 +36,11 @@ services ``rig/change_state``, ``rig/get_state``, ``rig/get_available_states``,
   ``RIG_APPLIED`` record in the safe state), then *inactive*;
 - **cleanup** closes the backend (*unconfigured*); **shutdown** closes it from any state.
 
+Each lifecycle state holds the loop in the loop states
+:data:`hoist_plant.rig_states.LIFECYCLE_STATES` gives it (``docs/architecture.md``, "The rig
+loop's states"): the timer ticks the loop unless it is ``OPEN`` or ``CLOSED`` (unconfigured,
+finalized), and configure builds a fresh loop unless it is ``OPEN``.
+
 A transition the current state does not have (configure while active, an unknown id) is
 answered ``success = false`` and the node stays where it is, as rclcpp does
 (:class:`hoist_msgs_py.managed_node.ManagedNode`; rclpy's own node raises there and the
@@ -78,6 +83,10 @@ from hoist_plant.rig_loop import (EXIT_BACKEND_ERROR, EXIT_FAULT, EXIT_OK,  # no
                                   EXIT_START_TIMEOUT, TIMING_MODES, RigLoop, RigLoopParams)
 from hoist_plant.rig_states import RigState
 from hoist_plant.safety import SafetyConfigError, SafetyLimits
+
+# The loop states of an unconfigured or finalized node (rig_states.LIFECYCLE_STATES); module
+# globals, compared in every tick.
+_OPEN, _CLOSED = RigState.OPEN, RigState.CLOSED
 
 # name, default, rule, description (the descriptions are what `ros2 param describe` shows).
 _PARAMS = (
@@ -290,7 +299,7 @@ class RigNode(ManagedNode):
     # ------------------------------------------------------------- lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the backend in a fresh loop; FAILURE (still unconfigured) if it cannot."""
-        if self.loop.state is not RigState.OPEN:     # a loop is opened once
+        if self.loop.state is not _OPEN:     # a loop is opened once
             self.loop = self._new_loop()
         try:
             self.loop.open()
@@ -361,7 +370,8 @@ class RigNode(ManagedNode):
             self._autostart_pending = False
             self._autostart()
             return
-        if self.lifecycle_state in ('inactive', 'active'):
+        state = self.loop.state
+        if state is not _OPEN and state is not _CLOSED:    # inactive or active
             self.loop.tick()
         else:
             self._publish_idle_status()
