@@ -23,15 +23,12 @@ class RealtimeSchedule:
     ----------
     clock : callable
         Wall clock, s.
-    step : callable
-        ``step() -> bool``: step one sample; False once the loop has left real time.
     """
 
-    __slots__ = ('_wall', '_step', 'dt_s', 't_next', 'overruns')
+    __slots__ = ('_wall', 'dt_s', 't_next', 'overruns')
 
-    def __init__(self, clock: Callable[[], float], step: Callable[[], bool]) -> None:
+    def __init__(self, clock: Callable[[], float]) -> None:
         self._wall = clock
-        self._step = step
         self.dt_s = 0.0
         #: Wall time the next sample's step is due, s.
         self.t_next = 0.0
@@ -47,8 +44,10 @@ class RealtimeSchedule:
         """Move the schedule on ``n`` samples the backend ran by itself (never stepped here)."""
         self.t_next += n * self.dt_s
 
-    def run(self) -> None:
+    def run(self, step: Callable[[], bool]) -> None:
         """Step the samples whose time has come, at most :data:`CATCH_UP_STEPS`.
+
+        ``step() -> bool`` steps one sample and returns False once the loop has left real time.
 
         The first step of a call is due within half a period of its time (the timer's phase
         is not the schedule's); a further one, catching up, only once its time has come (with
@@ -64,7 +63,7 @@ class RealtimeSchedule:
                 break
             if wall() - self.t_next > dt:
                 self.overruns += 1
-            running = self._step()
+            running = step()
             self.t_next += dt
             if not running or wall() - t0 > dt:
                 break

@@ -9,7 +9,7 @@ Clock, publishing, logging and the graph's connection counts are injected, as
 
 Its state (:class:`hoist_plant.rig_states.RigState`) moves only by the one transition table,
 :data:`hoist_plant.rig_states.TRANSITIONS`; what each state does on a tick is the loop's table
-``_tick_of``. The parts it is made of are pure and tested alone: the start conditions
+``_TICK_OF``. The parts it is made of are pure and tested alone: the start conditions
 (:class:`hoist_plant.start_gate.StartGate`), the real-time schedule and its catch-up rule
 (:class:`hoist_plant.realtime_schedule.RealtimeSchedule`), the timing statistics
 (:class:`hoist_plant.rig_stats.RigStats`), the summary of refused commands
@@ -187,7 +187,7 @@ class RigLoop(RigStateMachine):
         self.safety = SafetySupervisor(params.limits, clock, self._command_window())
         self.stats = RigStats(params.timing == 'lockstep', params.realtime_warmup_samples,
                               clock)
-        self._schedule = RealtimeSchedule(clock, self._step_realtime)
+        self._schedule = RealtimeSchedule(clock)
         self._rejections = RejectionLog(clock, self._log)
         self._gate = StartGate(params.start_measurement_subscribers,
                                params.start_command_publishers, params.start_settle_s,
@@ -212,20 +212,11 @@ class RigLoop(RigStateMachine):
         self._exit_pending: Optional[int] = None
         self._started = False           # sample 0 has been published (start counts met)
         self._stepped_since_activate = False
-        # What a tick does in each state; the one for the current state is bound at each
-        # transition, so a tick does not look its state up.
-        nothing: Callable[[], None] = lambda: None  # noqa: E731
-        self._tick_of: Dict[RigState, Callable[[], None]] = {
-            RigState.OPEN: self._open, RigState.INACTIVE: self.publish_status,
-            RigState.START: self._wait_for_start, RigState.LOCKSTEP: self._check_fault,
-            RigState.REALTIME: self._tick_realtime, RigState.FAULT: self.publish_status,
-            RigState.DONE: self._tick_done, RigState.LINGER: self._tick_linger,
-            RigState.EXIT: nothing, RigState.CLOSED: nothing}
-        self._tick_state = self._tick_of[self.state]
+        self._tick_state = _TICK_OF[self.state]
 
     def _go(self, event: RigEvent) -> None:
-        """Take ``event`` by the transition table; bind the new state's tick."""
-        self._tick_state = self._tick_of[self.fire(event)]
+        """Take ``event`` by the transition table; set the new state's tick."""
+        self._tick_state = _TICK_OF[self.fire(event)]
 
     @property
     def tick_period_s(self) -> float:
@@ -320,7 +311,7 @@ class RigLoop(RigStateMachine):
             return
         try:
             self._rejections.flush()
-            self._tick_state()
+            self._tick_state(self)
         except RigBackendError as exc:
             self._backend_error(exc)
 
@@ -581,7 +572,7 @@ class RigLoop(RigStateMachine):
 
     def _tick_realtime(self) -> None:
         """Step the samples whose tick is due (:class:`RealtimeSchedule`), then report."""
-        self._schedule.run()
+        self._schedule.run(self._step_realtime)
         if self.state is _REALTIME:
             self.publish_status()
 
@@ -703,3 +694,17 @@ class RigLoop(RigStateMachine):
         else:
             level, text = 'ok', message or self.status_text
         self._report(level, text, self.diagnostic_values(), self.k)
+
+
+def _nothing(loop: RigLoop) -> None:
+    """Do nothing (the tick of a loop that has ended or is closed)."""
+
+
+#: What a tick does in each state. The loop keeps the current state's entry from one
+#: transition to the next, so a tick does not look its state up.
+_TICK_OF: Dict[RigState, Callable[[RigLoop], None]] = {
+    RigState.OPEN: RigLoop._open, RigState.INACTIVE: RigLoop.publish_status,
+    RigState.START: RigLoop._wait_for_start, RigState.LOCKSTEP: RigLoop._check_fault,
+    RigState.REALTIME: RigLoop._tick_realtime, RigState.FAULT: RigLoop.publish_status,
+    RigState.DONE: RigLoop._tick_done, RigState.LINGER: RigLoop._tick_linger,
+    RigState.EXIT: _nothing, RigState.CLOSED: _nothing}

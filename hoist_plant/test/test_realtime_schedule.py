@@ -15,7 +15,7 @@ class World:
         self.cost_s = cost_s
         self.steps = []
         self.steps_left = steps_left
-        self.sched = RealtimeSchedule(lambda: self.t, self.step)
+        self.sched = RealtimeSchedule(lambda: self.t)
         self.sched.start(DT)                    # the first step is due at 10.001
 
     def step(self):
@@ -29,7 +29,7 @@ class World:
     def call_at(self, t):
         self.t = t
         n = len(self.steps)
-        self.sched.run()
+        self.sched.run(self.step)
         return len(self.steps) - n
 
 

@@ -17,7 +17,7 @@ import pytest
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
 from hoist_plant.backend import RigBackend, RigBackendError
 from hoist_plant.rig_loop import (EXIT_BACKEND_ERROR, EXIT_FAULT, EXIT_OK, EXIT_START_TIMEOUT,
-                                  RESET_WAITING, RigLoop, RigLoopParams)
+                                  RESET_WAITING, _TICK_OF, RigLoop, RigLoopParams)
 from hoist_plant.rig_states import RigState, RigTransitionError
 from hoist_plant.safety import SafetyLimits
 
@@ -532,7 +532,7 @@ def _record(w):
 
 
 def test_every_state_has_a_tick():
-    assert set(World().loop._tick_of) == set(RigState)
+    assert set(_TICK_OF) == set(RigState)
 
 
 def test_state_paths_of_a_lockstep_run_a_fault_and_its_reset():
@@ -586,3 +586,21 @@ def test_a_loop_is_opened_once_and_the_refusal_names_the_transition():
                                                  "'inactive'"):
         w.loop.open()
     assert w.backend.opens == 1 and w.loop.state is RigState.INACTIVE
+
+
+def test_a_loop_holds_no_reference_cycle():
+    """The node freezes the gc after start-up: a loop replaced at configure must go by its
+    reference count, its statistics buffers with it."""
+    import gc
+    import weakref
+    w = World()
+    w.run_lockstep(lambda k: [1.0, 1.0])
+    ref = weakref.ref(w.loop)
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        w.loop = None
+        assert ref() is None
+    finally:
+        if enabled:
+            gc.enable()
