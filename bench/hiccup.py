@@ -12,81 +12,18 @@ and a gap of more than the watchdog's 20 ms is a fault.
 Runs the loop for ``--duration-s`` under ``SCHED_FIFO`` at ``--rt-priority`` (0: normal
 scheduling), with busy time capped at ``--duty`` of each 1 ms period (the rest asleep, as the
 rig's thread is, so that real-time throttling, which needs > 95 % of a CPU, stays out of the
-figure unless ``--duty 1``). Prints the gaps longer than 1 ms inside the busy parts, the
-longest ones, the steal time of the machine meanwhile, the throttling setting and the load.
+figure unless ``--duty 1``). Prints the gaps longer than 1 ms (inside the busy parts, and
+wake-ups more than 1 ms late; the loop is :func:`hoist_msgs_py.host_probe.probe`, the one the
+rig conformance suite runs beside its real-time sessions), the longest ones, the steal time of
+the machine meanwhile, the throttling setting and the load.
 
     .venv/bin/python bench/hiccup.py [--duration-s 30] [--rt-priority 60] [--duty 0.8]
 """
 
 import argparse
 import os
-import time
 
-
-def steal_ticks() -> int:
-    """Return the machine's steal time so far, in USER_HZ ticks (``/proc/stat``)."""
-    with open('/proc/stat', encoding='ascii') as fh:
-        fields = fh.readline().split()
-    return int(fields[8]) if len(fields) > 8 else 0
-
-
-def read_setting(path: str) -> str:
-    """Return the stripped text of a ``/proc`` setting, or ``'?'``."""
-    try:
-        with open(path, encoding='ascii') as fh:
-            return fh.read().strip()
-    except OSError:
-        return '?'
-
-
-def probe(duration_s: float = 30.0, rt_priority: int = 60, duty: float = 0.8) -> dict:
-    """Run the busy loop on the calling thread; return what it saw.
-
-    The thread's scheduling is put back as it was afterwards. Returns ``policy`` (text),
-    ``gaps_ms`` (longest first), ``steal_ms`` (the machine's, meanwhile), ``load`` (before,
-    after) and the arguments.
-    """
-    if not 0 < duty <= 1:
-        raise ValueError('duty must be in (0, 1]')
-    policy = 'normal scheduling'
-    old = os.sched_getscheduler(0), os.sched_getparam(0)
-    if rt_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
-            policy = f'SCHED_FIFO {rt_priority}'
-        except (OSError, PermissionError) as exc:
-            policy = f'normal scheduling (SCHED_FIFO refused: {exc})'
-    clock = time.perf_counter
-    busy_s, period_s = 1e-3 * duty, 1e-3
-    gaps = []
-    load0, steal0 = os.getloadavg()[0], steal_ticks()
-    try:
-        t_end = clock() + duration_s
-        next_period = clock()
-        while True:
-            start = last = clock()
-            while True:                         # the busy part: nothing but the clock
-                now = clock()
-                if now - last > 1e-3:
-                    gaps.append((now - last) * 1e3)
-                last = now
-                if now - start >= busy_s:
-                    break
-            if now > t_end:
-                break
-            next_period += period_s
-            pause = next_period - clock()
-            if pause > 0:
-                time.sleep(pause)
-            else:
-                next_period = clock()
-    finally:
-        os.sched_setscheduler(0, *old)
-    steal = steal_ticks() - steal0
-    gaps.sort(reverse=True)
-    return {'policy': policy, 'duty': duty, 'duration_s': duration_s, 'gaps_ms': gaps,
-            'steal_ms': steal * 1000.0 / os.sysconf('SC_CLK_TCK'),
-            'load': (load0, os.getloadavg()[0])}
+from hoist_msgs_py.host_probe import probe, read_setting
 
 
 def report(result: dict) -> list:
@@ -99,7 +36,7 @@ def report(result: dict) -> list:
         f'{read_setting("/proc/sys/kernel/sched_rt_runtime_us")} of '
         f'{read_setting("/proc/sys/kernel/sched_rt_period_us")} us; load '
         f'{result["load"][0]:.2f} -> {result["load"][1]:.2f}',
-        f'gaps in the busy loop: {len(gaps)} > 1 ms, {sum(g > 5 for g in gaps)} > 5 ms, '
+        f'gaps of the probe loop: {len(gaps)} > 1 ms, {sum(g > 5 for g in gaps)} > 5 ms, '
         f'{sum(g > 20 for g in gaps)} > 20 ms; longest (ms) '
         f'{", ".join(f"{g:.1f}" for g in gaps[:8]) or "none"}',
         f'steal time of the machine meanwhile: {steal:.0f} ms of CPU '
