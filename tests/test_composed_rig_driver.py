@@ -3,8 +3,12 @@ process, in real time, against ``fake_rig_target`` (its own process and watchdog
 
 What happens when the composed process dies is part of the contract: after kill -9 of the
 container mid-profile no command reaches the target again, and the target's own watchdog puts
-the valves at 0 V within its timeout (asserted from the target's own log: the moment and the
-age of the last command it reports, on the machine's monotonic clock).
+the valves at 0 V within its timeout + 25 ms. Timed from outside: the driver talks to the
+target through a UDP tap in the test (tests/udp_tap.py), which stamps every datagram on
+arrival (the kernel's receive stamp): the last COMMAND the host sent to the first MEASUREMENT
+the target flagged TARGET_SAFE. The target's scheduling is raised to SCHED_RR where permitted,
+as a real target's loop runs, and the host probe (hoist_msgs_py.host_probe) runs beside: a
+stretch the hypervisor took meanwhile is added to the bound, and printed.
 """
 
 import os
@@ -12,10 +16,28 @@ import signal
 import time
 from pathlib import Path
 
+from udp_tap import FLAG_TARGET_SAFE, UdpTap
+
+from hoist_msgs_py.host_probe import HostProbe, overlap_s, stolen_gaps
+
 #: The target's watchdog, s (the fake target's default).
 TARGET_TIMEOUT_S = 0.1
-#: What a loaded machine may add to it: the target's own tick loop is a Python process too.
-SLACK_S = 0.4
+#: The bound past the watchdog, s: the target's next 1 ms tick, and the two loopback hops.
+SLACK_S = 0.025
+#: SCHED_RR priority of the target (below the host probe's SCHED_FIFO 50).
+TARGET_PRIORITY = 20
+
+
+def _realtime(pid: int, priority: int) -> str:
+    """Put every thread of ``pid`` under SCHED_RR at ``priority``; say what was done."""
+    done = 0
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_RR, os.sched_param(priority))
+            done += 1
+        except OSError:
+            pass
+    return f'SCHED_RR {priority} on {done} threads' if done else 'SCHED_RR refused'
 
 
 def _wait_for_text(path: Path, text: str, alive, timeout_s: float) -> bool:
@@ -41,9 +63,15 @@ def test_kill_9_of_the_composed_process_puts_the_target_at_0_v_within_its_watchd
                                              if k != 'ROS_DOMAIN_ID'})
     scenario = load_scenario()                       # 30 s: the kill comes long before its end
     ns = contract.DEFAULT_NAMESPACE
-    target, port = start_fake_target(tmp_path, env, scenario, 'realtime', TARGET_TIMEOUT_S)
+    target, target_port = start_fake_target(tmp_path, env, scenario, 'realtime',
+                                            TARGET_TIMEOUT_S)
+    tap = UdpTap(target_port)
+    port = tap.port
+    host = HostProbe(tmp_path)
     container = None
     try:
+        assert host.wait_ready(), host.policies()
+        sched = _realtime(target.popen.pid, TARGET_PRIORITY)
         params = node_parameters('pi', scenario, tmp_path / 'unused.yaml', tmp_path / 'bag',
                                  None, 'realtime')
         rig = params['rig']
@@ -67,28 +95,34 @@ def test_kill_9_of_the_composed_process_puts_the_target_at_0_v_within_its_watchd
             container.tail(30)
         time.sleep(1.0)                                          # mid-profile, commands flowing
         assert alive(), container.tail(30)
+        t_before_kill = time.monotonic()
         container.popen.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         assert container.popen.wait(10) == -signal.SIGKILL
+        t_dead = time.monotonic()
         time.sleep(TARGET_TIMEOUT_S + SLACK_S + 1.0)
         assert target.popen.poll() is None, target.tail(30)   # the target lives on
     finally:
         if container is not None:
             stop_nodes([container])
         stop_nodes([target])
-    lines = target.log_path.read_text(errors='replace').splitlines()
-    transitions = [ln for ln in lines if 'watchdog:' in ln]
-    assert transitions and 'valves at 0 V' in transitions[-1], '\n'.join(lines[-20:])
-    last = transitions[-1]
-    t_safe = float(last.split(' t=')[1].split(' s')[0])
-    age_ms = float(last.split('no command for ')[1].split(' ms')[0])
-    stopped = next(ln for ln in lines if 'stopped:' in ln)
-    counts = dict(kv.split('=') for kv in stopped.split('stopped: ')[1].split(', '))
-    print(f'target: 0 V {t_safe - t_kill:+.3f} s after the kill, last command {age_ms:.1f} ms '
-          f'before; {stopped}')
-    assert int(counts['commands']) >= 100, stopped          # the host did drive the target
-    assert int(counts['target_safe_ticks']) > 0, stopped
-    # At 0 V no later than the target's watchdog after the kill (the last command came at or
-    # before the kill), with a loaded machine's slack; and 0 V for good: no command after it.
-    assert t_safe - t_kill <= TARGET_TIMEOUT_S + SLACK_S, (t_safe - t_kill, last)
-    assert age_ms <= (TARGET_TIMEOUT_S + SLACK_S) * 1e3, last
+        tap.close()
+        host.stop()
+    commands = tap.commands()
+    assert len(commands) >= 100, len(commands)               # the host did drive the target
+    last = commands[-1]
+    assert last.t <= t_dead, (last, t_dead)                  # none once it is dead
+    unsafe = [d for d in tap.measurements() if d.t < t_before_kill]
+    assert unsafe and not unsafe[-1].flags & FLAG_TARGET_SAFE, 'at 0 V before the kill'
+    safe = tap.first_target_safe_after(last.t)
+    assert safe is not None, 'the target never flagged TARGET_SAFE after the last command'
+    after = [d for d in tap.measurements() if d.t > safe.t]
+    assert len(after) >= 100 and all(d.flags & FLAG_TARGET_SAFE for d in after)   # 0 V for good
+    reaction_s = safe.t - last.t
+    host_s = overlap_s(stolen_gaps(host.records()), last.t, safe.t)
+    print(f'target ({sched}): 0 V (TARGET_SAFE, sample {safe.sample}) {reaction_s * 1e3:.1f} ms '
+          f'after the last command (sample {last.sample}), as the tap received them, '
+          f'{(last.t - t_kill) * 1e3:+.1f} ms from the kill; the hypervisor took '
+          f'{host_s * 1e3:.1f} ms of it (host probe {"; ".join(host.policies())})')
+    assert reaction_s >= TARGET_TIMEOUT_S - 0.002, reaction_s        # not before the watchdog
+    assert reaction_s <= TARGET_TIMEOUT_S + SLACK_S + host_s, reaction_s
