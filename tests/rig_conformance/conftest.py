@@ -5,7 +5,8 @@ Every check runs against both rigs of :data:`RIGS`:
 - ``rig_sim``: the simulated rig process;
 - ``rig_driver``: the real-rig driver process talking UDP to a ``fake_rig_target`` process
   (which injects one malformed datagram every :data:`INJECT_EVERY` measurements, so that the
-  driver's rejection counters are exercised during every check).
+  driver's rejection counters are exercised during every check; in lock-step the test's own
+  UDP tap between them injects instead, and counts what it sent, tests/udp_tap.py).
 
 Each rig is run through two scripted sessions, each one set of processes started once:
 
@@ -25,11 +26,13 @@ The lock-step sessions run the rig's watchdog at :data:`LOCKSTEP_WATCHDOG_S` (25
 realtime ones at the 20 ms default, their processes under ``SCHED_RR`` once up where permitted
 (:func:`realtime_scheduling`). A safe state the script did not cause fails the session at the
 step that met it, with the rig's fault text (:class:`UnexpectedSafeState`), except one: a
-realtime watchdog trip right after the loop stood still for a host hiccup's time
-(:class:`HostStall`) runs the session once more, with a warning; every fault the
-script causes it resets itself (the last, the limit fault, ends the session). Timing checks
-take their figures from the outside: the bag's stamps name the samples, the commander's
-receive times time them.
+realtime watchdog trip right after the loop stood still for a host hiccup's time, a silence the
+host probe saw too (:class:`HostStall`), runs the session once more, once per suite run (the
+re-runs are printed in the terminal summary); every fault the script causes it resets itself
+(the last, the limit fault, ends the session). Timing checks take their figures from the
+outside: the bag's stamps name the samples, the commander's receive times time them, and the
+host probe (:class:`hoist_msgs_py.host_probe.HostProbe`: a ``SCHED_FIFO`` clock-reading loop
+on each CPU, beside every realtime session) says when the host itself stood still.
 """
 
 from __future__ import annotations
@@ -42,7 +45,6 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
@@ -54,6 +56,8 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 from hoist_msgs_py import contract  # noqa: E402
 from hoist_msgs_py.domains import DomainLeases  # noqa: E402
+from hoist_msgs_py.host_probe import Gap, HostProbe, overlap_s, stolen_gaps  # noqa: E402
+from udp_tap import UdpTap  # noqa: E402
 from hoist_msgs_py.contract import (DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,  # noqa: E402
                                     VALVE_COMMAND)
 
@@ -61,8 +65,14 @@ RIGS = ('rig_sim', 'rig_driver')
 #: ROS_DOMAIN_ID of each session, keyed (rig, timing): leased from the machine-wide allocator
 #: at first use and held until the test process ends (hoist_msgs_py.domains).
 DOMAIN = DomainLeases()
-#: The fake target sends a malformed datagram before every INJECT_EVERY-th measurement.
+#: The fake target sends a malformed datagram before every INJECT_EVERY-th measurement
+#: (realtime sessions).
 INJECT_EVERY = 50
+#: Lock-step sessions: the test's UDP tap between rig_driver and the target sends one before
+#: every TAP_INJECT_EVERY-th measurement of a sample below TAP_INJECT_BEFORE (so the counts
+#: stand still long before the final status).
+TAP_INJECT_EVERY = 20
+TAP_INJECT_BEFORE = 300
 #: Scenario of every session: the packaged short scenario if it ships, else the paper rig
 #: (the sessions are bounded by max_steps anyway).
 SCENARIO_OVERRIDES = ''
@@ -106,10 +116,20 @@ RT_DRIVE_V = (10.0, -10.0)
 RT_TENSION_DIFF_LIMIT_N = 1200.0
 #: A realtime watchdog trip that follows a standstill of the loop of this range, s (no
 #: measurement received by the commander, which takes each at once, for at least the first
-#: and at most the second) is the host's (:class:`HostStall`): this VM takes the CPU from a
-#: SCHED_RR thread for 8-36 ms under load (bench/hiccup.py, docs/timing.md). Longer is no host
-#: hiccup but a blocked loop (a DDS call that waits 1 s): that fails at once.
-HOST_STALL_S = (0.010, 0.100)
+#: and at most the second) may be the host's (:class:`HostStall`), if the host probe saw the
+#: hypervisor take it: this VM takes the CPU from a SCHED_RR thread for 8-36 ms under load,
+#: once 100 ms (bench/hiccup.py, docs/timing.md). A blocked loop (a DDS call that waits 1 s)
+#: fails at once.
+HOST_STALL_S = (0.010, 0.500)
+#: How much of such a silence the host probe's gaps need not cover, s: the rig's catch-up
+#: and the hop after the host gave the CPU back (at most half the silence).
+HOST_COVER_SLACK_S = 0.005
+#: SCHED_FIFO priority of the host probe: above every real-time thread of the sessions.
+PROBE_PRIORITY = 50
+#: Re-runs after a host stall allowed in one suite run; a further stall fails its session.
+MAX_RERUNS = 1
+#: (rig, timing, cause) of every session re-run in this suite run (the terminal summary).
+RERUNS: List[Tuple[str, str, str]] = []
 
 
 def normal_v(k: int) -> Tuple[float, float]:
@@ -239,10 +259,13 @@ class HostStall(UnexpectedSafeState):
     """An unexpected watchdog trip after the loop stood still for a host hiccup's time.
 
     The commander takes each measurement at once, so a gap in the measurements it received
-    (:func:`loop_standstill_s`) of :data:`HOST_STALL_S` before the trip means the rig, or the
-    commander, did not run: the watchdog was right to trip, and the trip says nothing of the
-    rig's code. A realtime session that ends so is run once more (:func:`_session`); the second
-    must pass, and the first one's cause is reported as a warning.
+    (:func:`loop_standstill`) of :data:`HOST_STALL_S` before the trip means the rig, or the
+    commander, did not run. That alone cannot tell the host from the rig's own code: the trip
+    is put on the host only if the host probe (:class:`HostProbe`, outside every process of
+    the session) was off its CPU for the same stretch, all of it but
+    :data:`HOST_COVER_SLACK_S`. A realtime session that ends so is run once more
+    (:func:`_session`), at most :data:`MAX_RERUNS` per suite run; the re-run must pass, and
+    every re-run is listed in the terminal summary.
     """
 
 
@@ -266,12 +289,28 @@ def thread_cpu_s(pid: str = 'self') -> Dict[int, Tuple[str, float]]:
     return out
 
 
-def loop_standstill_s(receipts: Sequence[float], t_end: float, window_s: float = 0.1) -> float:
-    """Return the longest gap, s, between the measurement receipts that end in the
-    ``window_s`` up to ``t_end`` (the last one to ``t_end`` included); inf if none came."""
+def loop_standstill(receipts: Sequence[float], t_end: float, window_s: float = 0.1
+                    ) -> Tuple[float, float]:
+    """Return (start, end) of the longest gap between the measurement receipts that end in
+    the ``window_s`` up to ``t_end`` (the last one to ``t_end`` included); (-inf, t_end) if
+    none came."""
     before = [t for t in receipts if t <= t_end - window_s]
     times = before[-1:] + [t for t in receipts if t_end - window_s < t <= t_end] + [t_end]
-    return max(b - a for a, b in zip(times, times[1:])) if len(times) > 1 else math.inf
+    if len(times) < 2:
+        return -math.inf, t_end
+    return max(zip(times, times[1:]), key=lambda ab: ab[1] - ab[0])
+
+
+def loop_standstill_s(receipts: Sequence[float], t_end: float, window_s: float = 0.1) -> float:
+    """Return the length, s, of :func:`loop_standstill`; inf if no receipt came."""
+    a, b = loop_standstill(receipts, t_end, window_s)
+    return b - a
+
+
+def host_covered(gaps: Sequence[Gap], t0: float, t1: float) -> bool:
+    """Return whether the host probe's ``gaps`` cover the silence [t0, t1] (all of it but
+    :data:`HOST_COVER_SLACK_S`, or half of it if shorter)."""
+    return overlap_s(gaps, t0, t1) >= (t1 - t0) - min(HOST_COVER_SLACK_S, 0.5 * (t1 - t0))
 
 
 class Proc:
@@ -406,6 +445,8 @@ class Commander:
         self.policy: Callable[[int], List[Tuple[float, float]]] = lambda k: [normal_v(k)]
         #: Which samples are answered with :func:`bad_commands` first.
         self.bad_at: Callable[[int], bool] = lambda k: False
+        #: The host probe of a realtime session: the witness of a host stall (wait_for).
+        self.host_probe: Optional[HostProbe] = None
         q = qos_profile(contract.SAMPLE_QOS)
         self.pub = self.node.create_publisher(JointState, VALVE_COMMAND.name, q)
         self._y_sub = self.node.create_subscription(JointState, RIG_MEASUREMENT.name,
@@ -562,16 +603,27 @@ class Commander:
                 cause = self.fault_cause(t_start, procs[:1])
                 text = (f'unexpected safe state at sample {k} while waiting for {what} (load '
                         f'{os.getloadavg()[0]:.2f}): {cause}{last}')
-                gap = loop_standstill_s([r[0] for r in self.seen.y], t_start)
-                if 'watchdog' in cause and HOST_STALL_S[0] <= gap <= HOST_STALL_S[1]:
+                g0, g1 = loop_standstill([r[0] for r in self.seen.y], t_start)
+                gap = g1 - g0
+                probe = getattr(self, 'host_probe', None)
+                records = probe.records() if probe is not None else []
+                gaps = stolen_gaps(records)
+                off = overlap_s([r[:2] for r in records], g0, g1)
+                seen = ('no host probe ran' if probe is None else
+                        f'the host probe was off its CPU for {off * 1e3:.1f} ms of it, '
+                        f"{overlap_s(gaps, g0, g1) * 1e3:.1f} ms by the hypervisor's steal "
+                        f'time ({"; ".join(probe.policies())})')
+                if 'watchdog' in cause and HOST_STALL_S[0] <= gap <= HOST_STALL_S[1] \
+                        and host_covered(gaps, g0, g1):
                     raise HostStall(f'{text}; before it the commander received no measurement '
-                                    f'for {gap * 1e3:.1f} ms (it takes each at once): the '
-                                    'loop stood still on this host (the busiest threads of '
+                                    f'for {gap * 1e3:.1f} ms (it takes each at once) and '
+                                    f'{seen}: the host stood still (the busiest threads of '
                                     f"the commander's process: {self.busiest_threads()})")
                 raise UnexpectedSafeState(f'{text}; the longest gap between the measurements '
                                           f'the commander received before it: '
-                                          f'{gap * 1e3:.1f} ms; the busiest threads of the '
-                                          f"commander's process: {self.busiest_threads()}")
+                                          f'{gap * 1e3:.1f} ms, {seen}; the busiest threads '
+                                          f"of the commander's process: "
+                                          f'{self.busiest_threads()}')
             time.sleep(0.005)
 
     def fault_cause(self, after_t: float, procs: Sequence['Proc'] = ()) -> str:
@@ -673,6 +725,11 @@ class Run:
     target_log: str = ''
     bag: Optional[Path] = None
     graph: Dict[str, Any] = field(default_factory=dict)
+    #: The stretches the host took (the probe's gaps its steal time accounts for),
+    #: every gap the probe saw (start, end, steal s), and each probe's policy.
+    host_gaps: List[Gap] = field(default_factory=list)
+    host_records: List[Tuple[float, float, float]] = field(default_factory=list)
+    host_policies: List[str] = field(default_factory=list)
 
 
 def _graph_snapshot(cmd: Commander) -> Dict[str, Any]:
@@ -690,18 +747,33 @@ def _graph_snapshot(cmd: Commander) -> Dict[str, Any]:
 
 
 def _start_rig(rig: str, timing: str, tmp: Path, extra: Dict[str, Any]
-               ) -> Tuple[Proc, Optional[Proc]]:
+               ) -> Tuple[Proc, Optional[Proc], Optional[UdpTap]]:
+    """Start the rig (and its fake target); in lock-step, rig_driver talks to the target
+    through a :class:`UdpTap` that injects the malformed datagrams (and counts them)."""
     domain = DOMAIN[(rig, timing)]
-    target = None
+    target = tap = None
     port = None
     if rig == 'rig_driver' and EXTERNAL_TARGET:
         port = int(EXTERNAL_TARGET.rpartition(':')[2])
+    elif rig == 'rig_driver' and timing == 'lockstep':
+        target, target_port = start_target(tmp, domain, inject_every=0)
+        tap = UdpTap(target_port, TAP_INJECT_EVERY, TAP_INJECT_BEFORE)
+        port = tap.port
     elif rig == 'rig_driver':
         target, port = start_target(tmp, domain)
     params = write_params(tmp / 'rig.yaml', rig_params(rig, timing, port, extra))
     proc = Proc(rig, [str(BIN / rig), '--ros-args', '--params-file', str(params)],
                 ros_env(domain), tmp)
-    return proc, target
+    return proc, target, tap
+
+
+def start_host_probe(tmp: Path) -> HostProbe:
+    """Start the host probe of a session and wait until it runs."""
+    probe = HostProbe(tmp, PROBE_PRIORITY)
+    if not probe.wait_ready():
+        probe.stop()
+        raise AssertionError(f'the host probe did not start: {probe.policies()}')
+    return probe
 
 
 def _check_alive(proc: Proc, target: Optional[Proc]) -> None:
@@ -715,9 +787,12 @@ def _check_alive(proc: Proc, target: Optional[Proc]) -> None:
 def run_lockstep(rig: str, tmp: Path) -> Run:
     """The lock-step script (see the module docstring); returns what was seen."""
     domain = DOMAIN[(rig, 'lockstep')]
+    probe = start_host_probe(tmp)
     cmd = Commander(domain)
+    cmd.host_probe = probe
     ev: Dict[str, Any] = {}
-    proc, target = _start_rig(rig, 'lockstep', tmp, {'command_timeout_s': LOCKSTEP_WATCHDOG_S})
+    proc, target, tap = _start_rig(rig, 'lockstep', tmp,
+                                   {'command_timeout_s': LOCKSTEP_WATCHDOG_S})
     try:
         def policy(k: int) -> List[Tuple[float, float]]:
             if CLAMP_FROM <= k < CLAMP_TO:
@@ -774,23 +849,31 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
         cmd.policy = lambda k: []
         rc = proc.stop()
         trc = target.stop() if target is not None else None
+        if tap is not None:
+            tap.close()
+            ev['injected'] = dict(tap.injected)
         cmd.close()
+        probe.stop()
     ev['target_rc'] = trc
     ev['load'] = ', '.join(f'{x:.2f}' for x in os.getloadavg())
     return Run(rig, 'lockstep', cmd.seen, ev, rc, proc.text(),
-               target.text() if target is not None else '')
+               target.text() if target is not None else '',
+               host_gaps=stolen_gaps(probe.records()), host_records=probe.records(),
+               host_policies=probe.policies())
 
 
 # ------------------------------------------------------------------------ realtime session
 def run_realtime(rig: str, tmp: Path) -> Run:
     """The realtime script with the recorder (see the module docstring)."""
     domain = DOMAIN[(rig, 'realtime')]
+    probe = start_host_probe(tmp)
     cmd = Commander(domain)
+    cmd.host_probe = probe
     ev: Dict[str, Any] = {}
     bag = tmp / 'bag'
     rec = Proc('recorder', [str(BIN / 'recorder'), '--ros-args', '-p', f'output:={bag}',
                             '-p', f'label:=conformance_{rig}'], ros_env(domain), tmp)
-    proc, target = _start_rig(rig, 'realtime', tmp, {
+    proc, target, _ = _start_rig(rig, 'realtime', tmp, {
         'limits.tension_difference_max_n': RT_TENSION_DIFF_LIMIT_N,
         # the first samples lock-step (the rig node's start-up aid), then the 1 kHz tick
         'realtime_warmup_samples': RT_WARMUP_SAMPLES,
@@ -869,10 +952,13 @@ def run_realtime(rig: str, tmp: Path) -> Run:
         ev['recorder_rc'] = rec.stop()
         cmd.close()
         realtime_scheduling([os.getpid()], on=False)
+        probe.stop()
     ev['target_rc'] = trc
     ev['load'] = ', '.join(f'{x:.2f}' for x in os.getloadavg())
     return Run(rig, 'realtime', cmd.seen, ev, rc, proc.text(),
-               target.text() if target is not None else '', bag=bag)
+               target.text() if target is not None else '', bag=bag,
+               host_gaps=stolen_gaps(probe.records()), host_records=probe.records(),
+               host_policies=probe.policies())
 
 
 @pytest.fixture(scope='module', params=RIGS)
@@ -882,7 +968,7 @@ def rig(request: Any) -> str:
 
 #: Each session runs once: its Run, or the AssertionError that ended it (re-raised for every
 #: check that needs the session, never retried), except that a realtime session a host stall
-#: ended (:class:`HostStall`) is run once more.
+#: ended (:class:`HostStall`) is run once more, :data:`MAX_RERUNS` times per suite run.
 _CACHE: Dict[Tuple[str, str], Any] = {}
 
 
@@ -895,9 +981,13 @@ def _session(rig: str, timing: str, tmp_path_factory: Any) -> Run:
                 _CACHE[key] = script(rig, tmp_path_factory.mktemp(f'{rig}_{timing}'))
             except HostStall as exc:
                 _CACHE[key] = exc
-                if attempt == 1 and timing == 'realtime':
-                    warnings.warn(f'the {timing} session of {rig} is run again: {exc}')
+                if attempt == 1 and timing == 'realtime' and len(RERUNS) < MAX_RERUNS:
+                    RERUNS.append((rig, timing, str(exc)))
                     continue
+                if attempt == 1:
+                    _CACHE[key] = HostStall(f'{exc} (not run again: {len(RERUNS)} session(s) '
+                                            f'of this suite run were already, of '
+                                            f'{MAX_RERUNS} allowed)')
             except AssertionError as exc:
                 _CACHE[key] = exc
             break
@@ -914,6 +1004,24 @@ def lockstep_run(rig: str, tmp_path_factory: Any) -> Run:
 @pytest.fixture(scope='module')
 def realtime_run(rig: str, tmp_path_factory: Any) -> Run:
     return _session(rig, 'realtime', tmp_path_factory)
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    """List the sessions re-run after a host stall (none, as a rule)."""
+    if not _CACHE:
+        return
+    tr = terminalreporter
+    tr.write_sep('-', f'rig conformance: {len(RERUNS)} session(s) re-run after a host stall '
+                      f'(at most {MAX_RERUNS})')
+    for rig, timing, cause in RERUNS:
+        tr.write_line(f'{timing} session of {rig}: {cause}')
+    for (rig, timing), run in sorted(_CACHE.items()):
+        if isinstance(run, Run):
+            g = sorted(((b - a) * 1e3, st * 1e3) for a, b, st in run.host_records)[::-1]
+            tr.write_line(f'{timing} session of {rig}: the host probe saw {len(g)} gaps > 1 ms '
+                          f'({len(run.host_gaps)} stolen by the hypervisor), longest (ms, steal '
+                          f'ms) {", ".join(f"{x:.1f} ({y:.0f})" for x, y in g[:5]) or "none"} '
+                          f'({"; ".join(run.host_policies)})')
 
 
 def read_bag(bag: Path) -> Dict[str, List[Tuple[int, Any]]]:

@@ -15,13 +15,15 @@ import pytest
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,
                                     VALVE_COMMAND)
+from hoist_msgs_py.host_probe import merge_gaps
 
 from .conftest import (BAD_FROM, BAD_KINDS, BAD_TO, BIN, CLAMP_FROM, CLAMP_TO, CLAMP_V, DOMAIN,
                        END_AT, EXTERNAL_TARGET, LOCKSTEP_WATCHDOG_S, NAN_FROM, NAN_TO, NS,
                        RT_BAD_AT, RT_DRIVE_V, RT_SILENT_AT, RT_TENSION_DIFF_LIMIT_N,
                        RT_WARMUP_SAMPLES, RT_WATCHDOG_S, WATCHDOG_AT, Commander, HostStall,
-                       Seen, UnexpectedSafeState, loop_standstill_s, normal_v, read_bag,
-                       rig_params, rig_statuses, ros_env, status_values, write_params)
+                       Seen, UnexpectedSafeState, host_covered, loop_standstill_s, normal_v,
+                       read_bag, rig_params, rig_statuses, ros_env, status_values,
+                       write_params)
 
 I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
 I_AGE = RIG_APPLIED.index('command_age_samples')
@@ -38,6 +40,10 @@ SCHEDULE_LEAD_S = 0.005
 PERIOD_TOLERANCE = 0.05
 #: Receive jitter allowed on the outside watchdog figures, s (two samples of one subscription).
 RECEIVE_JITTER_S = 0.001
+#: Realtime: the two DDS hops in the commander's own watchdog figure (last command sent ->
+#: first 0 V received) on a loaded machine, s: seen 29.0 ms end to end at load 9.5 where the
+#: bag put the rig's own reaction at 17.3-21.7 ms; a rig whose watchdog is 40 ms still fails.
+RT_HOPS_S = 0.010
 #: Jitter allowed on the lower one of the realtime window (:func:`rt_watchdog_window_s`), s:
 #: the tick after the command's arrival can be late by the driver's round trip to its target,
 #: and the commander receives a sample a few ms late now and then (seen: 18.0-22.1 ms at load
@@ -138,6 +144,12 @@ def schedule_from_receipts(receipts, dt=DT, n_edge=100):
     return period, float(off[a] - off.min())
 
 
+def host_stall_samples(gaps, dt=DT):
+    """Return how many samples the host probe's ``gaps`` can leave unread: per stretch of the
+    union, its length in samples (rounded up) and one."""
+    return sum(math.ceil(round((b - a) / dt, 6)) + 1 for a, b in merge_gaps(gaps))
+
+
 def test_realtime_runs_at_1khz_without_gaps_in_the_bag(realtime_run):
     bag = read_bag(realtime_run.bag)
     y = bag[ns(RIG_MEASUREMENT)]
@@ -149,9 +161,15 @@ def test_realtime_runs_at_1khz_without_gaps_in_the_bag(realtime_run):
         # The target keeps its own clock: after a late host tick it has moved on, the driver
         # takes its newest sample and counts the ones it never got (a 59-sample gap once with
         # two busy loops beside the suite). Every other tick is recorded.
+        # The driver's own count excuses no more than the host probe saw the host stand still
+        # (a stall of g s leaves at most g / dt + 1 samples unread).
         skipped = max([int(float(status_values(st).get('skipped_samples', '0')))
                        for _, st in rig_statuses(realtime_run.seen)] or [0])
-        assert len(missing) <= skipped, (missing[:10], len(missing), skipped)
+        host = host_stall_samples(realtime_run.host_gaps)
+        print(f'[rig_driver] realtime: {len(missing)} samples missing from the bag, '
+              f"{skipped} skipped by the driver's count, {host} by the host probe's "
+              f'({len(realtime_run.host_gaps)} gaps > 1 ms)')
+        assert len(missing) <= min(skipped, host), (missing[:10], len(missing), skipped, host)
     else:
         assert missing == [], missing[:10]                         # every tick recorded
     assert all(b >= a for a, b in zip(ks, ks[1:]))                 # in order
@@ -205,6 +223,12 @@ def lockstep_reaction_s(applied, k_cmd, k_safe):
     return t_safe - t_taken
 
 
+def longest_host_stretch_s(gaps, t0, t1):
+    """Return the longest of the stretches ``gaps`` the host took, clipped to [t0, t1], s."""
+    return max([min(b, t1) - max(a, t0) for a, b in merge_gaps(gaps) if b > t0 and a < t1]
+               or [0.0])
+
+
 def test_watchdog_zero_volts_within_25ms_lockstep_wall_time(lockstep_run):
     """Lock-step: sample time stands still while the rig waits, so this is on wall time, seen
     by the commander (:func:`lockstep_reaction_s`); the session's watchdog is
@@ -219,12 +243,15 @@ def test_watchdog_zero_volts_within_25ms_lockstep_wall_time(lockstep_run):
     reason = [st.message for _, st in rig_statuses(lockstep_run.seen)
               if f'stamped {k_cmd})' in st.message and 'no fresh command' in st.message]
     assert reason, 'no watchdog fault naming the last command on /diagnostics'
+    host_s = longest_host_stretch_s(lockstep_run.host_gaps, t_cmd, t_safe)
     print(f'[{lockstep_run.rig}] lock-step watchdog ({LOCKSTEP_WATCHDOG_S * 1e3:g} ms): '
           f'commander: 0 V {reaction_s * 1e3:.1f} ms after the rig took the last command '
           f'({(t_safe - t_cmd) * 1e3:.1f} ms after it was sent); the rig reports "{reason[0]}"; '
-          f'load {ev["load"]}')
+          f"the hypervisor's longest stretch in it {host_s * 1e3:.1f} ms; load {ev['load']}")
     assert LOCKSTEP_WATCHDOG_S - 2 * RECEIVE_JITTER_S <= reaction_s
-    assert reaction_s <= LOCKSTEP_WATCHDOG_S + WATCHDOG_BOUND_S
+    assert reaction_s <= LOCKSTEP_WATCHDOG_S + WATCHDOG_BOUND_S + host_s, (reaction_s, host_s)
+    # and from the commander alone: last command sent -> first 0 V received (two hops in it)
+    assert t_safe - t_cmd <= LOCKSTEP_WATCHDOG_S + WATCHDOG_BOUND_S + host_s, t_safe - t_cmd
 
 
 def rt_watchdog_window_s(receipts, applied_bag, c, onset):
@@ -273,12 +300,16 @@ def test_watchdog_zero_volts_within_25ms_measured_from_the_bag(realtime_run):
     lo_s, up_s = rt_watchdog_window_s(receipts, applied, c, onset)
     # the same from the commander's wall clock: last command sent -> first 0 V received
     t_safe = min(t for t, k, a in realtime_run.seen.applied if k == onset)
+    host_s = longest_host_stretch_s(realtime_run.host_gaps, t_sent, t_safe)
     print(f'[{realtime_run.rig}] realtime watchdog ({RT_WATCHDOG_S * 1e3:g} ms): last command '
           f'stamped {c}, first 0 V sample {onset} ({(onset - c) * DT * 1e3:.0f} samples on); '
           f'the rig reacted in {lo_s * 1e3:.1f}-{up_s * 1e3:.1f} ms (commander receive times '
           f'of the samples); commander: 0 V received {(t_safe - t_sent) * 1e3:.1f} ms after it '
-          f'sent the last command (incl. two hops); load {realtime_run.events["load"]}')
+          f"sent the last command (incl. two hops), the hypervisor's longest stretch in it "
+          f'{host_s * 1e3:.1f} ms; load {realtime_run.events["load"]}')
     assert up_s <= WATCHDOG_BOUND_S + RECEIVE_JITTER_S, up_s
+    # the commander's own figure, bounded as the rig's plus the hops and what the host took
+    assert t_safe - t_sent <= WATCHDOG_BOUND_S + RT_HOPS_S + host_s, (t_safe - t_sent, host_s)
     assert lo_s >= RT_WATCHDOG_S - DT - EARLY_JITTER_S, lo_s      # the rig did not cut early
     held = [a for k, a in applied if k >= onset and a[I_SAFE] == 1.0]
     assert len(held) >= 100                      # the rig kept ticking at 0 V
@@ -507,11 +538,14 @@ def test_driver_counts_the_targets_malformed_datagrams_by_reason(lockstep_run):
         assert int(v['rx_rejected']) == 0 and int(v['timeouts']) == 0, v
         return
     n_meas = int(v['rx_accepted'])
-    for reason in ('checksum', 'length', 'version', 'sequence', 'session', 'magic'):
-        assert int(v[f'rx_rejected_{reason}']) >= 1, reason
-    # one injected datagram per INJECT_EVERY measurements (the one handshake included)
-    from .conftest import INJECT_EVERY
-    assert abs(int(v['rx_rejected']) - n_meas // INJECT_EVERY) <= 2
+    # exactly what the test's UDP tap injected, reason by reason (none of kind: the tap sends
+    # no kind the host does not take), and each reason at least once
+    injected = lockstep_run.events['injected']
+    reasons = ('checksum', 'length', 'version', 'sequence', 'session', 'magic')
+    assert set(injected) == set(reasons), injected
+    for reason in reasons + ('kind',):
+        assert int(v[f'rx_rejected_{reason}']) == injected.get(reason, 0), (reason, injected)
+    assert int(v['rx_rejected']) == sum(injected.values()), (v['rx_rejected'], injected)
     assert int(v['timeouts']) == 0 and int(v['skipped_samples']) == 0
     by_reason = ', '.join(f'{r}={v["rx_rejected_" + r]}' for r in
                           ('checksum', 'length', 'version', 'sequence', 'session', 'magic'))
@@ -626,9 +660,14 @@ def test_an_unexpected_safe_state_fails_the_wait_and_names_its_cause():
         cmd.wait_for(lambda: False, 0.05, 'sample 500', expected=1)     # the one expected
 
 
-def _tripped_commander(gap_s: float, cause: str) -> Commander:
+def _tripped_commander(gap_s: float, cause: str, probe_gap_s: float = 0.0,
+                       steal_s: float = 0.0) -> Commander:
     """A commander (no rclpy) that saw 1 kHz measurements, each answered, then a gap of
-    ``gap_s`` before the rig's first 0 V record, whose fault text is ``cause``."""
+    ``gap_s`` before the rig's first 0 V record, whose fault text is ``cause``; its host
+    probe was off its CPU for ``probe_gap_s`` from 0.5 ms into that gap, with ``steal_s`` of
+    steal time meanwhile."""
+    from types import SimpleNamespace as NS_
+
     cmd = Commander.__new__(Commander)
     cmd.seen = Seen()
     t = 100.0
@@ -642,24 +681,51 @@ def _tripped_commander(gap_s: float, cause: str) -> Commander:
         a[I_SAFE] = safe
         cmd.seen.applied.append((t_safe if safe else t - 2 * DT, k, a))
     cmd.fault_cause = lambda after_t, procs=(): cause
+    g0 = t - DT + 0.0005
+    records = [(g0, g0 + probe_gap_s, steal_s)] if probe_gap_s else []
+    cmd.host_probe = NS_(records=lambda: records, policies=lambda: ['cpu 0: SCHED_FIFO 50'])
     return cmd
 
 
-@pytest.mark.parametrize('gap_s, cause, host', [
-    (0.022, 'watchdog: no fresh command for 23.8 ms', True),
-    (0.001, 'watchdog: no fresh command for 23.8 ms', False),   # the commander was silent
-    (0.022, 'limit: tension difference 1300 N', False),         # not the watchdog
-    (0.5, 'watchdog: no fresh command for 501 ms', False),      # a blocked loop, no hiccup
+WD = 'watchdog: no fresh command for 23.8 ms'
+
+
+@pytest.mark.parametrize('gap_s, cause, probe_gap_s, steal_s, host', [
+    (0.022, WD, 0.021, 0.02, True),
+    (0.2, 'watchdog: no fresh command for 201 ms', 0.2, 0.2, True),   # a long one, seen
+    (0.022, WD, 0.021, 0.0, False),   # off its CPU, but not to the hypervisor: RT throttling
+    (0.022, WD, 0.0, 0.0, False),     # the host ran on
+    (0.022, WD, 0.012, 0.01, False),  # for part of it only
+    (0.001, WD, 0.001, 0.001, False),  # the commander was silent
+    (0.022, 'limit: tension difference 1300 N', 0.021, 0.02, False),  # not the watchdog
+    (0.6, 'watchdog: no fresh command for 601 ms', 0.6, 0.6, False),  # a blocked loop
 ])
-def test_an_unexpected_safe_state_is_put_on_the_host_only_after_a_hiccup(gap_s, cause, host):
-    """Only a watchdog trip right after a 10-100 ms standstill of the measurements is a
-    HostStall (the realtime session is then run once more); every other unexpected safe state
-    fails the session as it is."""
-    cmd = _tripped_commander(gap_s, cause)
+def test_an_unexpected_safe_state_is_put_on_the_host_only_after_a_hiccup(gap_s, cause,
+                                                                         probe_gap_s, steal_s,
+                                                                         host):
+    """Only a watchdog trip right after a 10-500 ms standstill of the measurements that the
+    host probe saw the hypervisor take is a HostStall (the realtime session is then run once
+    more); every other unexpected safe state fails the session as it is."""
+    cmd = _tripped_commander(gap_s, cause, probe_gap_s, steal_s)
     with pytest.raises(UnexpectedSafeState) as err:
         cmd.wait_for(lambda: False, 5.0, 'sample 1300')
     assert isinstance(err.value, HostStall) is host, str(err.value)
-    assert cause in str(err.value)
+    assert cause in str(err.value) and 'host probe was off its CPU' in str(err.value)
+
+
+def test_host_stall_samples_per_stretch():
+    assert host_stall_samples([]) == 0
+    assert host_stall_samples([(1.0, 1.0105)]) == 12
+    assert host_stall_samples([(1.0, 1.0105), (1.01, 1.02)]) == 21     # one stretch
+    assert host_stall_samples([(1.0, 1.002), (2.0, 2.002)]) == 6
+
+
+def test_host_cover_is_the_silence_but_the_slack():
+    assert host_covered([(1.0, 1.016)], 1.0, 1.02)                  # 16 of 20 ms
+    assert not host_covered([(1.0, 1.014)], 1.0, 1.02)              # 14 of 20 ms
+    assert host_covered([(0.9, 1.0051), (1.0049, 1.01)], 1.0, 1.01)  # merged, 10 of 10 ms
+    assert not host_covered([(1.0, 1.004)], 1.0, 1.01)              # 4 of 10 ms: less than half
+    assert not host_covered([], 1.0, 1.01)
 
 
 def test_loop_standstill_is_the_longest_gap_before_the_trip():
