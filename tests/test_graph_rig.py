@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from rig_conformance.conftest import realtime_scheduling
+from rig_conformance.sessions import realtime_scheduling
 from rig_conformance.test_rig_conformance import first_receipts, rt_watchdog_window_s
 
 from hoist_msgs_py import contract

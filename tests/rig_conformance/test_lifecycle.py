@@ -37,8 +37,9 @@ from hoist_msgs_py import contract
 from hoist_msgs_py.domains import DomainLeases
 from hoist_msgs_py.contract import RIG_APPLIED, VALVE_COMMAND
 
-from .conftest import (BIN, EXTERNAL_TARGET, Commander, Proc, normal_v, rig_params, rig_statuses,
-                       ros_env, scenario_path, status_values, write_params)
+from .commander import Commander, normal_v, rig_statuses, status_values
+from .sessions import (BIN, EXTERNAL_TARGET, Proc, rig_params, ros_env, scenario_path,
+                       write_params)
 
 I_U = [RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2')]
 I_SAFE = RIG_APPLIED.index('safe_state')

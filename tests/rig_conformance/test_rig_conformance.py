@@ -1,6 +1,6 @@
 """The rig conformance suite: every check runs on rig_sim and on rig_driver + fake_rig_target.
 
-See conftest.py for the two scripted sessions (lock-step, and realtime with the recorder). A
+See sessions.py for the two scripted sessions (lock-step, and realtime with the recorder). A
 rig driver for new hardware passes this suite against its target before it is used on oil.
 """
 
@@ -17,13 +17,12 @@ from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASURE
                                     VALVE_COMMAND)
 from hoist_msgs_py.host_probe import merge_gaps
 
-from .conftest import (BAD_FROM, BAD_KINDS, BAD_TO, BIN, CLAMP_FROM, CLAMP_TO, CLAMP_V, DOMAIN,
-                       END_AT, EXTERNAL_TARGET, LOCKSTEP_WATCHDOG_S, NAN_FROM, NAN_TO, NS,
-                       RT_BAD_AT, RT_DRIVE_V, RT_SILENT_AT, RT_TENSION_DIFF_LIMIT_N,
-                       RT_WARMUP_SAMPLES, RT_WATCHDOG_S, WATCHDOG_AT, Commander, HostStall,
-                       Seen, UnexpectedSafeState, host_covered, loop_standstill_s, normal_v,
-                       read_bag, rig_params, rig_statuses, ros_env, status_values,
-                       write_params)
+from .commander import (BAD_KINDS, NS, Commander, HostStall, Seen, UnexpectedSafeState,
+                        host_covered, loop_standstill_s, normal_v, rig_statuses, status_values)
+from .sessions import (BAD_FROM, BAD_TO, BIN, CLAMP_FROM, CLAMP_TO, CLAMP_V, DOMAIN, END_AT,
+                       EXTERNAL_TARGET, LOCKSTEP_WATCHDOG_S, NAN_FROM, NAN_TO, RT_BAD_AT,
+                       RT_DRIVE_V, RT_SILENT_AT, RT_TENSION_DIFF_LIMIT_N, RT_WARMUP_SAMPLES,
+                       RT_WATCHDOG_S, WATCHDOG_AT, read_bag, rig_params, ros_env, write_params)
 
 I_U = (RIG_APPLIED.index('valve_voltage_1'), RIG_APPLIED.index('valve_voltage_2'))
 I_AGE = RIG_APPLIED.index('command_age_samples')
@@ -638,7 +637,7 @@ def test_an_unexpected_safe_state_fails_the_wait_and_names_its_cause():
     cause ends the wait with the rig's fault text; the one it caused does not."""
     from types import SimpleNamespace as NS_
 
-    from .conftest import Commander, Seen, UnexpectedSafeState
+    from .commander import Commander, Seen, UnexpectedSafeState
 
     def record(safe):
         a = np.zeros(len(RIG_APPLIED.channels))
