@@ -16,6 +16,7 @@ import signal
 import time
 from pathlib import Path
 
+from rig_conformance.sessions import realtime_scheduling
 from udp_tap import FLAG_TARGET_SAFE, UdpTap
 
 from hoist_msgs_py.host_probe import HostProbe, overlap_s, stolen_gaps
@@ -26,18 +27,6 @@ TARGET_TIMEOUT_S = 0.1
 SLACK_S = 0.025
 #: SCHED_RR priority of the target (below the host probe's SCHED_FIFO 50).
 TARGET_PRIORITY = 20
-
-
-def _realtime(pid: int, priority: int) -> str:
-    """Put every thread of ``pid`` under SCHED_RR at ``priority``; say what was done."""
-    done = 0
-    for tid in os.listdir(f'/proc/{pid}/task'):
-        try:
-            os.sched_setscheduler(int(tid), os.SCHED_RR, os.sched_param(priority))
-            done += 1
-        except OSError:
-            pass
-    return f'SCHED_RR {priority} on {done} threads' if done else 'SCHED_RR refused'
 
 
 def _wait_for_text(path: Path, text: str, alive, timeout_s: float) -> bool:
@@ -71,7 +60,7 @@ def test_kill_9_of_the_composed_process_puts_the_target_at_0_v_within_its_watchd
     container = None
     try:
         assert host.wait_ready(), host.policies()
-        sched = _realtime(target.popen.pid, TARGET_PRIORITY)
+        sched = realtime_scheduling([target.popen.pid], priority=TARGET_PRIORITY)
         params = node_parameters('pi', scenario, tmp_path / 'unused.yaml', tmp_path / 'bag',
                                  None, 'realtime')
         rig = params['rig']
@@ -95,7 +84,6 @@ def test_kill_9_of_the_composed_process_puts_the_target_at_0_v_within_its_watchd
             container.tail(30)
         time.sleep(1.0)                                          # mid-profile, commands flowing
         assert alive(), container.tail(30)
-        t_before_kill = time.monotonic()
         container.popen.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         assert container.popen.wait(10) == -signal.SIGKILL
@@ -112,9 +100,12 @@ def test_kill_9_of_the_composed_process_puts_the_target_at_0_v_within_its_watchd
     assert len(commands) >= 100, len(commands)               # the host did drive the target
     last = commands[-1]
     assert last.t <= t_dead, (last, t_dead)                  # none once it is dead
-    unsafe = [d for d in tap.measurements() if d.t < t_before_kill]
-    assert unsafe and not unsafe[-1].flags & FLAG_TARGET_SAFE, 'at 0 V before the kill'
-    safe = tap.first_target_safe_after(last.t)
+    # the target ran on the last command (a host that stalled at load may have let it go to
+    # 0 V before: a fresh command takes it out again), then went to 0 V for good
+    taken = next((d for d in tap.measurements()
+                  if d.t > last.t and not d.flags & FLAG_TARGET_SAFE), None)
+    assert taken is not None, 'no measurement without TARGET_SAFE after the last command'
+    safe = tap.first_target_safe_after(taken.t)
     assert safe is not None, 'the target never flagged TARGET_SAFE after the last command'
     after = [d for d in tap.measurements() if d.t > safe.t]
     assert len(after) >= 100 and all(d.flags & FLAG_TARGET_SAFE for d in after)   # 0 V for good
