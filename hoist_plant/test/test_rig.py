@@ -184,10 +184,13 @@ def test_uncontrolled_difference_grows_holds_shrinks(paper, uncontrolled):
 
 
 def test_calibrated_uncontrolled_metrics(uncontrolled):
-    """The only calibrated case: within 15 % of the paper's 417.9 N and 106.5 N."""
+    """The only calibrated case, as README.md gives it: within 0.3 % (peak) and 3.1 % (RMSE)
+    of the paper's 417.9 N and 106.5 N (416.95 N and 109.74 N: -0.23 %, +3.01 %)."""
     pk, rm = diff_metrics(uncontrolled[0])
-    assert pk == pytest.approx(417.9225, rel=0.15)
-    assert rm == pytest.approx(106.5372, rel=0.15)
+    print(f'uncontrolled: peak {pk:.2f} N ({pk / 417.9225 - 1:+.2%}), RMSE {rm:.2f} N '
+          f'({rm / 106.5372 - 1:+.2%})')
+    assert pk == pytest.approx(417.9225, rel=0.003)
+    assert rm == pytest.approx(106.5372, rel=0.031)
 
 
 def test_truth_delta_and_dh_follow_design_model(paper):
