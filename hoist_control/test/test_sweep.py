@@ -182,7 +182,7 @@ def test_one_worker_or_two_give_identical_results_and_resume_continues(tiny, tmp
     assert [r['batches_run'] for r in man['runs']] == [2, 3]
     a, b = _values(one), _values(two)
     assert len(a) == 8
-    pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(a, b, check_exact=True)          # to the last bit
     assert s['rigs'] == 4 and s['complete']
     assert {c['claim'] for c in s['claims']} == {'mdobc < pi'}
     assert set(a.columns) >= {'rig', 'controller', 'peak_n', 'rmse_n', 'diverged',
