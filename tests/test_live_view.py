@@ -25,8 +25,9 @@ import pytest
 from hoist_msgs_py import contract as c
 from hoist_msgs_py.bag_reader import BagSource
 from hoist_msgs_py.cdr import cdr_stamp_ns, decode_joint_state, encode_clock, encode_joint_state
-from hoist_msgs_py.live_view import (SUBPROTOCOL, LiveViewError, LiveViewServer, LogClock,
-                                     live_channels, message_definition)
+from hoist_msgs_py.live_view import (DEFAULT_MAX_RATE_HZ, SUBPROTOCOL, LiveViewError,
+                                     LiveViewServer, LogClock, live_channels,
+                                     message_definition)
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / 'bags' / 'fixtures' / 'tiny'
@@ -423,6 +424,23 @@ def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_sc
         _, b_names, b_values, _ = decode_joint_state(bag[(topic, stamp)])
         assert names == b_names
         np.testing.assert_array_equal(values, b_values)
+    # The rate limit (the recorder's live_view.max_rate_hz, DEFAULT_MAX_RATE_HZ) serves the
+    # first sample of each 1 / max_rate_hz window of stamps: each frame is one of those, none
+    # twice, and the client, subscribed before the run, got at least 90 % of them (the
+    # backlog, 1024, holds every frame of this run: only the last ones may still be on their
+    # way when the recorder stops; seen: 75 of 75 on each topic).
+    window_ns = round(1e9 / DEFAULT_MAX_RATE_HZ)
+    for topic in topics:
+        first = {}
+        for t, log_ns in sorted(k for k in bag if k[0] == topic):
+            first.setdefault(log_ns // window_ns, log_ns)
+        served = [s for t, s, _ in got if t == topic]
+        print(f'{topic}: {len(served)} frames of {len(first)} windows '
+              f'({sum(1 for k in bag if k[0] == topic)} samples in the bag)')
+        assert len(served) == len(set(served)), topic
+        assert set(served) <= set(first.values()), (topic, sorted(set(served))[:5])
+        assert len(first) >= 10, (topic, len(first))
+        assert 10 * len(served) >= 9 * len(first), (topic, len(served), len(first))
 
 
 def test_a_port_in_use_is_an_error_naming_host_and_port():
