@@ -114,7 +114,7 @@ def probe(duration_s: float = 30.0, rt_priority: int = 60, duty: float = 0.8,
     busy_s, period_s = 1e-3 * duty, 1e-3
     gaps: List[Gap] = []
     tick_s = 1.0 / os.sysconf('SC_CLK_TCK')
-    steal = {'t': -math.inf, 'ticks': 0}
+    steal = {'t': clock(), 'ticks': steal_ticks(cpu) if cpu is not None else 0}
 
     def read_steal(now: float) -> None:
         if cpu is not None and now - steal['t'] >= STEAL_READ_S:
