@@ -438,6 +438,15 @@ class Commander:
                     return [t for t in topics if int(v.get(f'publishers {t}', '0')) < 1]
         return list(topics)
 
+    def recorder_received(self, topic: str) -> int:
+        """Return how many ``topic`` messages the recorder's newest status says it received
+        (-1 before its first status)."""
+        for _, arr in reversed(list(self.seen.diag)):
+            for st in arr.status:
+                if st.name == contract.RECORDER_STATUS.name:
+                    return int(status_values(st).get(f'received {topic}', '-1'))
+        return -1
+
     def last_k(self) -> int:
         return self.seen.y[-1][1] if self.seen.y else -1
 

@@ -107,6 +107,9 @@ RT_PRIORITY = 10
 #: see realtime_scheduling.
 ONE_RT_CPU = False
 RT_DRIVE_V = (10.0, -10.0)
+#: Longest wait at the end of a realtime session for the recorder to have received every
+#: measurement the commander did, s (its status comes once a second).
+RECORDER_CATCH_UP_S = 10.0
 #: Tension-difference limit of the realtime session (N); the differential drive crosses it.
 RT_TENSION_DIFF_LIMIT_N = 1200.0
 #: SCHED_FIFO priority of the host probe: above every real-time thread of the sessions.
@@ -497,6 +500,12 @@ def run_realtime(rig: str, tmp: Path) -> Run:
         ev['limit_status'] = limit_status()[-1]
         mode['m'] = 'normal'
         _check_alive(proc, target)
+        # The recorder runs at the default policy: on a loaded machine it can lag the rig by
+        # more than the drive lasted, and what it has not taken when it is stopped is lost.
+        n_y, y_topic = len(cmd.seen.y), f'{NS}/{RIG_MEASUREMENT.name}'
+        t_end = time.monotonic() + RECORDER_CATCH_UP_S
+        while cmd.recorder_received(y_topic) < n_y and time.monotonic() < t_end:
+            time.sleep(0.05)
     finally:
         cmd.policy = lambda k: []
         rc = proc.stop()

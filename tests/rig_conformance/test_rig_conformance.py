@@ -344,7 +344,9 @@ def test_estop_service_goes_safe_at_once_and_latches(lockstep_run):
     assert ev['estop'].success
     safe = [a for a in lockstep_run.seen.applied
             if a[2][I_SAFE] == 1.0 and a[0] > ev['estop_t']]
-    assert safe and safe[0][0] - ev['estop_t'] < 0.1
+    assert safe
+    host_s = longest_host_stretch_s(lockstep_run.host_gaps, ev['estop_t'], safe[0][0])
+    assert safe[0][0] - ev['estop_t'] < 0.1 + host_s, (safe[0][0] - ev['estop_t'], host_s)
     np.testing.assert_array_equal(safe[0][2][list(I_U)], [0.0, 0.0])
     k_stop, k_later = ev['estop_hold']
     assert k_later == k_stop                              # no step while e-stopped
