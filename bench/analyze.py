@@ -43,7 +43,7 @@ def make_run(seconds: float):
             return record, 'offline mdobc run of the default scenario'
     except Exception as err:  # noqa: BLE001 - fall back to the synthetic run
         print(f'(offline runner unavailable: {err})')
-    from synthetic import synthetic_run
+    from hoist_bags.synthetic import synthetic_run
     return synthetic_run(int(round(seconds / c.SAMPLE_PERIOD_S)), 'mdobc'), 'synthetic run'
 
 

@@ -67,7 +67,7 @@ def base_run():
         return run_offline(load_scenario(), 'mdobc'), 'offline MDOBC run, default scenario'
     except Exception as err:  # noqa: BLE001 - fall back to the synthetic run
         print(f'(offline runner unavailable: {err})')
-        from synthetic import synthetic_run
+        from hoist_bags.synthetic import synthetic_run
         return synthetic_run(30_000, 'mdobc'), 'synthetic run'
 
 
