@@ -152,6 +152,8 @@ class Probe:
         q = qos_profile(contract.SAMPLE_QOS)
         self.pub = self.node.create_publisher(JointState, contract.VALVE_COMMAND.name, q)
         self.y: List[tuple] = []
+        #: Why each measurement the probe could not read was refused.
+        self.malformed: List[str] = []
         #: (receive time, k) of every measurement, ``time.monotonic()``.
         self.y_t: List[tuple] = []
         self.applied: List[tuple] = []
@@ -174,8 +176,12 @@ class Probe:
         self.ex.add_node(self.node)
 
     def _on_y(self, msg: Any) -> None:
-        from hoist_msgs_py.records import from_msg, sample_of, to_msg
-        _, y = from_msg(self.c.RIG_MEASUREMENT, msg)
+        from hoist_msgs_py.records import RecordError, from_msg, sample_of, to_msg
+        try:
+            _, y = from_msg(self.c.RIG_MEASUREMENT, msg)
+        except RecordError as exc:          # a test's own bad input: kept, never answered
+            self.malformed.append(str(exc))
+            return
         k = sample_of(msg)
         self.y_t.append((time.monotonic(), k))
         self.y.append((k, y))
@@ -204,11 +210,34 @@ class Probe:
         return fut.result()
 
     def rig_values(self) -> Dict[str, str]:
+        return self.status_values(RIG_STATUS.name)
+
+    def status_values(self, name: str) -> Dict[str, str]:
+        """Return the key values (and ``message``) of the newest status called ``name``."""
         for arr in reversed(self.diag):
             for st in arr.status:
-                if st.name == RIG_STATUS.name:
+                if st.name == name:
                     return {kv.key: kv.value for kv in st.values} | {'message': st.message}
         return {}
+
+    def publisher(self, topic: Any) -> Any:
+        """Return a publisher of the contract sample topic ``topic`` (contract QoS)."""
+        from sensor_msgs.msg import JointState
+
+        from hoist_msgs_py.ros_qos import qos_profile
+        return self.node.create_publisher(JointState, topic.name, qos_profile(topic.qos))
+
+    def listen(self, topic: Any) -> List[tuple]:
+        """Subscribe to the sample topic ``topic``; return the list its ``(k, values)`` go to."""
+        from sensor_msgs.msg import JointState
+
+        from hoist_msgs_py.records import from_msg, sample_of
+        from hoist_msgs_py.ros_qos import qos_profile
+        got: List[tuple] = []
+        self.node.create_subscription(
+            JointState, topic.name, lambda m: got.append((sample_of(m), from_msg(topic, m)[1])),
+            qos_profile(topic.qos))
+        return got
 
     def close(self) -> None:
         import rclpy

@@ -341,6 +341,7 @@ class ControllerNode(Node):
         values['executor'] = self.executor_name
         for name, intake in self._estimate_intake.items():
             values[f'{name}.malformed'] = intake.malformed
+            values[f'{name}.future'] = intake.future
         return values
 
     def _publish_diagnostics(self) -> None:
@@ -350,6 +351,11 @@ class ControllerNode(Node):
             problems.append(f'{" and ".join(silent)} silent: zero estimates used (plain BC)')
         if self._intake.malformed:
             problems.append(f'{self._intake.malformed} malformed measurements')
+        if self._intake.future:
+            problems.append(f'{self._intake.future} measurements stamped far ahead')
+        refused = sum(i.malformed + i.future for i in self._estimate_intake.values())
+        if refused:
+            problems.append(f'{refused} estimates refused')
         if self._order.missed:
             problems.append(f'{self._order.missed} samples missed')
         level = 'warn' if problems else 'ok'

@@ -40,7 +40,8 @@ from typing import Callable, Dict, Iterable, List, Mapping, Optional, Tuple
 
 from hoist_msgs_py.cdr import CdrError, cdr_stamp_ns, encode_clock, encode_joint_state
 from hoist_msgs_py.contract import (ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, DIAGNOSTICS,
-                                    RECORD_TOPICS, QosSpec, Topic, topics_by_name)
+                                    FUTURE_LIMIT_S, RECORD_TOPICS, QosSpec, Topic,
+                                    topics_by_name)
 
 #: ``custom_data`` keys the recorder writes into ``metadata.yaml`` (read back by the reader).
 LABEL_KEY = 'hoist.label'
@@ -102,8 +103,8 @@ class WriterParams:
 
 
 #: How far past the newest sample stamp a sample stream's stamp may lie and still be its log
-#: time, ns (the graph's stamps move by one sample period; a new run starts again at 0).
-FUTURE_SLACK_NS = 10_000_000_000
+#: time, ns (the contract's limit of a rogue stamp).
+FUTURE_SLACK_NS = int(round(FUTURE_LIMIT_S * 1e9))
 
 
 def check_output_path(path: os.PathLike | str) -> Path:

@@ -30,6 +30,11 @@ DEFAULT_NAMESPACE = '/hoist'
 
 #: Sample period of the rig and the control loop, seconds (the paper's 1 ms).
 SAMPLE_PERIOD_S = 1e-3
+#: A sample stamped more than this far ahead of the newest sample of its stream is a rogue
+#: stamp (a faulty client's 10 s, 28 h, 2^31 s), s: the nodes refuse it, the recorder and the
+#: live view log it at the newest sample time (the graph's stamps move by one sample period;
+#: a new run starts again at 0).
+FUTURE_LIMIT_S = 5.0
 
 #: Message type of every channel record.
 RECORD_TYPE = 'sensor_msgs/msg/JointState'

@@ -48,7 +48,7 @@ from functools import lru_cache
 from typing import Any, Dict, List, Optional, Sequence, Set, Tuple
 
 from hoist_msgs_py.cdr import CdrError, cdr_stamp_ns
-from hoist_msgs_py.contract import ALL_TOPICS, DIAGNOSTICS, Topic, topics_by_name
+from hoist_msgs_py.contract import ALL_TOPICS, DIAGNOSTICS, FUTURE_LIMIT_S, Topic, topics_by_name
 
 __all__ = ['LiveViewError', 'DEFAULT_PORT', 'DEFAULT_HOST', 'DEFAULT_BACKLOG', 'SUBPROTOCOL',
            'MESSAGE_ENCODING', 'SCHEMA_ENCODING', 'message_definition', 'LiveChannel',
@@ -74,6 +74,9 @@ SCHEMA_ENCODING = 'ros2msg'
 #: A ``/diagnostics`` stamp more than this ahead of the newest sample stamp is off the sample
 #: clock (a wall-clock stamp), ns; the bag writer's rule (bag_writer.BagWriter.write).
 DIAGNOSTICS_AHEAD_NS = 1_000_000_000
+#: A sample stream's stamp more than this ahead of the newest is a rogue stamp, ns (the bag
+#: writer's rule: logged at the newest sample time).
+FUTURE_AHEAD_NS = int(round(FUTURE_LIMIT_S * 1e9))
 
 
 class LiveViewError(ValueError):
@@ -223,7 +226,9 @@ def declare_server_parameters(node: Any, prefix: str = '') -> Dict[str, Any]:
 class LogClock:
     """The log time of each message: its stamp, as the bag writer logs it.
 
-    Sample streams and ``/clock`` are logged at their stamp. ``/diagnostics`` is logged at its
+    Sample streams and ``/clock`` are logged at their stamp, unless it is negative or more than
+    :data:`FUTURE_AHEAD_NS` ahead of the newest (a rogue stamp: logged at the newest, as the bag
+    writer logs it; the message itself goes out unchanged). ``/diagnostics`` is logged at its
     header stamp when that lies on the sample clock (not negative, not more than 1 s ahead of
     the newest sample stamp), else at the newest sample stamp seen (a node stamped it with
     wall time). A message too short to hold a stamp is logged at the newest sample stamp.
@@ -242,7 +247,7 @@ class LogClock:
             if not 0 <= stamp <= self.newest_ns + DIAGNOSTICS_AHEAD_NS:
                 return self.newest_ns
             return stamp
-        if stamp < 0:
+        if stamp < 0 or (self.newest_ns > 0 and stamp > self.newest_ns + FUTURE_AHEAD_NS):
             return self.newest_ns
         if stamp > self.newest_ns:
             self.newest_ns = stamp

@@ -47,14 +47,15 @@ from typing import Any, Callable, Dict, Iterator, List, Mapping, Optional, Seque
 
 import numpy as np
 
-from hoist_msgs_py.contract import SAMPLE_PERIOD_S, Level, Topic, status_name
+from hoist_msgs_py.contract import FUTURE_LIMIT_S, SAMPLE_PERIOD_S, Level, Topic, status_name
 from hoist_msgs_py.records import RecordCodec, RecordError, from_msg
 
 __all__ = [
     'EXIT_OK', 'EXIT_BAD_PARAMETER', 'EXECUTORS', 'ParameterRuleError', 'RULES',
     'check_finite', 'finite_rule', 'array_rule', 'int_rule', 'one_of', 'declare',
     'declare_dt', 'declare_executor', 'warn_unknown_overrides', 'SampleOrder',
-    'log_irregular_sample', 'read_record', 'SampleIntake', 'SamplePublisher',
+    'log_irregular_sample', 'read_record', 'FUTURE_RESYNC_SAMPLES',
+    'SampleIntake', 'SamplePublisher',
     'sample_publisher', 'sample_subscription', 'status', 'diagnostic_array', 'StatusSlot',
     'make_executor', 'realtime_scheduling', 'DEFAULT_RT_PRIORITY', 'LOCK_MEMORY_MODES',
     'lock_memory', 'memory_locked', 'thread_rt_priority', 'runs_in_real_time',
@@ -369,16 +370,26 @@ def read_record(topic: Topic, msg: Any,
     return stamp_ns, values
 
 
+#: A stamp more than :data:`hoist_msgs_py.contract.FUTURE_LIMIT_S` ahead of the stream's newest
+#: sample is refused (``future``): it must neither be used nor make every correct sample after
+#: it look old, unless this many successive samples of the new time follow each other: the stream
+#: itself jumped (a source restarted elsewhere), and the last of them is used (a gap).
+FUTURE_RESYNC_SAMPLES = 3
+
+
 class SampleIntake:
     """The intake of one sample stream: contract check, malformed counting, stamp order.
 
     :meth:`take` reads a message of ``topic``, or its CDR ``bytes`` (what a
     :func:`sample_subscription` hands over); it returns ``(k, values, verdict)`` for a
-    sample to use, or None for one refused (malformed: counted and warned about, throttled;
-    duplicate or older: counted by :attr:`order` and warned about). ``verdict`` is
-    :meth:`SampleOrder.accept`'s (``'ok'``, ``'first'``, ``'gap'`` or ``'restart'``); the
-    node handles ``'first'`` and ``'restart'``. :attr:`stamp_ns` is the header stamp of the
-    last sample taken (what a node stamps its output with).
+    sample to use, or None for one refused: malformed (names, count, a non-finite value, a
+    stamp before 0) or stamped more than :data:`FUTURE_LIMIT_S` ahead of the newest sample
+    (:attr:`future`; after :data:`FUTURE_RESYNC_SAMPLES` successive ones the stream is taken
+    to have jumped), both counted and warned about in one throttled line; duplicate or older:
+    counted by :attr:`order` and warned about. ``verdict`` is :meth:`SampleOrder.accept`'s
+    (``'ok'``, ``'first'``, ``'gap'`` or ``'restart'``); the node handles ``'first'`` and
+    ``'restart'``. :attr:`stamp_ns` is the header stamp of the last sample taken (what a
+    node stamps its output with).
 
     Parameters
     ----------
@@ -396,14 +407,16 @@ class SampleIntake:
         Seconds between two warnings of the same kind.
     """
 
-    __slots__ = ('topic', 'order', 'malformed', 'last_error', 'label', 'stamp_ns', '_log',
-                 '_ordered', '_scale', '_throttle_s', '_codec')
+    __slots__ = ('topic', 'order', 'malformed', 'future', 'last_error', 'label', 'stamp_ns',
+                 '_log', '_ordered', '_scale', '_throttle_s', '_codec', '_newest_k',
+                 '_future_k', '_future_run', '_future_limit')
 
     def __init__(self, topic: Topic, dt_s: float, log: Any = None, label: str = 'sample',
                  ordered: bool = True, throttle_s: float = 1.0) -> None:
         self.topic = topic
         self.order = SampleOrder()
         self.malformed = 0
+        self.future = 0
         self.last_error = ''
         self.label = label
         self._log = log
@@ -412,6 +425,10 @@ class SampleIntake:
         self._throttle_s = throttle_s
         self._codec = RecordCodec(topic)
         self.stamp_ns = 0
+        self._newest_k: Optional[int] = None
+        self._future_k: Optional[int] = None
+        self._future_run = 0
+        self._future_limit = int(round(FUTURE_LIMIT_S / dt_s))
 
     def take(self, msg: Any) -> Optional[Tuple[int, np.ndarray, str]]:
         """Read ``msg`` (a message or its bytes); return ``(k, values, verdict)`` or None."""
@@ -420,15 +437,23 @@ class SampleIntake:
                 stamp_ns, values = self._codec.decode(msg, require_finite=True)
             else:
                 stamp_ns, values = read_record(self.topic, msg)
+            if stamp_ns < 0:
+                raise RecordError(f'{self.topic.name}: stamp {stamp_ns} ns is before time 0')
         except RecordError as exc:
             self.malformed += 1
-            self.last_error = str(exc)
-            if self._log is not None:
-                self._log.warning(f'rejected {self.label} ({self.malformed} so far): {exc}',
-                                  throttle_duration_sec=self._throttle_s)
+            self._refuse(f'({self.malformed} so far): {exc}')
             return None
-        self.stamp_ns = stamp_ns
         k = int(round(stamp_ns * self._scale))
+        newest = self._newest_k
+        if newest is not None and k > newest + self._future_limit and not self._resync(k):
+            self.future += 1
+            self._refuse(f'({self.future} so far): sample {k} is more than '
+                         f'{FUTURE_LIMIT_S:g} s ahead of the newest, {newest}')
+            return None
+        self._future_k = None
+        if newest is None or k > newest or self._ordered:
+            self._newest_k = k
+        self.stamp_ns = stamp_ns
         if not self._ordered:
             return k, values, 'ok'
         verdict = self.order.accept(k)
@@ -436,13 +461,31 @@ class SampleIntake:
                 not log_irregular_sample(self._log, self.order, verdict, k, self._throttle_s):
             return None
         if verdict == 'old':
+            self._newest_k = self.order.last
             return None
         return k, values, verdict
 
+    def _resync(self, k: int) -> bool:
+        """Book a sample far ahead; return True if it ends a run of successive ones."""
+        if self._future_k is not None and k == self._future_k + 1:
+            self._future_run += 1
+        else:
+            self._future_run = 1
+        self._future_k = k
+        return self._future_run >= FUTURE_RESYNC_SAMPLES
+
+    def _refuse(self, text: str) -> None:
+        # One call site: every refusal of this node shares the throttle (one line a second).
+        self.last_error = text.partition(': ')[2]
+        if self._log is not None:
+            self._log.warning(f'rejected {self.label} {text}',
+                              throttle_duration_sec=self._throttle_s)
+
     def as_dict(self) -> Dict[str, Any]:
-        """Return the stamp-order counters and the malformed count, for diagnostics."""
+        """Return the stamp-order counters and the refusal counts, for diagnostics."""
         values: Dict[str, Any] = dict(self.order.as_dict()) if self._ordered else {}
         values['malformed_rejected'] = self.malformed
+        values['future_rejected'] = self.future
         values['last_error'] = self.last_error
         return values
 

@@ -73,7 +73,39 @@ def test_an_unordered_intake_takes_every_well_formed_sample():
     intake = SampleIntake(TDO_ESTIMATE, 1e-3, None, 'tdo estimate', ordered=False)
     assert [intake.take(Msg(TDO_ESTIMATE, k, [1.0, 2.0]))[0] for k in (3, 1, 1)] == [3, 1, 1]
     assert intake.take(Msg(TDO_ESTIMATE, 4, [1.0, math.inf])) is None
-    assert intake.as_dict() == {'malformed_rejected': 1, 'last_error': intake.last_error}
+    assert intake.as_dict() == {'malformed_rejected': 1, 'future_rejected': 0,
+                                'last_error': intake.last_error}
+
+
+def test_negative_and_far_future_stamps_are_refused_and_the_next_good_sample_is_used():
+    log = Log()
+    intake = SampleIntake(RIG_MEASUREMENT, 1e-3, log, 'measurement')
+    assert intake.take(Msg(RIG_MEASUREMENT, 0, y(0)))[::2] == (0, 'first')
+    assert intake.take(Msg(RIG_MEASUREMENT, 1, y(1)))[::2] == (1, 'ok')
+    for k in (-1000, 1 + 10_000, 1 + 28 * 3600 * 1000, (2**31 - 1) * 1000):
+        assert intake.take(Msg(RIG_MEASUREMENT, k, y(2))) is None, k
+    assert (intake.malformed, intake.future) == (1, 3)
+    assert 'before time 0' in log.lines[0] and 'more than 5 s ahead' in log.lines[-1]
+    assert intake.take(Msg(RIG_MEASUREMENT, 2, y(2)))[::2] == (2, 'ok')
+    assert intake.take(Msg(RIG_MEASUREMENT, 5001, y(3)))[::2] == (5001, 'gap')   # 5 s: kept
+    # A stream that jumped for good: the third successive sample of the new time is used.
+    far = 5001 + 60_000
+    assert [intake.take(Msg(RIG_MEASUREMENT, far + i, y(4))) is None for i in range(4)] == \
+        [True, True, False, False]
+    assert intake.future == 5 and intake.order.last == far + 3
+    d = intake.as_dict()
+    assert (d['malformed_rejected'], d['future_rejected'], d['samples_out_of_order']) == \
+        (1, 5, 0)
+
+
+def test_an_unordered_intake_refuses_far_future_stamps_too():
+    intake = SampleIntake(TDO_ESTIMATE, 1e-3, None, 'tdo estimate', ordered=False)
+    assert intake.take(Msg(TDO_ESTIMATE, 3, [1.0, 2.0]))[0] == 3
+    assert intake.take(Msg(TDO_ESTIMATE, 3 + 10_000, [1.0, 2.0])) is None
+    assert intake.take(Msg(TDO_ESTIMATE, 2, [1.0, 2.0]))[0] == 2       # older: still used
+    assert intake.take(Msg(TDO_ESTIMATE, 4, [1.0, 2.0]))[0] == 4
+    assert intake.take(Msg(TDO_ESTIMATE, -1, [1.0, 2.0])) is None
+    assert (intake.malformed, intake.future) == (1, 1)
 
 
 def test_rules_say_what_they_want():

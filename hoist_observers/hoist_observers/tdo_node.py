@@ -139,6 +139,8 @@ class ObserverNode(Node):
         problems = []
         if self._intake.malformed:
             problems.append(f'{self._intake.malformed} malformed')
+        if self._intake.future:
+            problems.append(f'{self._intake.future} stamped far ahead')
         if o.missed:
             problems.append(f'{o.missed} missed')
         if o.out_of_order:

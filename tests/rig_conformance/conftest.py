@@ -10,8 +10,10 @@ Every check runs against both rigs of :data:`RIGS`:
 Each rig is run through two scripted sessions, each one set of processes started once:
 
 - :func:`lockstep_run` (``timing: lockstep``): normal commands, clamping (+-20 V), NaN and
-  infinite commands, bad input (:func:`bad_commands`: a negative stamp, stamps 10 s, 28 h and
-  2^31-1 s ahead, wrong names, wrong counts, empty messages, each before the normal command),
+  infinite commands, bad input (:func:`bad_commands`: the refused kinds of the one table of
+  bad records, ``tests/bad_input.py``: a negative stamp, stamps 10 s, 28 h and 2^31-1 s
+  ahead, wrong or duplicated names, wrong counts, empty messages, NaN and infinite values,
+  each before the normal command),
   a watchdog trip, a late command while latched, reset, e-stop, reset.
 - :func:`realtime_run` (``timing: realtime``, with the ``recorder`` process writing a bag):
   1 kHz operation, one burst of the same bad input (the recorder must record or skip it and
@@ -56,6 +58,8 @@ from hoist_msgs_py import contract  # noqa: E402
 from hoist_msgs_py.domains import DomainLeases  # noqa: E402
 from hoist_msgs_py.contract import (DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,  # noqa: E402
                                     VALVE_COMMAND)
+from bad_input import BAD_KINDS as BAD_CLASS  # noqa: E402
+from bad_input import RIG_COUNTER, bad_messages, refused_kinds  # noqa: E402
 
 RIGS = ('rig_sim', 'rig_driver')
 #: ROS_DOMAIN_ID of each session, keyed (rig, timing): leased from the machine-wide allocator
@@ -123,50 +127,18 @@ def normal_v(k: int) -> Tuple[float, float]:
 
 
 #: The bad commands of :func:`bad_commands`: kind -> the counter of the rig's status it
-#: must raise by one (``rejected_malformed``: the contract refused it before the safety layer).
-BAD_KINDS = {
-    'negative stamp (sec = -1)': 'stale',
-    'stamped 10 s ahead': 'future',
-    'stamped 28 h ahead': 'future',
-    'stamped 2^31-1 s': 'future',
-    'wrong channel names': 'rejected_malformed',
-    'one value for two channels': 'rejected_malformed',
-    'three channels': 'rejected_malformed',
-    'empty message': 'rejected_malformed',
-}
+#: must raise by one: the refused kinds of the project's one table of bad records
+#: (``tests/bad_input.py``; ``rejected_malformed``: the contract refused it before the safety
+#: layer).
+BAD_KINDS = {kind: RIG_COUNTER[BAD_CLASS[kind]] for kind in refused_kinds()}
+#: Valve voltages of every bad command (no normal command carries them).
+BAD_V = (0.25, -0.25)
 
 
 def bad_commands(stamp_ns: int) -> List[Tuple[str, Any]]:
     """Return (kind, JointState) of every :data:`BAD_KINDS` command, for the sample stamped
     ``stamp_ns``: what a faulty client may publish on the valve command topic."""
-    from sensor_msgs.msg import JointState
-
-    from hoist_msgs_py.records import to_msg
-
-    def stamped(msg: Any, sec: int, nanosec: int = 0) -> Any:
-        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
-        return msg
-
-    u = (0.25, -0.25)
-    out: List[Tuple[str, Any]] = [
-        ('negative stamp (sec = -1)', stamped(to_msg(VALVE_COMMAND, 0, u), -1)),
-        ('stamped 10 s ahead', to_msg(VALVE_COMMAND, stamp_ns + 10 * 10**9, u)),
-        ('stamped 28 h ahead', to_msg(VALVE_COMMAND, stamp_ns + 28 * 3600 * 10**9, u)),
-        ('stamped 2^31-1 s', stamped(to_msg(VALVE_COMMAND, 0, u), 2**31 - 1)),
-    ]
-    wrong = to_msg(VALVE_COMMAND, stamp_ns, u)
-    wrong.name = ['valve_a', 'valve_b']
-    one = to_msg(VALVE_COMMAND, stamp_ns, u)
-    one.position = [0.25]
-    three = to_msg(VALVE_COMMAND, stamp_ns, u)
-    three.name = list(three.name) + ['valve_voltage_3']
-    three.position = [0.25, -0.25, 0.25]
-    empty = JointState()
-    empty.header.stamp.sec, empty.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-    out += [('wrong channel names', wrong), ('one value for two channels', one),
-            ('three channels', three), ('empty message', empty)]
-    assert [k for k, _ in out] == list(BAD_KINDS)
-    return out
+    return bad_messages(VALVE_COMMAND, stamp_ns, BAD_V, list(BAD_KINDS))
 
 
 def scenario_path() -> str:

@@ -187,7 +187,9 @@ def test_nonfinite_commands_are_rejected_counted_never_applied(lockstep_run):
     for k in range(NAN_FROM, NAN_TO):
         np.testing.assert_array_equal(applied[k][list(I_U)], normal_v(k))
     v = status_values(lockstep_run.events['final_status'])
-    assert int(v['rejected_nonfinite']) == 2 * (NAN_TO - NAN_FROM)
+    # the scripted NaN and inf commands, and those of the bad-input bursts
+    assert int(v['rejected_nonfinite']) == \
+        2 * (NAN_TO - NAN_FROM) + _bad_counts(lockstep_run)['rejected_nonfinite']
     assert all(np.all(np.isfinite(a[list(I_U)])) for _, _, a in lockstep_run.seen.applied)
 
 
@@ -392,9 +394,15 @@ def _bad_counts(run, until_t=math.inf):
     return out
 
 
+def _kinds_of(counter):
+    """Return how many kinds of one bad-input burst raise ``counter``."""
+    return sum(1 for c in BAD_KINDS.values() if c == counter)
+
+
 def test_bad_input_is_refused_counted_exactly_and_never_locks_the_controller_out(lockstep_run):
-    """A negative stamp, stamps 10 s, 28 h and 2^31-1 s ahead, wrong names and counts and
-    empty messages before each normal command of BAD_FROM..BAD_TO: nothing of them is
+    """A negative stamp, stamps 10 s, 28 h and 2^31-1 s ahead, wrong or duplicated names,
+    wrong counts, empty messages, NaN and infinite values (the refused kinds of
+    ``tests/bad_input.py``) before each normal command of BAD_FROM..BAD_TO: nothing of them is
     applied, the normal command right after each is (no lock-out, no watchdog trip), and the
     rig's counters match what was sent exactly."""
     run = lockstep_run
@@ -436,7 +444,10 @@ def test_bad_input_in_real_time_with_the_recorder(realtime_run):
     v = status_values(st)
     expected = _bad_counts(run)
     assert int(v['future']) == expected['future'] == 3
-    assert int(v['rejected_malformed']) == expected['rejected_malformed'] == 4
+    assert int(v['rejected_malformed']) == expected['rejected_malformed'] == \
+        _kinds_of('rejected_malformed') > 0
+    assert int(v['rejected_nonfinite']) == expected['rejected_nonfinite'] == \
+        _kinds_of('rejected_nonfinite') > 0
     assert int(v['stale']) >= expected['stale'] == 1     # late commands may add to it
     # nothing refused was applied (the bad commands carry 0.25 V, no normal one does)
     assert (0.25, -0.25) not in {tuple(a[list(I_U)]) for _, _, a in run.seen.applied}
@@ -460,7 +471,8 @@ def test_bad_input_in_real_time_with_the_recorder(realtime_run):
     cmds = [m for _, m in bag[ns(VALVE_COMMAND)]]
     broken = [m for m in cmds if tuple(m.name) != VALVE_COMMAND.channel_names
               or len(m.position) != len(VALVE_COMMAND.channels)]
-    assert len(broken) == 4, [(list(m.name), list(m.position)) for m in broken]
+    assert len(broken) == _kinds_of('rejected_malformed'), \
+        [(list(m.name), list(m.position)) for m in broken]
 
     def k_of(m):
         return contract.ns_to_sample(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)

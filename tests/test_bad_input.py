@@ -1,0 +1,199 @@
+"""Bad input at every subscriber: the one table of bad records (``tests/bad_input.py``).
+
+Each node is started once and sent, between good samples, bursts of every refused kind of the
+table on every topic it subscribes to, and one sample of subnormal values in place of a good
+one. Checked from outside, for the tdo, cdo, controller, recorder and live_view processes:
+
+- the process keeps running and exits 0 on SIGINT;
+- its counters (its ``/diagnostics`` status) equal what was sent of each kind;
+- its log says it, at most one line a second (the lines of the process's log are counted);
+- its output after each good sample is what it would have been: the observers' estimates and
+  the controller's commands equal the pure cores fed the good samples alone, bit for bit; the
+  recorder's bag and the live view's frames hold every message as sent.
+
+The live view is also sent bad client operations over its Foxglove WebSocket (bad JSON, unknown
+ops, binary garbage, subscriptions of channels it does not have) and must serve a good client
+on; ``hoist-replay`` is given corrupt bags (cut short, garbage bytes, a valid MCAP with a wrong
+schema). Each test uses its own ROS domain (the ``ros_env`` fixture).
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any, Dict, List, Sequence, Tuple
+
+import numpy as np
+
+from bad_input import BAD_KINDS, bad_messages, refused_kinds
+from hoist_msgs_py import contract as c
+from hoist_msgs_py.records import to_msg
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'hoist_msgs_py' / 'test'))
+from synthetic import synthetic_run  # noqa: E402
+
+#: Good samples of each session.
+N = 40
+#: Steps preceded by a burst of every refused kind (sample topics of the node).
+BAD_STEPS = (5, 12, 30)
+#: The step whose sample is the table's subnormal record.
+SUBNORMAL_STEP = 20
+#: Discovery and answers on a loaded machine, s.
+TIMEOUT_S = 60.0
+
+
+def _run(n: int = N) -> Dict[str, np.ndarray]:
+    record = synthetic_run(n)
+    return {name: s.values for name, s in record.series.items()}
+
+
+def subnormal(topic: Any) -> Any:
+    """Return the values of the table's subnormal record of ``topic``."""
+    (_, msg), = bad_messages(topic, 0, [0.0] * len(topic.channels), ['subnormal values'])
+    return np.array(msg.position)
+
+
+def send_burst(pub: Any, topic: Any, k: int, values: Sequence[float], sent: Counter) -> None:
+    """Publish every refused kind of the table for sample k; count them by class."""
+    for kind, msg in bad_messages(topic, c.stamp_to_ns(k), values, refused_kinds()):
+        pub.publish(msg)
+        sent[BAD_KINDS[kind]] += 1
+
+
+def refusal_times(log: str, what: str = r'rejected ') -> List[float]:
+    """Return the wall times of the log lines that report a refused sample."""
+    return [float(m.group(1)) for m in re.finditer(
+        rf'^\[WARN\] \[(\d+\.\d+)\] \[[^\]]*\]: {what}', log, re.M)]
+
+
+def assert_rate_limited(log: str, what: str = r'rejected ') -> None:
+    times = refusal_times(log, what)
+    assert times, f'the log never says a sample was refused:\n{log[-3000:]}'
+    gaps = np.diff(times)
+    assert np.all(gaps >= 0.95), f'more than one line a second: {gaps}\n{log[-3000:]}'
+
+
+def stop(procs: Any, p: Any) -> str:
+    assert p.poll() is None, f'the node died:\n{procs.output(p)[-3000:]}'
+    p.send_signal(signal.SIGINT)
+    rc = p.wait(30)
+    out = procs.output(p)
+    assert rc == 0, out[-3000:]
+    assert 'Traceback' not in out, out[-3000:]
+    return out
+
+
+def wait_status(probe: Any, name: str, cond: Any, what: str) -> Dict[str, str]:
+    ok = probe.spin_until(lambda: cond(probe.status_values(name)), TIMEOUT_S)
+    assert ok, f'{what}: {probe.status_values(name)}'
+    return probe.status_values(name)
+
+
+def intake_expected(sent: Counter) -> Tuple[int, int]:
+    """Return (malformed_rejected, future_rejected) a node's intake must show for ``sent``."""
+    return sent['stale'] + sent['malformed'] + sent['nonfinite'], sent['future']
+
+
+# ------------------------------------------------------------------------ tdo and cdo
+def test_observers_refuse_count_and_say_every_bad_measurement_and_use_the_next(
+        procs, make_probe):
+    from hoist_observers.cdo import Cdo
+    from hoist_observers.design_model import DesignModel
+    from hoist_observers.design_params import default_design
+    from hoist_observers.tdo import Tdo
+
+    nodes = {name: procs.start(name) for name in ('tdo', 'cdo')}
+    probe = make_probe('bad_input_probe')
+    probe.policy = lambda k, y: None
+    pub = probe.publisher(c.RIG_MEASUREMENT)
+    got = {'tdo': probe.listen(c.TDO_ESTIMATE), 'cdo': probe.listen(c.CDO_ESTIMATE)}
+    assert probe.spin_until(lambda: pub.get_subscription_count() >= 2 and all(
+        probe.node.count_publishers(t.name) >= 1 for t in (c.TDO_ESTIMATE, c.CDO_ESTIMATE)),
+        TIMEOUT_S), {n: procs.output(p)[-2000:] for n, p in nodes.items()}
+    ys = _run()[c.RIG_MEASUREMENT.name].copy()
+    ys[SUBNORMAL_STEP] = subnormal(c.RIG_MEASUREMENT)
+    sent: Counter = Counter()
+    for k in range(N):
+        if k in BAD_STEPS:
+            send_burst(pub, c.RIG_MEASUREMENT, k, ys[k], sent)
+        pub.publish(to_msg(c.RIG_MEASUREMENT, c.stamp_to_ns(k), ys[k]))
+        assert probe.spin_until(lambda: all(len(g) > k for g in got.values()), TIMEOUT_S), \
+            (k, {n: len(g) for n, g in got.items()})
+    malformed, future = intake_expected(sent)
+    assert malformed and future
+    for name in nodes:
+        v = wait_status(probe, c.status_name(name, c.TDO_STATUS.task),
+                        lambda v: v.get('samples_accepted') == str(N), f'{name} status')
+        assert (int(v['malformed_rejected']), int(v['future_rejected'])) == (malformed, future)
+        assert (v['samples_out_of_order'], v['samples_missed'], v['gaps']) == ('0', '0', '0')
+    # The pure cores fed the good samples alone (the node's defaults: the paper rig).
+    design = DesignModel.from_scenario_dict(default_design())
+    for name, core in (('tdo', Tdo(design)), ('cdo', Cdo(design))):
+        assert [k for k, _ in got[name]] == list(range(N)), name
+        expected = np.array([core.update(y) for y in ys])
+        np.testing.assert_array_equal(np.array([e for _, e in got[name]]), expected)
+    for name, p in nodes.items():
+        assert_rate_limited(stop(procs, p), 'rejected measurement')
+
+
+# -------------------------------------------------------------------------- controller
+def test_controller_refuses_bad_measurements_and_estimates_and_computes_the_next_command(
+        procs, make_probe):
+    from hoist_control.controllers import make_controller
+    from hoist_control.gains import Gains
+    from hoist_observers.design_model import DesignModel
+    from hoist_observers.design_params import default_design
+
+    # mdobc uses both observers' estimates; a long wait so a loaded machine marks none silent.
+    p = procs.start('controller', '-p', 'controller:=mdobc', '-p', 'estimate_timeout_s:=30.0')
+    probe = make_probe('bad_input_probe')
+    probe.policy = lambda k, y: None
+    topics = (c.RIG_MEASUREMENT, c.TDO_ESTIMATE, c.CDO_ESTIMATE)
+    pubs = {t: probe.publisher(t) for t in topics}
+    got = probe.listen(c.VALVE_COMMAND)
+    assert probe.spin_until(lambda: all(pb.get_subscription_count() >= 1 for pb in pubs.values())
+                            and probe.node.count_publishers(c.VALVE_COMMAND.name) >= 1,
+                            TIMEOUT_S), procs.output(p)[-2000:]
+    run = _run()
+    series = {t: run[t.name].copy() for t in topics}
+    # One subnormal sample on each topic, at its own step.
+    for i, t in enumerate(topics):
+        series[t][SUBNORMAL_STEP + i] = subnormal(t)
+    bad_steps = {c.RIG_MEASUREMENT: BAD_STEPS, c.TDO_ESTIMATE: (6, 13, 31),
+                 c.CDO_ESTIMATE: (7, 14, 32)}
+    sent = {t: Counter() for t in topics}
+    for k in range(N):
+        for t in topics:
+            j = k if t is c.RIG_MEASUREMENT else k - 1      # the estimates of k-1 go with y[k]
+            if k in bad_steps[t]:
+                send_burst(pubs[t], t, j, series[t][j], sent[t])
+        for t in (c.TDO_ESTIMATE, c.CDO_ESTIMATE, c.RIG_MEASUREMENT):
+            j = k if t is c.RIG_MEASUREMENT else k - 1
+            if j >= 0:
+                pubs[t].publish(to_msg(t, c.stamp_to_ns(j), series[t][j]))
+        assert probe.spin_until(lambda: len(got) > k, TIMEOUT_S), (k, procs.output(p)[-2000:])
+    v = wait_status(probe, c.CONTROLLER_STATUS.name,
+                    lambda v: v.get('commands_published') == str(N), 'controller status')
+    assert (int(v['malformed_rejected']), int(v['future_rejected'])) == \
+        intake_expected(sent[c.RIG_MEASUREMENT])
+    for name, t in (('tdo', c.TDO_ESTIMATE), ('cdo', c.CDO_ESTIMATE)):
+        assert (int(v[f'{name}.malformed']), int(v[f'{name}.future'])) == \
+            intake_expected(sent[t]), name
+    assert (v['samples_out_of_order'], v['samples_missed']) == ('0', '0')
+    assert (v['tdo.received'], v['cdo.received'], v['tdo.fallbacks']) == \
+        (str(N - 1), str(N - 1), '0')          # k-1 for k >= 1; the subnormal ones too
+    design = DesignModel.from_scenario_dict(default_design())
+    core = make_controller('mdobc', design, Gains(), c.SAMPLE_PERIOD_S)
+    prev = (np.zeros(2), np.zeros(2))
+    expected = []
+    for k in range(N):
+        expected.append(core.update(series[c.RIG_MEASUREMENT][k], *prev))
+        prev = (series[c.TDO_ESTIMATE][k], series[c.CDO_ESTIMATE][k])
+    assert [k for k, _ in got] == list(range(N))
+    np.testing.assert_array_equal(np.array([u for _, u in got]), np.array(expected))
+    out = stop(procs, p)
+    assert 'silent' not in out, out[-3000:]
+    assert_rate_limited(out)
