@@ -190,8 +190,11 @@ class Probe:
             self.pub.publish(to_msg(self.c.VALVE_COMMAND, self.c.stamp_to_ns(k), u))
 
     def _on_applied(self, msg: Any) -> None:
-        from hoist_msgs_py.records import from_msg, sample_of
-        self.applied.append((sample_of(msg), from_msg(self.c.RIG_APPLIED, msg)[1]))
+        from hoist_msgs_py.records import RecordError, from_msg, sample_of
+        try:
+            self.applied.append((sample_of(msg), from_msg(self.c.RIG_APPLIED, msg)[1]))
+        except RecordError as exc:
+            self.malformed.append(str(exc))
 
     def spin_until(self, cond: Callable[[], bool], timeout_s: float) -> bool:
         end = time.monotonic() + timeout_s

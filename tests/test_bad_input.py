@@ -197,3 +197,148 @@ def test_controller_refuses_bad_measurements_and_estimates_and_computes_the_next
     out = stop(procs, p)
     assert 'silent' not in out, out[-3000:]
     assert_rate_limited(out)
+
+
+# ------------------------------------------------------------- recorder and live view
+def _send_all_topics(probe: Any, pubs: Dict[Any, Any], sent: Dict[Any, List[Tuple[str, Any]]]
+                     ) -> None:
+    """Publish N good samples of every record topic, a burst of every refused kind before
+    each of BAD_STEPS and the subnormal record at SUBNORMAL_STEP; note (class, msg) sent."""
+    run = _run()
+    for k in range(N):
+        for t, pub in pubs.items():
+            if k in BAD_STEPS:
+                for kind, msg in bad_messages(t, c.stamp_to_ns(k), run[t.name][k],
+                                              refused_kinds()):
+                    pub.publish(msg)
+                    sent[t].append((BAD_KINDS[kind], msg))
+        for t, pub in pubs.items():
+            kinds = ['subnormal values'] if k == SUBNORMAL_STEP else []
+            msg = bad_messages(t, c.stamp_to_ns(k), run[t.name][k], kinds)[0][1] if kinds \
+                else to_msg(t, c.stamp_to_ns(k), run[t.name][k])
+            pub.publish(msg)
+            sent[t].append(('good', msg))
+        probe.spin_until(lambda: False, 0.005)
+
+
+def _bad_stamped(sent: List[Tuple[str, Any]]) -> int:
+    return sum(1 for cls, _ in sent if cls in ('stale', 'future'))
+
+
+def _key(data: bytes) -> Tuple[int, Tuple[str, ...], bytes]:
+    """Return (stamp, names, values' bytes) of a serialized record (NaN-safe equality)."""
+    from hoist_msgs_py.cdr import decode_joint_state
+    stamp, names, values, _ = decode_joint_state(bytes(data))
+    return stamp, tuple(names), np.asarray(values, dtype=np.float64).tobytes()
+
+
+def _msg_key(msg: Any) -> Tuple[int, Tuple[str, ...], bytes]:
+    return _stamp_ns(msg), tuple(msg.name), np.asarray(msg.position, np.float64).tobytes()
+
+
+def _stamp_ns(msg: Any) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def test_recorder_records_every_bad_message_unchanged_and_counts_the_bad_stamps(
+        procs, make_probe, tmp_path):
+    from hoist_msgs_py.bag_reader import BagSource
+
+    bag = tmp_path / 'bag'
+    p = procs.start('recorder', '-p', f'output:={bag}', '-p', 'diagnostics_period_s:=0.2')
+    probe = make_probe('bad_input_probe')
+    probe.policy = lambda k, y: None
+    pubs = {t: probe.publisher(t) for t in c.RECORD_TOPICS}
+    resolved = {t: f'{c.DEFAULT_NAMESPACE}/{t.name}' for t in c.RECORD_TOPICS}
+    wait_status(probe, c.RECORDER_STATUS.name, lambda v: all(
+        int(v.get(f'publishers {resolved[t]}', '0')) >= 1 for t in pubs), 'recorder matched')
+    sent: Dict[Any, List[Tuple[str, Any]]] = {t: [] for t in pubs}
+    _send_all_topics(probe, pubs, sent)
+    v = wait_status(probe, c.RECORDER_STATUS.name, lambda v: all(
+        v.get(f'received {resolved[t]}') == str(len(sent[t])) for t in pubs), 'recorder counts')
+    for t in pubs:
+        assert v[f'bad stamp {resolved[t]}'] == str(_bad_stamped(sent[t])), t.name
+    out = stop(procs, p)
+    for t in pubs:
+        n = len(sent[t])
+        assert f'{resolved[t]}: received {n}, written {n}, {_bad_stamped(sent[t])} at the ' \
+               'newest sample time (bad stamp)' in out, out[-3000:]
+    assert_rate_limited(out, r'\d+ messages with a bad stamp')
+    # The bag holds every message as it was sent; a good one at its stamp, a rogue stamp at
+    # a sample time of the session.
+    got: Dict[str, List[Tuple[int, bytes]]] = {}
+    for topic, log_ns, data in BagSource(bag).messages():
+        got.setdefault(topic.name, []).append((log_ns, bytes(data)))
+    for t in pubs:
+        assert Counter(_key(d) for _, d in got[t.name]) == \
+            Counter(_msg_key(m) for _, m in sent[t]), t.name
+        good = {_msg_key(m): _stamp_ns(m) for cls, m in sent[t] if cls == 'good'}
+        assert all(log_ns == good[_key(d)] for log_ns, d in got[t.name] if _key(d) in good)
+        assert all(0 <= log_ns <= c.stamp_to_ns(N) for log_ns, _ in got[t.name])
+
+
+def test_live_view_serves_bad_messages_unchanged_and_survives_bad_client_operations(
+        procs, make_probe):
+    from test_live_view import Client, _wait_url
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    from hoist_msgs_py.live_view import SUBPROTOCOL
+
+    p = procs.start('live_view', '-p', 'port:=0', '-p', 'backlog:=100000',
+                    '-p', 'max_rate_hz:=0.0', '-p', 'diagnostics_period_s:=0.2')
+    url = _wait_url(procs.logs[p.pid], p, TIMEOUT_S)
+    # A faulty client: bad JSON, unknown or incomplete ops, channels and subscriptions that do
+    # not exist, binary garbage and a client-data frame never advertised.
+    garbage: List[Any] = [
+        'not json', '{"op": ', '[]', '{}', '{"op": "launch"}', '{"op": "subscribe"}',
+        '{"op": "subscribe", "subscriptions": [{"id": 1, "channelId": 99999}]}',
+        '{"op": "subscribe", "subscriptions": [{"id": "x", "channelId": null}]}',
+        '{"op": "unsubscribe", "subscriptionIds": [424242]}',
+        '{"op": "advertise", "channels": [{"id": 1}]}', '\x00' * 64,
+        bytes(range(256)) * 4, b'\x01' + bytes(12), b'\x02\x07\x00\x00\x00garbage', b'',
+    ]
+    closed_by_server = 0
+    with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=TIMEOUT_S) as bad:
+        for frame in garbage:
+            try:
+                bad.send(frame)
+            except ConnectionClosed:
+                closed_by_server += 1
+                break
+    client = Client(url)
+    try:
+        probe = make_probe('bad_input_probe')
+        probe.policy = lambda k, y: None
+        pubs = {t: probe.publisher(t) for t in c.RECORD_TOPICS}
+        resolved = {t: f'{c.DEFAULT_NAMESPACE}/{t.name}' for t in c.RECORD_TOPICS}
+        client.wait_channels(len(c.ALL_TOPICS))
+        client.subscribe(sorted(resolved.values()))
+        assert probe.spin_until(lambda: all(pb.get_subscription_count() >= 1
+                                            for pb in pubs.values()), TIMEOUT_S)
+        sent: Dict[Any, List[Tuple[str, Any]]] = {t: [] for t in pubs}
+        _send_all_topics(probe, pubs, sent)
+        total = sum(len(s) for s in sent.values())
+        client.collect(lambda: len(client.frames) >= total, TIMEOUT_S)
+        v = wait_status(probe, c.LIVE_VIEW_STATUS.name, lambda v: all(
+            v.get(f'forwarded {resolved[t]}') == str(len(sent[t])) for t in pubs),
+            'live view counts')
+        assert v['bad stamps'] == str(sum(_bad_stamped(s) for s in sent.values()))
+        by_topic: Dict[str, List[Tuple[int, bytes]]] = {}
+        for topic, log_ns, payload in client.frames:
+            by_topic.setdefault(topic, []).append((log_ns, bytes(payload)))
+        for t in pubs:
+            frames = by_topic[resolved[t]]
+            assert Counter(_key(d) for _, d in frames) == \
+                Counter(_msg_key(m) for _, m in sent[t]), t.name
+            good = {_msg_key(m): _stamp_ns(m) for cls, m in sent[t] if cls == 'good'}
+            assert all(log_ns == good[_key(d)] for log_ns, d in frames if _key(d) in good)
+            assert all(0 <= log_ns <= c.stamp_to_ns(N) for log_ns, _ in frames)
+        # and a new client is served as the first was
+        second = Client(url)
+        assert second.server_info['op'] == 'serverInfo'
+        second.close()
+    finally:
+        client.close()
+    out = stop(procs, p)
+    assert_rate_limited(out, r'\d+ messages with a bad stamp')

@@ -236,6 +236,8 @@ class LogClock:
 
     def __init__(self) -> None:
         self.newest_ns = 0
+        #: Sample-stream messages with a rogue stamp (logged at the newest).
+        self.bad_stamps = 0
 
     def log_time(self, topic: Topic, data: bytes) -> int:
         """Return the log time of one serialized message of ``topic``, ns (>= 0)."""
@@ -248,6 +250,7 @@ class LogClock:
                 return self.newest_ns
             return stamp
         if stamp < 0 or (self.newest_ns > 0 and stamp > self.newest_ns + FUTURE_AHEAD_NS):
+            self.bad_stamps += 1
             return self.newest_ns
         if stamp > self.newest_ns:
             self.newest_ns = stamp
@@ -412,6 +415,7 @@ class LiveViewServer:
         values = {'url': self.url, 'clients': str(self.subscriptions.clients()),
                   'backlog': str(self.backlog), 'max_rate_hz': repr(self.max_rate_hz)}
         values.update({f'forwarded {t}': str(n) for t, n in self.forwarded.items()})
+        values['bad stamps'] = str(self.clock.bad_stamps)
         return values
 
     def stop(self) -> None:

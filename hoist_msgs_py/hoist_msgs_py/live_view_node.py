@@ -29,7 +29,7 @@ import sys
 from typing import Any, Dict, List, Optional, Sequence
 
 from hoist_msgs_py import contract
-from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS
+from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, FUTURE_LIMIT_S
 from hoist_msgs_py.live_view import (DEFAULT_PORT, LiveChannel, LiveViewError, LiveViewServer,
                                      declare_server_parameters, live_channels, port_rule)
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, diagnostic_array,
@@ -83,6 +83,8 @@ def make_node(**kwargs: Any) -> Any:
             else:
                 for resolved in self._channels:
                     self._subscribe(resolved)
+            self._bad_stamps_said = 0
+            self.create_timer(1.0, self._say_bad_stamps)      # at most one line a second
             self._diag_pub = None
             if period > 0:
                 from diagnostic_msgs.msg import DiagnosticArray
@@ -119,6 +121,15 @@ def make_node(**kwargs: Any) -> Any:
         def subscribed_topics(self) -> List[str]:
             """Return the ROS topics the node is subscribed to now."""
             return sorted(self._subs)
+
+        def _say_bad_stamps(self) -> None:
+            bad = self.server.clock.bad_stamps
+            if bad > self._bad_stamps_said:
+                self._bad_stamps_said = bad
+                self.get_logger().warning(
+                    f'{bad} messages with a bad stamp (negative, or more than '
+                    f'{FUTURE_LIMIT_S:g} s ahead of the newest sample) so far: served '
+                    'unchanged, at the newest sample time')
 
         def _publish_status(self) -> None:
             values = self.server.status_values()

@@ -47,7 +47,8 @@ from rclpy.node import Node
 
 from hoist_msgs_py.bag_writer import BagWriteError, BagWriter, WriterParams
 from hoist_msgs_py import contract
-from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, Topic
+from hoist_msgs_py.contract import (ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, FUTURE_LIMIT_S,
+                                    Topic)
 from hoist_msgs_py.cdr import cdr_stamp_ns
 from hoist_msgs_py.node_runtime import (ParameterRuleError, StatusSlot, declare,
                                         diagnostic_array, finite_rule, run_node, status)
@@ -160,6 +161,7 @@ class Recorder(Node):
             raise
         self._fqn = self.get_fully_qualified_name()
         self._fqn_bytes = self._fqn.encode()
+        self._bad_stamps_said = 0
         self._t0 = time.monotonic()
         self._batch: List[Tuple[Topic, bytes]] = []
         self._status_slot: Optional[StatusSlot] = None
@@ -278,6 +280,13 @@ class Recorder(Node):
         return values
 
     def _publish_status(self) -> None:
+        bad = sum(self.writer.relogged.values())
+        if bad > self._bad_stamps_said:
+            self._bad_stamps_said = bad
+            self.get_logger().warning(
+                f'{bad} messages with a bad stamp (negative, or more than {FUTURE_LIMIT_S:g} s '
+                'ahead of the newest sample) so far: recorded unchanged, at the newest sample '
+                'time', throttle_duration_sec=1.0)
         st = status(self.get_name(), contract.RECORDER_STATUS.task, 'ok',
                     f'recording to {self.writer.path}', self.status_values(),
                     hardware_id=self._fqn)      # which recorder: the names carry no namespace
