@@ -15,7 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import pytest
@@ -93,11 +93,13 @@ class Procs:
         self.procs: List[subprocess.Popen] = []
         self.logs: Dict[int, Path] = {}
 
-    def start(self, exe: str, *ros_args: str, name: Optional[str] = None) -> subprocess.Popen:
+    def start(self, exe: str, *ros_args: str, name: Optional[str] = None,
+              args: Sequence[str] = ()) -> subprocess.Popen:
+        """Start ``exe ARGS --ros-args ROS_ARGS`` (its output to a log of its own)."""
         path = VENV_BIN / exe if not os.path.isabs(exe) else Path(exe)
         log = self.log_dir / f'{name or Path(exe).name}-{len(self.procs)}.log'
         fh = open(log, 'w')
-        argv = [str(path)] + (['--ros-args', *ros_args] if ros_args else [])
+        argv = [str(path), *args] + (['--ros-args', *ros_args] if ros_args else [])
         p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env)
         fh.close()
         self.procs.append(p)

@@ -342,3 +342,102 @@ def test_live_view_serves_bad_messages_unchanged_and_survives_bad_client_operati
         client.close()
     out = stop(procs, p)
     assert_rate_limited(out, r'\d+ messages with a bad stamp')
+
+
+# ------------------------------------------------------------------------------ replay
+def _corrupt_bags(tmp: Path) -> Dict[str, Tuple[Path, Dict[str, Any]]]:
+    """Write the corrupt bags; return name -> (path, what the replay must do)."""
+    import random
+    import shutil
+
+    from mcap.writer import Writer
+
+    from hoist_msgs_py.bag_writer import write_run
+    from hoist_msgs_py.cdr import encode_joint_state
+
+    good = tmp / 'good'
+    write_run(good, synthetic_run(2000))
+    out: Dict[str, Tuple[Path, Dict[str, Any]]] = {}
+    cut = tmp / 'cut_short'
+    shutil.copytree(good, cut)
+    f = next(cut.glob('*.mcap'))
+    data = f.read_bytes()
+    f.write_bytes(data[:len(data) // 2])
+    out['cut short'] = (cut, {'rc': 0, 'warn': 'the bag is cut short or corrupt'})
+    noise = tmp / 'garbage'
+    shutil.copytree(good, noise)
+    f = next(noise.glob('*.mcap'))
+    raw = bytearray(f.read_bytes())
+    rng = random.Random(22)
+    for i in range(len(raw) // 4, len(raw) - 4096, 997):
+        raw[i] = rng.randrange(256)
+    f.write_bytes(bytes(raw))
+    out['garbage bytes'] = (noise, {'rc': 0, 'warn': 'the bag is cut short or corrupt'})
+
+    def mcap(name: str, schema: str, records: List[Tuple[int, bytes]]) -> Path:
+        d = tmp / name
+        d.mkdir()
+        with open(d / f'{name}.mcap', 'wb') as fh:
+            w = Writer(fh)
+            w.start('ros2', 'test')
+            sid = w.register_schema(schema, 'ros2msg', b'string data')
+            cid = w.register_channel(f'{c.DEFAULT_NAMESPACE}/{c.RIG_MEASUREMENT.name}', 'cdr',
+                                     sid)
+            for log_ns, payload in records:
+                w.add_message(cid, log_time=log_ns, data=payload, publish_time=log_ns)
+            w.finish()
+        return d / f'{name}.mcap'
+
+    y = [0.0] * len(c.RIG_MEASUREMENT.channels)
+    names = c.RIG_MEASUREMENT.channel_names
+    records = [(c.stamp_to_ns(k), encode_joint_state(c.stamp_to_ns(k), names, y))
+               for k in range(100)]
+    records[40] = (records[40][0] + 28 * 3600 * 10**9, records[40][1])     # a rogue log time
+    records[50] = (records[50][0], bytes(range(256)))                     # no JointState
+    records[60] = (records[60][0], b'')
+    out['bad records'] = (mcap('bad_records', c.RECORD_TYPE, records), {
+        'rc': 0, 'replayed': 97, 'dropped': '2 messages (unreadable), 1 messages (bad log time)'})
+    text = [(c.stamp_to_ns(k), b'\x00\x01\x00\x00\x06\x00\x00\x00hello\x00') for k in range(50)]
+    out['String data under the JointState schema'] = (
+        mcap('lying_schema', c.RECORD_TYPE, text),
+        {'rc': 2, 'err': 'no readable message to replay (left out 50 messages (unreadable))'})
+    out['wrong schema'] = (mcap('wrong_schema', 'std_msgs/msg/String', text), {
+        'rc': 2, 'err': 'no contract topic in the bag (topics: /hoist/rig/measurement '
+                        '(std_msgs/msg/String))'})
+    return out
+
+
+def test_replay_of_corrupt_bags_replays_what_is_readable_and_says_what_is_not(procs, tmp_path):
+    """Cut short, garbage bytes, bad records, a schema that lies and a wrong schema: every
+    replay ends (no hang, no traceback) with the exit status and the words expected."""
+    from hoist_msgs_py.bag_reader import BagSource
+
+    bags = _corrupt_bags(tmp_path)
+    started = {name: procs.start('hoist-replay', name=name.replace(' ', '_'),
+                                 args=[str(path), '--rate', '8', '--delay', '0'])
+               for name, (path, _) in bags.items()}
+    for name, p in started.items():
+        try:
+            rc = p.wait(TIMEOUT_S)
+        except Exception:                           # a hang is the failure looked for
+            raise AssertionError(f'{name}: still running after {TIMEOUT_S} s:\n'
+                                 f'{procs.output(p)[-3000:]}') from None
+        out = procs.output(p)
+        want = bags[name][1]
+        assert rc == want['rc'], (name, out[-3000:])
+        assert 'Traceback' not in out, (name, out[-3000:])
+        for key in ('warn', 'err'):
+            if key in want:
+                assert want[key] in out, (name, out[-3000:])
+        if 'replayed' in want:
+            assert f'replayed rig/measurement {want["replayed"]},' in out, (name, out)
+            assert f'; left out {want["dropped"]} of the bag' in out, (name, out)
+        if name == 'cut short':      # everything before the cut, none of what is after
+            readable = sum(1 for t, _, _ in BagSource(bags[name][0]).messages()
+                           if t is c.RIG_MEASUREMENT)
+            assert 0 < readable < 2000
+            assert f'replayed rig/measurement {readable},' in out, out
+        if rc == 0:                  # one line at the end, at most one a second before it
+            assert len(refusal_times(out, 'replayed ')) == 1, out
+            if 'so far' in out:
+                assert_rate_limited(out, r'left out .* so far')

@@ -229,11 +229,17 @@ class BagSource:
         by_name = {n: t for t, n in self.info.topics.items()}
         if self._seek_ok:
             from rosbags.highlevel import AnyReader
-            with AnyReader([self._bag_dir]) as reader:
-                conns = [c for c in reader.connections if c.topic in by_name
-                         and c.msgtype == by_name[c.topic].msg_type]
-                for conn, stamp, raw in reader.messages(connections=conns):
-                    yield by_name[conn.topic], stamp, raw
+            n = 0
+            try:
+                with AnyReader([self._bag_dir]) as reader:
+                    conns = [c for c in reader.connections if c.topic in by_name
+                             and c.msgtype == by_name[c.topic].msg_type]
+                    for conn, stamp, raw in reader.messages(connections=conns):
+                        yield by_name[conn.topic], stamp, raw
+                        n += 1
+            except Exception as err:  # noqa: BLE001 - the reader raises many kinds on corruption
+                raise BagError(f'{str(self.path)!r} is unreadable after {n} messages '
+                               f'({type(err).__name__}: {err})') from None
             return
         stream = _stream_records(self.info.files)
         for log_time, schema, channel, data in stream:
@@ -276,7 +282,8 @@ class _RecordStream:
                     except StopIteration:
                         break
                     except (McapError, EOFError, ValueError, struct.error, OSError,
-                            RuntimeError) as err:
+                            RuntimeError, OverflowError, MemoryError, IndexError,
+                            KeyError) as err:
                         why = f'{type(err).__name__}: {err}' if str(err) else type(err).__name__
                         self.note = (f'{path.name} ends in an incomplete record at byte '
                                      f'{f.tell()} ({why})')

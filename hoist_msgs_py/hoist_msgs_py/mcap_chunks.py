@@ -252,7 +252,8 @@ class McapChunks:
         except _Cut as why:
             self.note = f'{path.name} ends in an incomplete record at byte {f.tell()} ({why})'
             self.complete = False
-        except (ValueError, zlib.error, UnicodeDecodeError, struct.error) as err:
+        except (ValueError, zlib.error, UnicodeDecodeError, struct.error, OverflowError,
+                MemoryError, IndexError) as err:
             self.note = (f'{path.name} ends in an unreadable record at byte {f.tell()} '
                          f'({type(err).__name__}: {err})')
             self.complete = False

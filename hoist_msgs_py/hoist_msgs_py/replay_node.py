@@ -23,11 +23,16 @@ import argparse
 import math
 import sys
 import time
+from collections import deque
 from typing import Dict, List, Optional, Sequence
 
 from hoist_msgs_py.bag_reader import BagError, BagSource
 from hoist_msgs_py.bag_writer import encode_clock
-from hoist_msgs_py.contract import ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, RECORD_TOPICS, Topic
+from hoist_msgs_py.cdr import CdrError, decode_joint_state
+from hoist_msgs_py.contract import (ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, FUTURE_LIMIT_S,
+                                    RECORD_TOPICS, Topic)
+from hoist_msgs_py.node_runtime import FUTURE_RESYNC_SAMPLES
+from hoist_msgs_py.records import RecordCodec, RecordError
 
 EXIT_BAD_INPUT = 2
 #: History depth of the republished reliable topics.
@@ -145,28 +150,83 @@ class ReplayPacer:
         self._loop = loop
         self.counts = {t.name: 0 for t in topics}
         self.counts[CLOCK.name] = 0
+        #: Messages left out, by reason (see :meth:`_advance`); the last one's text.
+        self.dropped = {'unreadable': 0, 'bad log time': 0}
+        self.last_drop = ''
         self.done = False
         self._it = None
         self._msg = None
         self._first: Optional[int] = None
         self._last_clock: Optional[int] = None
+        self._prev_ns: Optional[int] = None
+        self._ahead: deque = deque()
+        self._jump_ns = int(round(FUTURE_LIMIT_S * 1e9))
+        self._codecs = {t: RecordCodec(t) for t in topics if t in RECORD_TOPICS}
         self._wall0 = 0.0
 
-    def _advance(self):
-        """Return the next wanted message, starting a new pass if looping; None at the end."""
+    def _next(self, new_pass: bool = True):
+        """Return the next wanted message of the bag; None at the end.
+
+        At the end of a pass a looping replay starts the next one if ``new_pass``.
+        """
+        if self._ahead:
+            return self._ahead.popleft()
         while True:
             if self._it is None:
+                if not new_pass:
+                    return None
                 self._it = iter(self._source.messages())
                 self._first = None
                 self._last_clock = None
+                self._prev_ns = None
             for topic, log_ns, data in self._it:
                 if self._first is None:
                     self._first = log_ns + self._offset_ns
                 if log_ns >= self._first and topic in self._wanted:
                     return topic, log_ns, data
-            if not self._loop or self._last_clock is None:
+            if not self._loop or self._last_clock is None or not new_pass:
                 return None
             self._it = None                     # loop: the next pass
+
+    def _advance(self):
+        """Return the next message to replay; None at the end.
+
+        Left out and counted (:attr:`dropped`): a channel record that is no JointState
+        (``'unreadable'``: a corrupt bag), and a message logged more than
+        :data:`hoist_msgs_py.contract.FUTURE_LIMIT_S` after the one before unless the
+        next :data:`~hoist_msgs_py.node_runtime.FUTURE_RESYNC_SAMPLES` - 1 follow it there
+        (``'bad log time'``: a corrupt time would stall the replay for as long).
+        """
+        while True:
+            msg = self._next()
+            if msg is None:
+                return None
+            topic, log_ns, data = msg
+            codec = self._codecs.get(topic)
+            if codec is not None and not _readable(codec, data):
+                self._drop('unreadable', f'a {topic.name} message logged at {log_ns} ns '
+                           'is not a JointState')
+                continue
+            prev = self._prev_ns
+            if prev is not None and log_ns > prev + self._jump_ns:
+                after = []
+                while len(after) < FUTURE_RESYNC_SAMPLES - 1:
+                    nxt = self._next(new_pass=False)
+                    if nxt is None:
+                        break
+                    after.append(nxt)
+                self._ahead.extendleft(reversed(after))
+                if len(after) < FUTURE_RESYNC_SAMPLES - 1 or \
+                        not all(log_ns <= a[1] <= log_ns + self._jump_ns for a in after):
+                    self._drop('bad log time', f'a {topic.name} message logged at {log_ns} '
+                               f'ns, {(log_ns - prev) * 1e-9:.3g} s after the one before')
+                    continue
+            self._prev_ns = log_ns
+            return msg
+
+    def _drop(self, reason: str, text: str) -> None:
+        self.dropped[reason] += 1
+        self.last_drop = text
 
     def step(self, pubs: Dict[Topic, object], clock_pub: object, ok=lambda: True,
              clock=time.monotonic) -> Optional[float]:
@@ -200,13 +260,30 @@ class ReplayPacer:
         return None
 
 
+def _readable(codec: RecordCodec, data: bytes) -> bool:
+    """Return whether ``data`` is a JointState (the contract's layout, or any other)."""
+    try:
+        codec.decode(data)
+        return True
+    except RecordError:
+        pass
+    try:
+        decode_joint_state(bytes(data))     # recorded off the contract: replayed as it is
+        return True
+    except CdrError:
+        return False
+
+
 def make_replay_node(args: argparse.Namespace, probe: BagSource, topics: Sequence[Topic]):
     """Return the ``replay`` node for the parsed flags (rclpy is imported here, not above).
 
     It waits (``--wait-for-subscribers``, up to 30 s, then exit 1) and ``--delay`` seconds,
     republishes the bag on a 1 ms steady timer and, 0.3 s after the last message (so reliable
     subscribers take the last samples), sets ``exit_code`` 0; a bag that turns out unreadable
-    gives ``hoist-replay: <why>`` on stderr and exit 2.
+    gives ``hoist-replay: <why>`` on stderr and exit 2. A bag cut short or corrupt is replayed
+    up to where it stops, said in a warning; a message that is no JointState or whose log time
+    jumps far ahead is left out and counted (a warning at most once a second); a bag of which
+    nothing could be replayed exits 2.
     """
     from rclpy.clock import Clock, ClockType
     from rclpy.node import Node
@@ -234,8 +311,13 @@ def make_replay_node(args: argparse.Namespace, probe: BagSource, topics: Sequenc
             self._t_start: Optional[float] = None
             self._t_end: Optional[float] = None
             self._probe = probe
+            self._dropped_said = 0
             self.create_timer(0.001, quiet_at_shutdown(self, self._tick),
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        def _drop_text(self) -> str:
+            return ', '.join(f'{n} messages ({why})' for why, n in self.pacer.dropped.items()
+                             if n)
 
         def _tick(self) -> None:
             now = time.monotonic()
@@ -243,6 +325,10 @@ def make_replay_node(args: argparse.Namespace, probe: BagSource, topics: Sequenc
             if self._t_end is not None:
                 if now >= self._t_end:
                     self.exit_code = 0
+                    if not any(self.pacer.counts.values()) and any(self.pacer.dropped.values()):
+                        print(f'hoist-replay: {self._args.bag}: no readable message to replay '
+                              f'(left out {self._drop_text()})', file=sys.stderr)
+                        self.exit_code = EXIT_BAD_INPUT
                 return
             if self._t_start is None:
                 n = self._args.wait_for_subscribers
@@ -267,9 +353,19 @@ def make_replay_node(args: argparse.Namespace, probe: BagSource, topics: Sequenc
                 print(f'hoist-replay: {err}', file=sys.stderr)
                 self.exit_code = EXIT_BAD_INPUT
                 return
+            dropped = sum(self.pacer.dropped.values())
+            if dropped > self._dropped_said:
+                self._dropped_said = dropped
+                log.warning(f'left out {self._drop_text()} so far; the last: '
+                            f'{self.pacer.last_drop}', throttle_duration_sec=1.0)
             if self.pacer.done:
-                log.info('replayed ' + ', '.join(f'{k} {v}'
-                                                 for k, v in self.pacer.counts.items()))
+                text = 'replayed ' + ', '.join(f'{k} {v}' for k, v in self.pacer.counts.items())
+                if dropped:
+                    text += f'; left out {self._drop_text()} of the bag'
+                if self._probe.info.note:
+                    text += (f'; the bag is cut short or corrupt: {self._probe.info.note} '
+                             '(what came before was replayed)')
+                (log.warning if dropped or self._probe.info.note else log.info)(text)
                 self._t_end = now + 0.3    # let reliable subscribers take the last samples
 
     return ReplayNode()
