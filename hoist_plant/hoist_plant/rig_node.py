@@ -394,14 +394,19 @@ class RigNode(ManagedNode):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
-        if self.lifecycle_state == 'unconfigured':
-            response.success, response.message = False, 'unconfigured: nothing to reset'
+        if self.lifecycle_state in ('unconfigured', 'shuttingdown', 'finalized'):
+            response.success = False
+            response.message = f'{self.lifecycle_state}: nothing to reset'
             return response
         response.success, response.message = self.loop.reset_fault()
         return response
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
+        if self.lifecycle_state in ('shuttingdown', 'finalized'):
+            response.success = False
+            response.message = f'{self.lifecycle_state}: the rig runs no more samples'
+            return response
         response.success, response.message = self.loop.release_start()
         return response
 
