@@ -422,8 +422,9 @@ def test_bad_input_is_refused_counted_exactly_and_never_locks_the_controller_out
     # after the last bad command: the bursts end at BAD_TO, long before END_AT)
     v = status_values(run.events['final_status'])
     expected = _bad_counts(run)
+    scripted = {'rejected_nonfinite': 2 * (NAN_TO - NAN_FROM)}   # the NaN and inf commands
     for counter, n in expected.items():
-        assert int(v[counter]) == n, (counter, v[counter], n)
+        assert int(v[counter]) == n + scripted.get(counter, 0), (counter, v[counter], n)
     bursts = len(run.seen.bad_sent) // len(BAD_KINDS)
     assert expected['future'] == 3 * bursts and expected['stale'] == bursts
     # and the rig said so in its log, in the rate-limited summary
