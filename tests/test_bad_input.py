@@ -324,6 +324,7 @@ def test_live_view_serves_bad_messages_unchanged_and_survives_bad_client_operati
             v.get(f'forwarded {resolved[t]}') == str(len(sent[t])) for t in pubs),
             'live view counts')
         assert v['bad stamps'] == str(sum(_bad_stamped(s) for s in sent.values()))
+        assert int(v['client errors']) >= len(garbage) - 3, v     # the SDK logs most
         by_topic: Dict[str, List[Tuple[int, bytes]]] = {}
         for topic, log_ns, payload in client.frames:
             by_topic.setdefault(topic, []).append((log_ns, bytes(payload)))
@@ -342,6 +343,9 @@ def test_live_view_serves_bad_messages_unchanged_and_survives_bad_client_operati
         client.close()
     out = stop(procs, p)
     assert_rate_limited(out, r'\d+ messages with a bad stamp')
+    # the SDK's line for each bad client message: at most one a second (its count above)
+    lines = [ln for ln in out.splitlines() if ln.startswith('[live view] ')]
+    assert 1 <= len(lines) <= 2, lines
 
 
 # ------------------------------------------------------------------------------ replay

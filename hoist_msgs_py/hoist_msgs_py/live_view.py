@@ -40,9 +40,12 @@ that one cannot connect. See ``docs/live-view.md``.
 from __future__ import annotations
 
 import ipaddress
+import logging
 import math
 import re
+import sys
 import threading
+import time
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Dict, List, Optional, Sequence, Set, Tuple
@@ -53,7 +56,8 @@ from hoist_msgs_py.contract import ALL_TOPICS, DIAGNOSTICS, FUTURE_LIMIT_S, Topi
 __all__ = ['LiveViewError', 'DEFAULT_PORT', 'DEFAULT_HOST', 'DEFAULT_BACKLOG', 'SUBPROTOCOL',
            'MESSAGE_ENCODING', 'SCHEMA_ENCODING', 'message_definition', 'LiveChannel',
            'DEFAULT_MAX_RATE_HZ', 'live_channels', 'port_rule', 'host_rule', 'backlog_rule',
-           'rate_rule', 'declare_server_parameters', 'LogClock',
+           'rate_rule', 'declare_server_parameters', 'LogClock', 'SDK_LOGGER',
+           'ClientErrorLog', 'client_error_log',
            'Subscriptions', 'LiveViewServer', 'foxglove_layout']
 
 #: Default port of the WebSocket server (Foxglove's and foxglove_bridge's default).
@@ -257,6 +261,58 @@ class LogClock:
         return stamp
 
 
+#: The SDK's logger (its Rust log records, one per bad client message, come through it).
+SDK_LOGGER = 'foxglove'
+
+
+class ClientErrorLog(logging.Filter):
+    """Let at most one SDK log line a second through; count every record (``count``).
+
+    The SDK logs each bad message a client sends (bad JSON, unknown ops, binary garbage); a
+    faulty client would fill the log at its send rate. The line let through says how many
+    were held back since the one before.
+    """
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        super().__init__()
+        self.period_s = period_s
+        self.count = 0
+        self._held = 0
+        self._last = -math.inf
+        self._lock = threading.Lock()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        """Return whether ``record`` is written (the first of each period)."""
+        now = time.monotonic()
+        with self._lock:
+            self.count += 1
+            if now - self._last < self.period_s:
+                self._held += 1
+                return False
+            held, self._held, self._last = self._held, 0, now
+        if held:
+            record.msg = f'{record.getMessage()} ({held} more held back before it)'
+            record.args = ()
+        return True
+
+
+_client_errors: Optional[ClientErrorLog] = None
+
+
+def client_error_log() -> ClientErrorLog:
+    """Install (once) and return the rate limit of the SDK's log lines, on stderr."""
+    global _client_errors
+    if _client_errors is None:
+        _client_errors = ClientErrorLog()
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter('[live view] %(levelname)s: %(message)s'))
+        handler.addFilter(_client_errors)
+        logger = logging.getLogger(SDK_LOGGER)
+        logger.addHandler(handler)
+        logger.propagate = False
+    return _client_errors
+
+
 class Subscriptions:
     """Which channels some client is subscribed to; safe to call from any thread.
 
@@ -346,6 +402,7 @@ class LiveViewServer:
         self.subscriptions = Subscriptions()
         self.clock = LogClock()
         self.forwarded: Dict[str, int] = {c.resolved: 0 for c in self.channels}
+        self.client_errors: Optional[ClientErrorLog] = None
         self._by_topic: Dict[str, Tuple[Topic, Any]] = {}
         self._server: Any = None
         self._context: Any = None
@@ -372,6 +429,7 @@ class LiveViewServer:
         """
         import foxglove
 
+        self.client_errors = client_error_log()
         # Held by the server object: the channels live as long as their context.
         context = self._context = foxglove.Context()
         try:
@@ -416,6 +474,8 @@ class LiveViewServer:
                   'backlog': str(self.backlog), 'max_rate_hz': repr(self.max_rate_hz)}
         values.update({f'forwarded {t}': str(n) for t, n in self.forwarded.items()})
         values['bad stamps'] = str(self.clock.bad_stamps)
+        if self.client_errors is not None:
+            values['client errors'] = str(self.client_errors.count)
         return values
 
     def stop(self) -> None:
@@ -517,6 +577,5 @@ def foxglove_layout(namespace: str = '/hoist') -> Dict[str, Any]:
 
 if __name__ == '__main__':
     import json
-    import sys
 
     sys.stdout.write(json.dumps(foxglove_layout(*sys.argv[1:2]), indent=2) + '\n')
