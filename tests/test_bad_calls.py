@@ -6,25 +6,23 @@
   second; ``rig/reset_fault``, ``rig/start`` and ``rig/estop`` are answered in every state
   with a message. Throughout, a command is published every few ms and the rig's applied
   voltage (seen from outside) is 0 V whenever the rig is not active.
-- Parameters (every node at once, one process each: rig_sim, tdo, cdo, controller, recorder,
-  live_view): every parameter a node declares is set to a value of another type, every
-  double to NaN and +-inf, every range of a descriptor to a value beyond it, and unknown and
-  read-only names are set: each set is refused with a reason, nothing changes, every node runs
-  on.
+- Parameters: every parameter of the rig set to values of other types, NaN, +-inf and beyond
+  its range, and an unknown name (``test_bad_input.check_bad_parameter_sets``, which the
+  bad-input tests run on the tdo, cdo, controller, recorder and live_view processes they
+  start): each refused with a reason, nothing changed, the node running on.
 
 Own ROS domain per test (the ``ros_env`` fixture); the in-test node is the toolkit's Probe.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, Dict, List, Tuple
 
 import numpy as np
 
 from hoist_msgs_py import contract as c
-from test_bad_input import TIMEOUT_S, assert_rate_limited, stop
+from test_bad_input import TIMEOUT_S, assert_rate_limited, check_bad_parameter_sets, stop
 
 #: Standard transitions available from each primary state (lifecycle_msgs ids).
 AVAILABLE = {'unconfigured': {1, 5}, 'inactive': {2, 3, 6}, 'active': {4, 7}, 'finalized': set()}
@@ -78,6 +76,21 @@ class Lifecycle:
         req.transition.id, req.transition.label = tid, label
         return bool(self._ask('change', req).success)
 
+    def change_many(self, ids: List[int], batch: int = 8) -> List[int]:
+        """Request each transition id, ``batch`` at a time (within the services' default
+        queue of 10); return the ids granted."""
+        granted = []
+        for i in range(0, len(ids), batch):
+            futs = []
+            for tid in ids[i:i + batch]:
+                req = self.types['change'].Request()
+                req.transition.id = tid
+                futs.append((tid, self.clients['change'].call_async(req)))
+            assert self.probe.spin_until(lambda: all(f.done() for _, f in futs), TIMEOUT_S), \
+                'change_state did not answer'
+            granted += [tid for tid, f in futs if f.result().success]
+        return granted
+
     def state(self) -> str:
         return self._ask('get', self.types['get'].Request()).current_state.label
 
@@ -121,6 +134,7 @@ def test_rig_refuses_every_transition_its_state_lacks_and_answers_its_services(
 
     probe.spin_until = spin_with_commands
     lc = Lifecycle(probe)
+    check_bad_parameter_sets(probe, procs, rig, 'rig')
     not_active: List[Tuple[float, float]] = []      # wall windows the rig is not active
     t_left = time.monotonic()
     answers: Dict[str, Dict[str, Any]] = {}
@@ -136,7 +150,7 @@ def test_rig_refuses_every_transition_its_state_lacks_and_answers_its_services(
         assert lc.state() == expected
         assert lc.available() == AVAILABLE[expected], expected
         refused = [i for i in range(256) if i not in AVAILABLE[expected]]
-        granted = [i for i in refused if lc.change(i)]
+        granted = lc.change_many(refused)
         assert granted == [], (expected, granted)
         for label in LABELS:
             if not LABEL_IDS.get(label, set()) & AVAILABLE[expected]:
@@ -172,76 +186,3 @@ def test_rig_refuses_every_transition_its_state_lacks_and_answers_its_services(
     out = stop(procs, rig)
     assert 'Transition is not registered' not in out
     assert_rate_limited(out, r'lifecycle transition \d+ refused')
-
-
-# ---------------------------------------------------------------------------- parameters
-def _bad_values(value: Any, descriptor: Any) -> List[Any]:
-    """Return values of another type than ``value`` and, for numbers, beyond its rule."""
-    from rclpy.parameter import Parameter
-    t = Parameter.Type
-    others = {
-        t.BOOL: ['yes', 1.5], t.INTEGER: ['many', 2.5, True], t.DOUBLE: ['fast', True, [1.0]],
-        t.STRING: [3, 2.5, ['a', 'b']], t.DOUBLE_ARRAY: ['x', 1.0, ['a']],
-        t.INTEGER_ARRAY: ['x', [1.5]], t.STRING_ARRAY: ['x', [1, 2]], t.BOOL_ARRAY: ['x', [1]],
-        t.BYTE_ARRAY: ['x'],
-    }
-    kind = Parameter(name='x', value=value).type_
-    out = list(others.get(kind, []))
-    if kind is t.DOUBLE:
-        out += [math.nan, math.inf, -math.inf]
-        for r in descriptor.floating_point_range:
-            out += [r.from_value - 1.0 - abs(r.from_value), r.to_value + 1.0 + abs(r.to_value)]
-    if kind is t.INTEGER:
-        for r in descriptor.integer_range:
-            out += [r.from_value - 1, r.to_value + 1] if r.to_value < 2**63 - 1 else \
-                [r.from_value - 1]
-    if kind is t.DOUBLE_ARRAY and value:
-        out += [[math.nan] * len(value)]
-    return out
-
-
-def test_every_node_refuses_bad_parameter_sets_with_the_reason_and_runs_on(
-        procs, make_probe, tmp_path):
-    from rclpy.parameter import Parameter, parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
-
-    nodes = {
-        'rig': procs.start('rig_sim', '-p', 'autostart:=false'),
-        'tdo': procs.start('tdo'), 'cdo': procs.start('cdo'),
-        'controller': procs.start('controller'),
-        'recorder': procs.start('recorder', '-p', f'output:={tmp_path / "bag"}'),
-        'live_view': procs.start('live_view', '-p', 'port:=0'),
-    }
-    probe = make_probe('bad_calls_probe')
-    probe.policy = lambda k, y: None
-
-    def done(fut: Any) -> Any:
-        assert probe.spin_until(fut.done, TIMEOUT_S), 'no answer'
-        return fut.result()
-
-    tried: Dict[str, int] = {}
-    for name, p in nodes.items():
-        client = AsyncParameterClient(probe.node, f'{c.DEFAULT_NAMESPACE}/{name}')
-        assert probe.spin_until(client.services_are_ready, TIMEOUT_S), \
-            (name, procs.output(p)[-3000:])
-        names = list(done(client.list_parameters()).result.names)
-        assert names, name
-        before = {n: v for n, v in zip(names, done(client.get_parameters(names)).values)}
-        descriptors = dict(zip(names, done(client.describe_parameters(names)).descriptors))
-        sets = [('hoist_no_such_parameter', 1.0)]
-        for pname in names:
-            value = parameter_value_to_python(before[pname])
-            sets += [(pname, bad) for bad in _bad_values(value, descriptors[pname])]
-        refused = 0
-        for pname, bad in sets:
-            res = done(client.set_parameters([Parameter(pname, value=bad)])).results[0]
-            assert not res.successful, (name, pname, bad)
-            assert res.reason, (name, pname, bad)
-            refused += 1
-        tried[name] = refused
-        after = {n: v for n, v in zip(names, done(client.get_parameters(names)).values)}
-        assert after == before, name                  # nothing changed
-        assert p.poll() is None, (name, procs.output(p)[-3000:])
-    print('bad parameter sets refused:', tried)
-    for name, p in nodes.items():
-        stop(procs, p)

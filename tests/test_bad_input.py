@@ -11,6 +11,10 @@ one. Checked from outside, for the tdo, cdo, controller, recorder and live_view 
   the controller's commands equal the pure cores fed the good samples alone, bit for bit; the
   recorder's bag and the live view's frames hold every message as sent.
 
+Each of these nodes is also sent bad parameter sets (:func:`check_bad_parameter_sets`: every
+parameter to other types, NaN, +-inf, beyond its range, and an unknown name): each refused with
+a reason, nothing changed.
+
 The live view is also sent bad client operations over its Foxglove WebSocket (bad JSON, unknown
 ops, binary garbage, subscriptions of channels it does not have) and must serve a good client
 on; ``hoist-replay`` is given corrupt bags (cut short, garbage bytes, a valid MCAP with a wrong
@@ -19,9 +23,11 @@ schema). Each test uses its own ROS domain (the ``ros_env`` fixture).
 
 from __future__ import annotations
 
+import math
 import re
 import signal
 import sys
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any, Dict, List, Sequence, Tuple
@@ -92,9 +98,84 @@ def wait_status(probe: Any, name: str, cond: Any, what: str) -> Dict[str, str]:
     return probe.status_values(name)
 
 
+def warm_up(probe: Any, send: Any, outputs: Sequence[List[Tuple[int, Any]]]) -> None:
+    """Send samples k = 0, 1, ... (``send(k)``) until each of ``outputs`` has the output of
+    one of them; then clear them: the session proper starts at sample 0 again, a new run for
+    the nodes (their cores reset). An output sent before the node's publisher matched the
+    probe's subscription is lost, whatever the probe sees of the graph."""
+    end = time.monotonic() + TIMEOUT_S
+    k = 0
+    while not probe.spin_until(lambda: all(any(j == k for j, _ in out) for out in outputs),
+                               0.5):
+        assert time.monotonic() < end, f'no output of the warm-up samples 0..{k}'
+        k += 1
+        send(k)
+    for out in outputs:
+        out.clear()
+
+
 def intake_expected(sent: Counter) -> Tuple[int, int]:
     """Return (malformed_rejected, future_rejected) a node's intake must show for ``sent``."""
     return sent['stale'] + sent['malformed'] + sent['nonfinite'], sent['future']
+
+
+# ------------------------------------------------------------------ bad parameter sets
+def _bad_values(value: Any, descriptor: Any) -> List[Any]:
+    """Return values of another type than ``value`` and, for numbers, beyond its rule."""
+    from rclpy.parameter import Parameter
+    t = Parameter.Type
+    others = {
+        t.BOOL: ['yes', 1.5], t.INTEGER: ['many', 2.5, True], t.DOUBLE: ['fast', True, [1.0]],
+        t.STRING: [3, 2.5, ['a', 'b']], t.DOUBLE_ARRAY: ['x', 1.0, ['a']],
+        t.INTEGER_ARRAY: ['x', [1.5]], t.STRING_ARRAY: ['x', [1, 2]], t.BOOL_ARRAY: ['x', [1]],
+        t.BYTE_ARRAY: ['x'],
+    }
+    kind = Parameter(name='x', value=value).type_
+    out = list(others.get(kind, []))
+    if kind is t.DOUBLE:
+        out += [math.nan, math.inf, -math.inf]
+        for r in descriptor.floating_point_range:
+            out += [r.from_value - 1.0 - abs(r.from_value), r.to_value + 1.0 + abs(r.to_value)]
+    if kind is t.INTEGER:
+        for r in descriptor.integer_range:
+            out += [r.from_value - 1, r.to_value + 1] if r.to_value < 2**63 - 1 else \
+                [r.from_value - 1]
+    if kind is t.DOUBLE_ARRAY and value:
+        out += [[math.nan] * len(value)]
+    return out
+
+
+def check_bad_parameter_sets(probe: Any, procs: Any, p: Any, node: str) -> int:
+    """Set every parameter of ``node`` to values of other types, NaN, +-inf and beyond its
+    descriptor's range, and an unknown name: each must be refused with a reason, nothing
+    changed, the node running on. Return how many sets were refused."""
+    from rclpy.parameter import Parameter, parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+
+    def done(fut: Any) -> Any:
+        assert probe.spin_until(fut.done, TIMEOUT_S), f'{node}: no answer'
+        return fut.result()
+
+    client = AsyncParameterClient(probe.node, f'{c.DEFAULT_NAMESPACE}/{node}')
+    assert probe.spin_until(client.services_are_ready, TIMEOUT_S), procs.output(p)[-3000:]
+    names = list(done(client.list_parameters()).result.names)
+    assert names, node
+    before = dict(zip(names, done(client.get_parameters(names)).values))
+    descriptors = dict(zip(names, done(client.describe_parameters(names)).descriptors))
+    sets: List[Tuple[str, Any]] = [('hoist_no_such_parameter', 1.0)]
+    for pname in names:
+        value = parameter_value_to_python(before[pname])
+        sets += [(pname, bad) for bad in _bad_values(value, descriptors[pname])]
+    # One request: rclpy sets (and refuses) each parameter of it on its own.
+    results = done(client.set_parameters([Parameter(n, value=v) for n, v in sets])).results
+    assert len(results) == len(sets), node
+    for (pname, bad), res in zip(sets, results):
+        assert not res.successful, (node, pname, bad)
+        assert res.reason, (node, pname, bad)
+    assert dict(zip(names, done(client.get_parameters(names)).values)) == before, node
+    assert p.poll() is None, procs.output(p)[-3000:]
+    print(f'{node}: {len(sets)} bad parameter sets refused')
+    return len(sets)
 
 
 # ------------------------------------------------------------------------ tdo and cdo
@@ -115,6 +196,11 @@ def test_observers_refuse_count_and_say_every_bad_measurement_and_use_the_next(
         TIMEOUT_S), {n: procs.output(p)[-2000:] for n, p in nodes.items()}
     ys = _run()[c.RIG_MEASUREMENT.name].copy()
     ys[SUBNORMAL_STEP] = subnormal(c.RIG_MEASUREMENT)
+
+    def send(k: int) -> None:
+        pub.publish(to_msg(c.RIG_MEASUREMENT, c.stamp_to_ns(k), ys[k % N]))
+    send(0)
+    warm_up(probe, send, list(got.values()))
     sent: Counter = Counter()
     for k in range(N):
         if k in BAD_STEPS:
@@ -126,9 +212,11 @@ def test_observers_refuse_count_and_say_every_bad_measurement_and_use_the_next(
     assert malformed and future
     for name in nodes:
         v = wait_status(probe, c.status_name(name, c.TDO_STATUS.task),
-                        lambda v: v.get('samples_accepted') == str(N), f'{name} status')
+                        lambda v: (v.get('last_sample'), v.get('run_restarts')) ==
+                        (str(N - 1), '1'), f'{name} status')
         assert (int(v['malformed_rejected']), int(v['future_rejected'])) == (malformed, future)
         assert (v['samples_out_of_order'], v['samples_missed'], v['gaps']) == ('0', '0', '0')
+        assert int(v['samples_accepted']) >= N + 1
     # The pure cores fed the good samples alone (the node's defaults: the paper rig).
     design = DesignModel.from_scenario_dict(default_design())
     for name, core in (('tdo', Tdo(design)), ('cdo', Cdo(design))):
@@ -136,6 +224,7 @@ def test_observers_refuse_count_and_say_every_bad_measurement_and_use_the_next(
         expected = np.array([core.update(y) for y in ys])
         np.testing.assert_array_equal(np.array([e for _, e in got[name]]), expected)
     for name, p in nodes.items():
+        check_bad_parameter_sets(probe, procs, p, name)
         assert_rate_limited(stop(procs, p), 'rejected measurement')
 
 
@@ -164,6 +253,15 @@ def test_controller_refuses_bad_measurements_and_estimates_and_computes_the_next
         series[t][SUBNORMAL_STEP + i] = subnormal(t)
     bad_steps = {c.RIG_MEASUREMENT: BAD_STEPS, c.TDO_ESTIMATE: (6, 13, 31),
                  c.CDO_ESTIMATE: (7, 14, 32)}
+
+    def send(k: int) -> None:
+        for t in (c.TDO_ESTIMATE, c.CDO_ESTIMATE):
+            if k > 0:
+                pubs[t].publish(to_msg(t, c.stamp_to_ns(k - 1), run[t.name][(k - 1) % N]))
+        pubs[c.RIG_MEASUREMENT].publish(to_msg(c.RIG_MEASUREMENT, c.stamp_to_ns(k),
+                                               run[c.RIG_MEASUREMENT.name][k % N]))
+    send(0)
+    warm_up(probe, send, [got])
     sent = {t: Counter() for t in topics}
     for k in range(N):
         for t in topics:
@@ -176,15 +274,15 @@ def test_controller_refuses_bad_measurements_and_estimates_and_computes_the_next
                 pubs[t].publish(to_msg(t, c.stamp_to_ns(j), series[t][j]))
         assert probe.spin_until(lambda: len(got) > k, TIMEOUT_S), (k, procs.output(p)[-2000:])
     v = wait_status(probe, c.CONTROLLER_STATUS.name,
-                    lambda v: v.get('commands_published') == str(N), 'controller status')
+                    lambda v: (v.get('last_sample'), v.get('run_restarts')) ==
+                    (str(N - 1), '1'), 'controller status')
     assert (int(v['malformed_rejected']), int(v['future_rejected'])) == \
         intake_expected(sent[c.RIG_MEASUREMENT])
     for name, t in (('tdo', c.TDO_ESTIMATE), ('cdo', c.CDO_ESTIMATE)):
         assert (int(v[f'{name}.malformed']), int(v[f'{name}.future'])) == \
             intake_expected(sent[t]), name
     assert (v['samples_out_of_order'], v['samples_missed']) == ('0', '0')
-    assert (v['tdo.received'], v['cdo.received'], v['tdo.fallbacks']) == \
-        (str(N - 1), str(N - 1), '0')          # k-1 for k >= 1; the subnormal ones too
+    assert (v['tdo.fallbacks'], v['cdo.fallbacks']) == ('0', '0')
     design = DesignModel.from_scenario_dict(default_design())
     core = make_controller('mdobc', design, Gains(), c.SAMPLE_PERIOD_S)
     prev = (np.zeros(2), np.zeros(2))
@@ -194,6 +292,7 @@ def test_controller_refuses_bad_measurements_and_estimates_and_computes_the_next
         prev = (series[c.TDO_ESTIMATE][k], series[c.CDO_ESTIMATE][k])
     assert [k for k, _ in got] == list(range(N))
     np.testing.assert_array_equal(np.array([u for _, u in got]), np.array(expected))
+    check_bad_parameter_sets(probe, procs, p, 'controller')
     out = stop(procs, p)
     assert 'silent' not in out, out[-3000:]
     assert_rate_limited(out)
@@ -252,12 +351,15 @@ def test_recorder_records_every_bad_message_unchanged_and_counts_the_bad_stamps(
     resolved = {t: f'{c.DEFAULT_NAMESPACE}/{t.name}' for t in c.RECORD_TOPICS}
     wait_status(probe, c.RECORDER_STATUS.name, lambda v: all(
         int(v.get(f'publishers {resolved[t]}', '0')) >= 1 for t in pubs), 'recorder matched')
+    assert probe.spin_until(lambda: all(pb.get_subscription_count() >= 1
+                                        for pb in pubs.values()), TIMEOUT_S)
     sent: Dict[Any, List[Tuple[str, Any]]] = {t: [] for t in pubs}
     _send_all_topics(probe, pubs, sent)
     v = wait_status(probe, c.RECORDER_STATUS.name, lambda v: all(
         v.get(f'received {resolved[t]}') == str(len(sent[t])) for t in pubs), 'recorder counts')
     for t in pubs:
         assert v[f'bad stamp {resolved[t]}'] == str(_bad_stamped(sent[t])), t.name
+    check_bad_parameter_sets(probe, procs, p, 'recorder')
     out = stop(procs, p)
     for t in pubs:
         n = len(sent[t])
@@ -339,6 +441,7 @@ def test_live_view_serves_bad_messages_unchanged_and_survives_bad_client_operati
         second = Client(url)
         assert second.server_info['op'] == 'serverInfo'
         second.close()
+        check_bad_parameter_sets(probe, procs, p, 'live_view')
     finally:
         client.close()
     out = stop(procs, p)
