@@ -59,10 +59,11 @@ class Procs:
         self.logs[p.pid] = log
         return p
 
-    def start(self, exe: str, *ros_args: str, name: Optional[str] = None) -> subprocess.Popen:
-        """Start a node executable (of the venv unless a path) with ``--ros-args ros_args``."""
+    def start(self, exe: str, *ros_args: str, name: Optional[str] = None,
+              args: Sequence[str] = ()) -> subprocess.Popen:
+        """Start ``exe ARGS --ros-args ROS_ARGS`` (of the venv unless a path)."""
         path = VENV_BIN / exe if not os.path.isabs(exe) else Path(exe)
-        argv = [path] + (['--ros-args', *ros_args] if ros_args else [])
+        argv = [path, *args] + (['--ros-args', *ros_args] if ros_args else [])
         return self.run(argv, name or path.name)
 
     def recorder(self, output: Any, *params: str, name: str = 'recorder') -> subprocess.Popen:

@@ -40,21 +40,26 @@ that one cannot connect. See ``docs/live-view.md``.
 from __future__ import annotations
 
 import ipaddress
+import logging
 import math
 import re
+import sys
 import threading
+import time
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Dict, List, Optional, Sequence, Set, Tuple
 
 from hoist_msgs_py.cdr import CdrError, cdr_stamp_ns
-from hoist_msgs_py.contract import ALL_TOPICS, DIAGNOSTICS, Topic, topics_by_name
+from hoist_msgs_py.contract import (ALL_TOPICS, DIAGNOSTICS, FUTURE_LIMIT_S, Topic,
+                                    topics_by_name)
 from hoist_msgs_py.node_runtime import ParameterRuleError
 
 __all__ = ['LiveViewError', 'DEFAULT_PORT', 'DEFAULT_HOST', 'DEFAULT_BACKLOG', 'SUBPROTOCOL',
            'MESSAGE_ENCODING', 'SCHEMA_ENCODING', 'message_definition', 'LiveChannel',
            'DEFAULT_MAX_RATE_HZ', 'live_channels', 'port_rule', 'host_rule', 'backlog_rule',
-           'rate_rule', 'declare_server_parameters', 'LogClock',
+           'rate_rule', 'declare_server_parameters', 'LogClock', 'SDK_LOGGER',
+           'ClientErrorLog', 'client_error_log',
            'Subscriptions', 'LiveViewServer', 'foxglove_layout']
 
 #: Default port of the WebSocket server (Foxglove's and foxglove_bridge's default).
@@ -75,6 +80,9 @@ SCHEMA_ENCODING = 'ros2msg'
 #: A ``/diagnostics`` stamp more than this ahead of the newest sample stamp is off the sample
 #: clock (a wall-clock stamp), ns; the bag writer's rule (bag_writer.BagWriter.write).
 DIAGNOSTICS_AHEAD_NS = 1_000_000_000
+#: A sample stream's stamp more than this ahead of the newest is a rogue stamp, ns (the bag
+#: writer's rule: logged at the newest sample time).
+FUTURE_AHEAD_NS = int(round(FUTURE_LIMIT_S * 1e9))
 
 
 class LiveViewError(ParameterRuleError):
@@ -224,7 +232,9 @@ def declare_server_parameters(node: Any, prefix: str = '') -> Dict[str, Any]:
 class LogClock:
     """The log time of each message: its stamp, as the bag writer logs it.
 
-    Sample streams and ``/clock`` are logged at their stamp. ``/diagnostics`` is logged at its
+    Sample streams and ``/clock`` are logged at their stamp, unless it is negative or more than
+    :data:`FUTURE_AHEAD_NS` ahead of the newest (a rogue stamp: logged at the newest, as the bag
+    writer logs it; the message itself goes out unchanged). ``/diagnostics`` is logged at its
     header stamp when that lies on the sample clock (not negative, not more than 1 s ahead of
     the newest sample stamp), else at the newest sample stamp seen (a node stamped it with
     wall time). A message too short to hold a stamp is logged at the newest sample stamp.
@@ -232,6 +242,8 @@ class LogClock:
 
     def __init__(self) -> None:
         self.newest_ns = 0
+        #: Sample-stream messages with a rogue stamp (logged at the newest).
+        self.bad_stamps = 0
 
     def log_time(self, topic: Topic, data: bytes) -> int:
         """Return the log time of one serialized message of ``topic``, ns (>= 0)."""
@@ -243,11 +255,64 @@ class LogClock:
             if not 0 <= stamp <= self.newest_ns + DIAGNOSTICS_AHEAD_NS:
                 return self.newest_ns
             return stamp
-        if stamp < 0:
+        if stamp < 0 or (self.newest_ns > 0 and stamp > self.newest_ns + FUTURE_AHEAD_NS):
+            self.bad_stamps += 1
             return self.newest_ns
         if stamp > self.newest_ns:
             self.newest_ns = stamp
         return stamp
+
+
+#: The SDK's logger (its Rust log records, one per bad client message, come through it).
+SDK_LOGGER = 'foxglove'
+
+
+class ClientErrorLog(logging.Filter):
+    """Let at most one SDK log line a second through; count every record (``count``).
+
+    The SDK logs each bad message a client sends (bad JSON, unknown ops, binary garbage); a
+    faulty client would fill the log at its send rate. The line let through says how many
+    were held back since the one before.
+    """
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        super().__init__()
+        self.period_s = period_s
+        self.count = 0
+        self._held = 0
+        self._last = -math.inf
+        self._lock = threading.Lock()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        """Return whether ``record`` is written (the first of each period)."""
+        now = time.monotonic()
+        with self._lock:
+            self.count += 1
+            if now - self._last < self.period_s:
+                self._held += 1
+                return False
+            held, self._held, self._last = self._held, 0, now
+        if held:
+            record.msg = f'{record.getMessage()} ({held} more held back before it)'
+            record.args = ()
+        return True
+
+
+_client_errors: Optional[ClientErrorLog] = None
+
+
+def client_error_log() -> ClientErrorLog:
+    """Install (once) and return the rate limit of the SDK's log lines, on stderr."""
+    global _client_errors
+    if _client_errors is None:
+        _client_errors = ClientErrorLog()
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter('[live view] %(levelname)s: %(message)s'))
+        handler.addFilter(_client_errors)
+        logger = logging.getLogger(SDK_LOGGER)
+        logger.addHandler(handler)
+        logger.propagate = False
+    return _client_errors
 
 
 class Subscriptions:
@@ -339,6 +404,7 @@ class LiveViewServer:
         self.subscriptions = Subscriptions()
         self.clock = LogClock()
         self.forwarded: Dict[str, int] = {c.resolved: 0 for c in self.channels}
+        self.client_errors: Optional[ClientErrorLog] = None
         self._by_topic: Dict[str, Tuple[Topic, Any]] = {}
         self._server: Any = None
         self._context: Any = None
@@ -369,6 +435,7 @@ class LiveViewServer:
             raise LiveViewError('the live view needs foxglove-sdk, which is not installed '
                                 '(pip install foxglove-sdk; or leave the port at -1)') from None
 
+        self.client_errors = client_error_log()
         # Held by the server object: the channels live as long as their context.
         context = self._context = foxglove.Context()
         try:
@@ -412,6 +479,9 @@ class LiveViewServer:
         values = {'url': self.url, 'clients': str(self.subscriptions.clients()),
                   'backlog': str(self.backlog), 'max_rate_hz': repr(self.max_rate_hz)}
         values.update({f'forwarded {t}': str(n) for t, n in self.forwarded.items()})
+        values['bad stamps'] = str(self.clock.bad_stamps)
+        if self.client_errors is not None:
+            values['client errors'] = str(self.client_errors.count)
         return values
 
     def stop(self) -> None:
@@ -513,6 +583,5 @@ def foxglove_layout(namespace: str = '/hoist') -> Dict[str, Any]:
 
 if __name__ == '__main__':
     import json
-    import sys
 
     sys.stdout.write(json.dumps(foxglove_layout(*sys.argv[1:2]), indent=2) + '\n')

@@ -11,8 +11,10 @@ Every check runs against both rigs of :data:`RIGS`:
 Each rig is run through two scripted sessions, each one set of processes started once:
 
 - :func:`run_lockstep` (``timing: lockstep``): normal commands, clamping (+-20 V), NaN and
-  infinite commands, bad input (:func:`bad_commands`: a negative stamp, stamps 10 s, 28 h and
-  2^31-1 s ahead, wrong names, wrong counts, empty messages, each before the normal command),
+  infinite commands, bad input (:func:`bad_commands`: the refused kinds of the one table of
+  bad records, ``tests/bad_input.py``: a negative stamp, stamps 10 s, 28 h and 2^31-1 s
+  ahead, wrong or duplicated names, wrong counts, empty messages, NaN and infinite values,
+  each before the normal command),
   a watchdog trip, a late command while latched, reset, e-stop, reset.
 - :func:`run_realtime` (``timing: realtime``, with the ``recorder`` process writing a bag):
   1 kHz operation, one burst of the same bad input (the recorder must record or skip it and
