@@ -27,7 +27,7 @@ SCIENCE_CORES = (
     'hoist_plant.sensors', 'hoist_plant.rig', 'hoist_plant.safety', 'hoist_plant.udp_protocol',
     'hoist_observers.design_model', 'hoist_observers.tdo', 'hoist_observers.cdo',
     'hoist_control.registry', 'hoist_control.gains', 'hoist_control.controllers',
-    'hoist_control.tuning', 'hoist_control.offline')
+    'hoist_control.tuning', 'hoist_control.closed_loop', 'hoist_control.offline')
 ANALYSIS = ('hoist_control.registry', 'hoist_control.metrics', 'hoist_control.results',
             'hoist_control.figures', 'hoist_control.analyze', 'hoist_control.session',
             'hoist_msgs_py.bag_reader', 'hoist_msgs_py.bag_stream', 'hoist_msgs_py.mcap_chunks')

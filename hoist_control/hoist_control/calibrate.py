@@ -427,7 +427,7 @@ def replay_loop(params, state, u, starts, length, anch, out):
 
 
 def _tie() -> None:
-    from hoist_control.batch import _tie_cache_to_sources
+    from hoist_control.closed_loop import _tie_cache_to_sources
     _tie_cache_to_sources(_rope_forces, _anchor, replay_loop)
 
 

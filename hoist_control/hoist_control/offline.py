@@ -9,27 +9,25 @@ It follows the step protocol of docs/architecture.md exactly:
         delta_hat[k] = tdo.update(y[k])
         d_hat[k]     = cdo.update(y[k])
         u[k] = controller.update(y[k], delta_hat[k-1], d_hat[k-1])   # zeros for k = 0
-        y[k+1] = rig.step(u[k])
-
         u_applied[k] = clip(u[k], +-voltage_max_v)                      # the rig's safety
         y[k+1] = rig.step(u_applied[k])
 
 Both observers always run; which estimates a controller uses is the controller's business
-(``bc`` none, ``tdo_bc`` the TDO's, ``cdo_bc`` the CDO's, ``mdobc`` both). The whole loop runs
-in numba, in chunks of samples with a progress callback between chunks, and calls the very
-kernels the Python classes (and so the ROS nodes) call: ``tdo_step_kernel``,
-``cdo_step_kernel``, ``controller_step_kernel`` and the rig's ``rig_step_kernel``.
+(``bc`` none, ``tdo_bc`` the TDO's, ``cdo_bc`` the CDO's, ``mdobc`` both). :func:`run_offline`
+runs the one compiled closed loop (:func:`hoist_control.closed_loop.closed_loop`, the loop the
+batch runs too), recording every signal, in chunks of samples with a progress callback between
+chunks.
 
 The graph's controller node runs the step synchronisation
 :class:`hoist_control.step_sync.StepSync` (estimates of k-1, zeros at the first sample) and the
 rig node applies the command through :class:`hoist_plant.safety.SafetySupervisor` (clamp to
 ``limits.voltage_max_v``). In lock-step with every node alive both reduce to the loop above.
-Calling those Python objects per sample would run offline at about 30x real time instead of
-the 180-200x of the compiled loop (``bench/offline.py``), so :func:`run_offline` keeps the
-compiled loop with the clamp inside, and :func:`run_stepwise` runs the very objects the nodes
-run, per sample, in Python: ``hoist_control/test/test_offline.py`` proves the two equal bit
-for bit. ``RIG_APPLIED`` holds what the safety layer applied (the clamped voltages, age 0,
-latency NaN as in a lock-step bag, safe state 0).
+Calling those Python objects per sample is many times slower than the compiled loop
+(``bench/offline.py``), so :func:`run_offline` keeps the compiled loop with the clamp inside,
+and :func:`run_stepwise`, the reference the tests compare the compiled loop with, runs the very
+objects the nodes run, per sample, in Python: ``hoist_control/test/test_offline.py`` proves the
+two equal bit for bit. ``RIG_APPLIED`` holds what the safety layer applied (the clamped
+voltages, age 0, latency NaN as in a lock-step bag, safe state 0).
 """
 
 from __future__ import annotations
@@ -38,71 +36,29 @@ import time
 from dataclasses import replace
 from typing import Any, Callable, Dict, Optional
 
-import numba as nb
 import numpy as np
 
-from hoist_control.controllers import (N_STATE as C_N_STATE, controller_step_kernel,
-                                       make_controller, mode_of)
+from hoist_control.closed_loop import loop_for, record_arrays
+from hoist_control.controllers import N_STATE as C_N_STATE, make_controller, mode_of
 from hoist_control.gains import Gains
 from hoist_msgs_py.channels import A_AGE, A_LATENCY, A_SAFE, A_U1, N_A
 from hoist_msgs_py.contract import (CDO_ESTIMATE, RIG_APPLIED, RIG_MEASUREMENT, TDO_ESTIMATE,
                                     VALVE_COMMAND, stamp_to_ns)
 from hoist_msgs_py.run_record import RunRecord, record_from_arrays
-from hoist_observers.cdo import Cdo, CdoParams, cdo_step_kernel
+from hoist_observers.cdo import Cdo, CdoParams
 from hoist_observers.design_model import DesignModel
-from hoist_observers.tdo import Tdo, TdoParams, tdo_step_kernel
+from hoist_observers.tdo import Tdo, TdoParams
+
+__all__ = ['CHUNK', 'run_offline', 'run_stepwise']
 
 #: Samples per compiled chunk (the progress callback runs between chunks).
 CHUNK = 1000
-
-
-_LOOPS: Dict[Any, Callable] = {}
 
 
 def _default_voltage_max_v() -> float:
     """Return the rig node's default ``limits.voltage_max_v`` (its safety layer's clamp), V."""
     from hoist_plant.safety import SafetyLimits
     return float(SafetyLimits().voltage_max_v)
-
-
-def _loop_for(rig_kernel: Callable) -> Callable:
-    """Return the compiled closed loop that steps the rig with ``rig_kernel``."""
-    loop = _LOOPS.get(rig_kernel)
-    if loop is not None:
-        return loop
-    if rig_kernel is _rig_module().rig_step_kernel:
-        # the rig model's loop is compiled once and cached on disk (hoist_control.batch)
-        from hoist_control.batch import closed_loop_rig
-        _LOOPS[rig_kernel] = closed_loop_rig
-        return closed_loop_rig
-
-    @nb.njit(cache=False)
-    def closed_loop(k0, k1, y, rig_state, rig_params, noise, truth_row,
-                    tdo_state, tdo_params, cdo_state, cdo_params, mode, c_state, c_params,
-                    dl_prev, dh_prev, ys, us, dls, dhs, truths, u_max, u_apps):
-        dl = np.zeros(2)
-        dh = np.zeros(2)
-        u = np.zeros(2)
-        u_app = np.zeros(2)
-        for k in range(k0, k1):
-            ys[k, :] = y
-            truths[k, :] = truth_row
-            tdo_step_kernel(tdo_state, tdo_params, y, dl)            # delta_hat[k]
-            cdo_step_kernel(cdo_state, cdo_params, y, dh)            # d_hat[k]
-            controller_step_kernel(mode, c_state, c_params, y, dl_prev, dh_prev, u)  # u[k]
-            us[k, :] = u
-            dls[k, :] = dl
-            dhs[k, :] = dh
-            dl_prev[:] = dl
-            dh_prev[:] = dh
-            for i in range(2):                                    # the rig's safety clamp
-                u_app[i] = min(max(u[i], -u_max), u_max)
-            u_apps[k, :] = u_app
-            rig_kernel(rig_state, rig_params, noise[(k + 1) % noise.shape[0]], u_app, y,
-                       truth_row)                                 # y[k+1], noise row k+1
-
-    _LOOPS[rig_kernel] = closed_loop
-    return closed_loop
 
 
 def _applied_record(u_applied: np.ndarray) -> np.ndarray:
@@ -193,28 +149,25 @@ def run_offline(scenario: Any, controller_name: str, seed: Optional[int] = None,
     n = int(rig.n_steps)
     n_y = y.shape[0]
     truth_row = np.array(rig.truth_buffer, dtype=np.float64, copy=True)
-    ys = np.empty((n, n_y))
-    us = np.empty((n, 2))
-    dls = np.empty((n, 2))
-    dhs = np.empty((n, 2))
-    truths = np.empty((n, truth_row.shape[0]))
-    u_apps = np.empty((n, 2))
+    ys, truths, dls, dhs, us, u_apps, no_diffs = record_arrays(n, n_y, truth_row.shape[0], 0)
     u_max = _default_voltage_max_v() if voltage_max_v is None else float(voltage_max_v)
     dl_prev = np.zeros(2)
     dh_prev = np.zeros(2)
-    loop = _loop_for(rig_kernel)
-    noise = rig.noise
+    loop = loop_for(rig_kernel)
+
+    def run(k0: int, k1: int) -> None:
+        loop(k0, k1, y, rig.state, rig.params, rig.noise, truth_row, tdo.state,
+             tdo.kernel_params, cdo.state, cdo.kernel_params, mode, ctrl.state,
+             ctrl.kernel_params, dl_prev, dh_prev, u_max, False, ys, truths, dls, dhs, us,
+             u_apps, no_diffs)
+
     t0 = time.perf_counter()
-    loop(0, 0, y, rig.state, rig.params, noise, truth_row, tdo.state, tdo.kernel_params,
-         cdo.state, cdo.kernel_params, mode, ctrl.state, ctrl.kernel_params, dl_prev,
-         dh_prev, ys, us, dls, dhs, truths, u_max, u_apps)  # compiles (once), runs nothing
+    run(0, 0)                                           # compiles (once), runs nothing
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     for k0 in range(0, n, CHUNK):
         k1 = min(n, k0 + CHUNK)
-        loop(k0, k1, y, rig.state, rig.params, noise, truth_row, tdo.state, tdo.kernel_params,
-             cdo.state, cdo.kernel_params, mode, ctrl.state, ctrl.kernel_params, dl_prev,
-             dh_prev, ys, us, dls, dhs, truths, u_max, u_apps)
+        run(k0, k1)
         if progress is not None:
             progress(k1, n)
     wall_s = time.perf_counter() - t0

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hoist_control import batch, stats, sweep
+from hoist_control import batch, closed_loop, stats, sweep
 from hoist_control.controllers import CONTROLLERS
 from hoist_control.metrics import compute_metrics
 from hoist_control.offline import run_offline
@@ -143,23 +143,27 @@ def test_batch_metrics_are_bit_identical_to_run_offline(tiny):
         assert res[name]['sim_s'] == pytest.approx(m.sim_s)
 
 
-def test_the_cached_loops_carry_the_sources_digest():
-    digest = batch._sources_digest()
-    for disp in (batch.closed_loop_rig, batch.metrics_loop):
-        assert disp._cache._cache_file._source_stamp[1] == digest
+def test_the_cached_loop_carries_the_sources_digest():
+    digest = closed_loop._sources_digest()
+    assert closed_loop.closed_loop_rig._cache._cache_file._source_stamp[1] == digest
 
 
 def test_the_closed_loop_cache_is_reused_by_another_process(tmp_path):
+    """A second process loads the one loop from the cache, for the offline run and the batch."""
     code = ('from hoist_plant.scenario import load_scenario, packaged_scenario_path\n'
             'from hoist_control.offline import run_offline\n'
-            'from hoist_control.batch import closed_loop_rig\n'
-            "run_offline(load_scenario(packaged_scenario_path('short.yaml')), 'mdobc')\n"
+            'from hoist_control.batch import run_rig_metrics\n'
+            'from hoist_control.closed_loop import closed_loop_rig\n'
+            "scen = load_scenario(packaged_scenario_path('short.yaml'))\n"
+            "run_offline(scen, 'mdobc')\n"
+            "run_rig_metrics(scen, ['pi'], 1)\n"
             'print(sum(closed_loop_rig.stats.cache_hits.values()), '
-            'sum(closed_loop_rig.stats.cache_misses.values()))\n')
+            'sum(closed_loop_rig.stats.cache_misses.values()), '
+            'len(closed_loop_rig.signatures))\n')
     outs = [subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                            check=True, timeout=300).stdout.split() for _ in range(2)]
-    hits, misses = map(int, outs[1])
-    assert hits >= 1 and misses == 0
+    hits, misses, signatures = map(int, outs[1])
+    assert hits >= 1 and misses == 0 and signatures == 1
 
 
 def _values(out):
