@@ -17,8 +17,9 @@ with :func:`hoist_observers.tdo.tdo_step_kernel`, :func:`hoist_observers.cdo.cdo
 sensors included). The clamp is the rig node's safety layer
 (:class:`hoist_plant.safety.SafetySupervisor`, ``limits.voltage_max_v``) in lock-step.
 
-What a call records is chosen by its record arrays (:func:`record_arrays`): an array with no
-rows is not written. The offline run (:func:`hoist_control.offline.run_offline`) records every
+What a call records is chosen by its record arrays (:func:`record_arrays`): the full record
+(every signal per sample) and the tension difference, each not written when its arrays have no
+rows. The offline run (:func:`hoist_control.offline.run_offline`) records every
 signal; the batch (:mod:`hoist_control.batch`: sweeps, tuning, calibration) records only the
 tension difference of (46),
 
@@ -68,8 +69,8 @@ __all__ = ['closed_loop', 'closed_loop_rig', 'loop_for', 'record_arrays']
 
 @nb.njit(cache=True, inline='always')
 def _check_rows(rows: int, k1: int) -> None:
-    if 0 < rows < k1:
-        raise ValueError('closed_loop: a record array has rows, but fewer than k1')
+    if rows < k1:
+        raise ValueError('closed_loop: a record array has fewer rows than k1')
 
 
 @nb.njit(cache=False, inline='always')
@@ -108,11 +109,13 @@ def closed_loop(rig_kernel, k0, k1, y, rig_state, rig_params, noise, truth_row,
     stop_nonfinite : bool
         Stop at the first sample whose :math:`e[k]` is not finite (after recording it).
     ys, truths, dls, dhs, us, u_apps : numpy.ndarray
-        Records per sample k (row k): y[k], the truth at k, :math:`\hat\Delta[k]`,
-        :math:`\hat d_h[k]`, u[k] and the clamped :math:`\bar u[k]`; each with no rows
-        (:func:`record_arrays`) is not recorded, else it needs at least k1 rows.
+        The full record, per sample k (row k): y[k], the truth at k, :math:`\hat\Delta[k]`,
+        :math:`\hat d_h[k]`, u[k] and the clamped :math:`\bar u[k]`; written if ``ys`` has
+        rows (then each needs at least k1 rows), not written if it has none
+        (:func:`record_arrays`).
     diffs : numpy.ndarray
-        1-D record of :math:`e[k] = F_{z1}[k] - F_{z2}[k]` (46), the same way.
+        1-D record of :math:`e[k] = F_{z1}[k] - F_{z2}[k]` (46): written if it has rows (at
+        least k1), not written if it has none.
 
     Returns
     -------
@@ -122,26 +125,23 @@ def closed_loop(rig_kernel, k0, k1, y, rig_state, rig_params, noise, truth_row,
     Raises
     ------
     ValueError
-        If a record array has rows, but fewer than ``k1``.
+        If a record array to be written has fewer rows than ``k1``.
     """
-    for rows in (ys.shape[0], truths.shape[0], dls.shape[0], dhs.shape[0], us.shape[0],
-                 u_apps.shape[0], diffs.shape[0]):
-        _check_rows(rows, k1)
-    rec_y = ys.shape[0] > 0
-    rec_truth = truths.shape[0] > 0
-    rec_dl = dls.shape[0] > 0
-    rec_dh = dhs.shape[0] > 0
-    rec_u = us.shape[0] > 0
-    rec_u_app = u_apps.shape[0] > 0
+    full = ys.shape[0] > 0
     rec_diff = diffs.shape[0] > 0
+    if full:
+        for rows in (ys.shape[0], truths.shape[0], dls.shape[0], dhs.shape[0], us.shape[0],
+                     u_apps.shape[0]):
+            _check_rows(rows, k1)
+    if rec_diff:
+        _check_rows(diffs.shape[0], k1)
     dl = np.zeros(2)
     dh = np.zeros(2)
     u = np.zeros(2)
     u_app = np.zeros(2)
     for k in range(k0, k1):
-        if rec_y:
+        if full:
             ys[k, :] = y
-        if rec_truth:
             truths[k, :] = truth_row
         e = y[Y_F1] - y[Y_F2]                                     # e[k], (46)
         if rec_diff:
@@ -155,13 +155,10 @@ def closed_loop(rig_kernel, k0, k1, y, rig_state, rig_params, noise, truth_row,
         dh_prev[:] = dh
         for i in range(2):                                        # the rig's safety clamp
             u_app[i] = min(max(u[i], -u_max), u_max)
-        if rec_dl:
+        if full:
             dls[k, :] = dl
-        if rec_dh:
             dhs[k, :] = dh
-        if rec_u:
             us[k, :] = u
-        if rec_u_app:
             u_apps[k, :] = u_app
         rig_kernel(rig_state, rig_params, noise[(k + 1) % noise.shape[0]], u_app, y,
                    truth_row)                                     # y[k+1], noise row k+1

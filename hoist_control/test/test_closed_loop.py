@@ -75,10 +75,12 @@ def test_a_non_finite_tension_difference_stops_the_run_where_asked(stop):
 
 def test_a_record_array_shorter_than_the_run_is_refused(short_scenario):
     rig, args, n, n_y, n_t = _setup(short_scenario)
-    rec = list(record_arrays(0, n_y, n_t, 0))
+    rec = list(record_arrays(11, n_y, n_t, 0))
     rec[4] = np.empty((10, 2))                      # u[k] for 10 samples, asked for 11
-    with pytest.raises(ValueError, match='fewer than k1'):
+    with pytest.raises(ValueError, match='fewer rows than k1'):
         closed_loop_rig(0, 11, *args, False, *rec)
+    with pytest.raises(ValueError, match='fewer rows than k1'):
+        closed_loop_rig(0, 11, *args, False, *record_arrays(0, n_y, n_t, 10))
 
 
 def test_the_rig_model_has_its_cached_loop_and_other_plants_the_generic_one():
