@@ -19,9 +19,9 @@ sensors included). The clamp is the rig node's safety layer
 
 What a call records is chosen by its record arrays (:func:`record_arrays`): the full record
 (every signal per sample) and the tension difference, each not written when its arrays have no
-rows. The offline run (:func:`hoist_control.offline.run_offline`) records every
-signal; the batch (:mod:`hoist_control.batch`: sweeps, tuning, calibration) records only the
-tension difference of (46),
+rows. The offline run (:func:`hoist_control.offline.run_offline`) records every signal; the
+batch (:mod:`hoist_control.batch`: sweeps, tuning, calibration) records only the tension
+difference of (46),
 
 .. math::
 
@@ -35,10 +35,10 @@ kernel's signature, e.g. :func:`hoist_observers.design_model.design_plant_kernel
 compiles it once per kernel and cannot cache it on disk. :func:`closed_loop_rig` is the same
 loop on the rig model, cached on disk (``cache=True``): it inlines :func:`closed_loop`
 (``inline='always'``, numba's IR inlining), as a call passing the kernel as an argument would
-leave the cache unusable. numba checks only this file's time
-stamp before it reuses that cache, but the rig, observer and controller kernels are compiled
-into it: :func:`_tie_cache_to_sources` adds a digest of those modules' sources to the cache's
-stamp, so that a change in any of them recompiles (see also the caution in ``hoist_plant/rig.py``).
+leave the cache unusable. numba checks only this file's time stamp before it reuses that
+cache, but the rig, observer and controller kernels are compiled into it:
+:func:`_tie_cache_to_sources` adds a digest of those modules' sources to the cache's stamp, so
+that a change in any of them recompiles (see also the caution in ``hoist_plant/rig.py``).
 """
 
 from __future__ import annotations
