@@ -27,7 +27,7 @@ SCIENCE_CORES = (
     'hoist_plant.sensors', 'hoist_plant.rig', 'hoist_plant.safety', 'hoist_plant.udp_protocol',
     'hoist_observers.design_model', 'hoist_observers.tdo', 'hoist_observers.cdo',
     'hoist_control.registry', 'hoist_control.gains', 'hoist_control.controllers',
-    'hoist_control.tuning', 'hoist_experiments.offline')
+    'hoist_control.tuning', 'hoist_experiments.closed_loop', 'hoist_experiments.offline')
 ANALYSIS = ('hoist_control.registry', 'hoist_experiments.metrics', 'hoist_experiments.results',
             'hoist_experiments.figures', 'hoist_experiments.analyze', 'hoist_experiments.session',
             'hoist_bags.bag_reader', 'hoist_bags.bag_stream', 'hoist_bags.mcap_chunks')
