@@ -32,7 +32,8 @@ def timed(key, fn):
     return res
 
 
-timed('import', lambda: __import__('hoist_experiments.batch') and __import__('hoist_experiments.offline'))
+timed('import', lambda: __import__('hoist_experiments.batch')
+      and __import__('hoist_experiments.offline'))
 from hoist_msgs_py.scenario import load_scenario, packaged_scenario_path
 from hoist_experiments.offline import run_offline
 from hoist_experiments.batch import run_rig_metrics

@@ -40,7 +40,6 @@ TODO_ALLOWED = {
     'hoist_experiments/hoist_experiments/calibrate_cli.py': 'issue 21 in the module docstring',
     'hoist_experiments/hoist_experiments/calibrate_table3.py': 'issue 21 in the docstring',
     'hoist_experiments/hoist_experiments/graph.py': 'median/max us of a chunk span',
-    'hoist_experiments/hoist_experiments/offline.py': 'x real time figures',
     'hoist_msgs_py/hoist_msgs_py/lifecycle_cli.py': 'seen on a loaded machine',
 }
 
