@@ -284,7 +284,7 @@ class RigLoop(RigStateMachine):
 
     def release_start(self) -> Tuple[bool, str]:
         """Let a rig held by ``start_hold`` begin (the start service); idempotent."""
-        if self.state not in (_OPEN, _START):
+        if self.state not in (_OPEN, _INACTIVE, _START):
             return True, f'already started (state {self.status_text})'
         self._gate.release()
         self._log.info('rig/start: released')
@@ -579,7 +579,6 @@ class RigLoop(RigStateMachine):
     def _step_realtime(self) -> bool:
         """Step sample k -> k + 1 with the newest command; return whether still real time."""
         safety = self.safety
-        was_faulted = safety.faulted
         safety.check_watchdog()
         u = safety.output()
         y = np.asarray(self.backend.step(u), dtype=np.float64)
@@ -597,7 +596,7 @@ class RigLoop(RigStateMachine):
         if not done:
             self._publish_sample(k, y)
         self._publish_applied(k - 1, u)
-        if safety.faulted and not was_faulted:
+        if safety.faulted and self.status_text != 'fault':    # latched since the last report
             self._report_fault(k - 1)
             if self.state is not _REALTIME:
                 return False                            # lingering before exit 3

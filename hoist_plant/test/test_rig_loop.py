@@ -604,3 +604,37 @@ def test_a_loop_holds_no_reference_cycle():
     finally:
         if enabled:
             gc.enable()
+
+
+def test_a_realtime_estop_and_limit_fault_are_reported_and_end_with_exit_on_fault():
+    """A fault latched between two real-time steps (the e-stop service, a limit seen after the
+    step) is reported at the next step: status 'fault', and exit_on_fault ends the run."""
+    class Hot(Backend):
+        def _y(self):
+            y = super()._y()
+            y[RIG_MEASUREMENT.index('tension_1')] = 6000.0 if self.k >= 40 else 1000.0
+            return y
+
+    for cause in ('estop', 'limit'):
+        w = World(backend=(Backend if cause == 'estop' else Hot)(300), timing='realtime',
+                  exit_on_fault=True, limits=SafetyLimits(command_timeout_s=5.0))
+        w.advance(0.0005)
+        while w.loop.exit_code is None and w.t < 101.0:
+            if cause == 'estop' and w.y[-1] == 30 and not w.loop.safety.faulted:
+                w.loop.estop()
+            w.loop.command([1.0, 1.0], w.y[-1])
+            w.advance(0.001)
+        assert w.loop.status_text == 'fault', cause
+        assert w.loop.exit_code == EXIT_FAULT, cause
+        assert any(v[A_SAFE] == 1 for _, v in w.applied), cause
+
+
+def test_the_start_service_before_activation_releases_the_hold():
+    w = World(start_hold=True, start_timeout_s=5.0, exit_at_end=False,
+              limits=SafetyLimits(command_timeout_s=5.0))
+    w.loop.open()
+    ok, msg = w.loop.release_start()
+    assert ok and 'released' in msg and w.loop.state is RigState.INACTIVE
+    w.loop.activate()
+    w.run_lockstep(lambda k: [1.0, -1.0], n_ticks=60)
+    assert w.y == list(range(20)) and w.loop.status_text == 'profile complete'
