@@ -100,10 +100,12 @@ def main() -> None:
                                      cpu_by_node=args.cpu_by_node and layout == 'composed',
                                      sim_time=sim_time,
                                      intra_process=ipc != 'off')
-            st = facts['rig_status']
-            f = {k: float(st.get(k, 'nan')) for k in (
-                'steps_per_s', 'step_publish_us', 'step_wait_command_us', 'step_apply_us',
-                'step_backend_us', 'latency_p50_ms', 'latency_p99_ms')}
+            st = facts['rig_statistics']
+            f = {k: st.get(k, float('nan')) for k in ('steps_per_s', 'latency_p50_s',
+                                                      'latency_p99_s')}
+            f.update({k[:-2] + '_us': st.get(k, float('nan')) * 1e6 for k in (
+                'step_publish_s', 'step_wait_command_s', 'step_apply_s', 'step_backend_s')})
+            f.update({k[:-2] + '_ms': f[k] * 1e3 for k in ('latency_p50_s', 'latency_p99_s')})
             print(f'{layout:<10} {transport:<10} {mode:<7} {ctrl:<10} {ex:<16} '
                   f'{facts["steps"]:>6} '
                   f'{f["steps_per_s"]:>8.0f} '

@@ -145,15 +145,14 @@ def one_run(case: str, scenario, controller: str, timing: str, env: dict,
 
 
 def report(r: dict, timing: str) -> None:
-    f, st = r['facts'], r['facts'].get('rig_status', {})
+    f, st = r['facts'], r['facts'].get('rig_statistics', {})
+    ms = {q: st.get(f'latency_{q}_s', float('nan')) * 1e3 for q in ('p50', 'p99', 'max')}
     line = f'  {r["case"]:<24} load {r["load"][0]:.2f}->{r["load"][1]:.2f}  '
     if timing == 'lockstep':
         line += f'steps {f.get("steps")}  {f.get("steps_per_s", float("nan")):.0f} steps/s'
     else:
-        line += (f'latency p50 {float(st.get("latency_p50_ms", "nan")):.3f} ms  p99 '
-                 f'{float(st.get("latency_p99_ms", "nan")):.3f} ms  max '
-                 f'{float(st.get("latency_max_ms", "nan")):.3f} ms  overruns '
-                 f'{st.get("overruns")}')
+        line += (f'latency p50 {ms["p50"]:.3f} ms  p99 {ms["p99"]:.3f} ms  max '
+                 f'{ms["max"]:.3f} ms  overruns {st.get("overruns", float("nan")):.0f}')
     steps = f.get('steps') or 0
     cpu = f.get('cpu_us_per_step', {})
     if cpu:

@@ -37,6 +37,7 @@ import numpy as np
 
 import hiccup
 from hoist_experiments.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, pick_domain_id,
+                                     realtime_summary,
                                      run_one, start_fake_target, stop_nodes, stop_on_signals)
 from hoist_msgs_py.contract import RIG_APPLIED
 from hoist_msgs_py.node_runtime import DEFAULT_RT_PRIORITY
@@ -169,11 +170,12 @@ def run_case(args, scenario, env, overrides, nice, priority, ipc) -> dict:
                 safe = [ln for ln in text.splitlines() if 'watchdog:' in ln]
                 print(f'fake_rig_target: {len(safe)} watchdog transitions; '
                       + (text.strip().splitlines()[-1] if text.strip() else '(no output)'))
-    st = facts['rig_status']
+    st = facts['rig_statistics']
     for line in host:
         print(line)
-    print(f'rt priority in force (the rig\'s thread): {st.get("rt_priority")}, memory locked: '
-          f'{st.get("memory_locked")}')
+    rt = realtime_summary(st)
+    print(f'rt priority in force (the rig\'s thread): {rt["rt_priority"]}, memory locked: '
+          f'{rt["memory_locked"]}')
     if 'aborted' in facts:
         print(f'ABORTED: {facts["aborted"]}')
     w = REALTIME_WARMUP_SAMPLES                  # lock-step warm-up ticks are left out
@@ -188,15 +190,15 @@ def run_case(args, scenario, env, overrides, nice, priority, ipc) -> dict:
         print(f'latency from the bag (commands in time for their tick, n={lat_ok.size}): '
               f'p50 {np.percentile(lat_ok, 50):.3f} ms  p99 {np.percentile(lat_ok, 99):.3f} ms'
               f'  max {lat_ok.max():.3f} ms')
-    print(f'latency from the rig (every command received, n={st.get("latency_n")}): p50 '
-          f'{float(st.get("latency_p50_ms", "nan")):.3f} ms  p99 '
-          f'{float(st.get("latency_p99_ms", "nan")):.3f} ms  max '
-          f'{float(st.get("latency_max_ms", "nan")):.3f} ms')
+    ms = {q: st.get(f'latency_{q}_s', float('nan')) * 1e3 for q in ('p50', 'p99', 'max')}
+    n_lat = st.get('latency_n', float('nan'))
+    print(f'latency from the rig (every command received, n={n_lat:.0f}): p50 '
+          f'{ms["p50"]:.3f} ms  p99 {ms["p99"]:.3f} ms  max {ms["max"]:.3f} ms')
     if a.size:
         print(f'applied command late (age >= 1 sample): {np.mean(a >= 1) * 100:.3f} % of '
               f'ticks; older than one sample (age >= 2): {np.mean(a >= 2) * 100:.3f} %; '
               f'max age {int(a.max())}')
-    print(f'tick overruns (> 1 ms late): {st.get("overruns")}, faults {st.get("faults")}')
+    print(f'tick overruns (> 1 ms late): {rt["overruns"]}, faults {rt["faults"]}')
     print('CPU per sample, us (while running): ' + ', '.join(
         f'{n} {c:.0f}' for n, c in facts.get('cpu_us_per_step', {}).items()))
     if 'cpu_us_per_step_by_node' in facts:
@@ -222,7 +224,7 @@ def run_case(args, scenario, env, overrides, nice, priority, ipc) -> dict:
     print(f'load average after: {os.getloadavg()[0]:.2f}')
     return {'cpu_us': sum(facts.get('cpu_us_per_step', {}).values()) or float('nan'),
             'late_pct': float(np.mean(a >= 1) * 100) if a.size else float('nan'),
-            'p99_rig_ms': float(st.get('latency_p99_ms', 'nan'))}
+            'p99_rig_ms': ms['p99']}
 
 
 if __name__ == '__main__':

@@ -13,6 +13,7 @@
   <exec_depend>hoist_observers</exec_depend>
   <exec_depend>hoist_control</exec_depend>
   <exec_depend>hoist_bags</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

@@ -140,6 +140,7 @@ class Probe:
         from rclpy.experimental import EventsExecutor
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
+        from std_msgs.msg import String
 
         from hoist_msgs_py import contract
         from hoist_msgs_py.ros_qos import qos_profile
@@ -156,6 +157,9 @@ class Probe:
         self.y_t: List[tuple] = []
         self.applied: List[tuple] = []
         self.diag: List[Any] = []
+        #: The typed facts of the rig (rig/statistics records, rig/error texts), in order.
+        self.statistics: List[Any] = []
+        self.errors: List[str] = []
         self.clock: List[int] = []
         self.policy: Callable[[int, np.ndarray], Optional[Any]] = lambda k, y: [0.0, 0.0]
         self.node.create_subscription(JointState, contract.RIG_MEASUREMENT.name, self._on_y, q)
@@ -163,6 +167,12 @@ class Probe:
                                       q)
         self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
                                       self.diag.append, qos_profile(contract.DIAGNOSTICS.qos))
+        self.node.create_subscription(JointState, contract.RIG_STATISTICS.name,
+                                      self.statistics.append,
+                                      qos_profile(contract.RIG_STATISTICS.qos))
+        self.node.create_subscription(String, contract.RIG_ERROR.name,
+                                      lambda m: self.errors.append(m.data),
+                                      qos_profile(contract.RIG_ERROR.qos))
         # The contract's best-effort /clock, with history to spare: at depth 1 a probe that is
         # late on a loaded machine keeps only the newest (29 of 40 taken once in a make test
         # beside two busy loops).
@@ -203,7 +213,13 @@ class Probe:
         assert self.spin_until(fut.done, timeout_s), f'{service} did not answer'
         return fut.result()
 
+    def rig_statistics(self) -> Dict[str, float]:
+        """Return the newest rig/statistics record by channel name ({} before the first)."""
+        from hoist_msgs_py.records import by_name
+        return by_name(self.c.RIG_STATISTICS, self.statistics[-1]) if self.statistics else {}
+
     def rig_values(self) -> Dict[str, str]:
+        """Return what the rig's newest status shows (its text), and its message."""
         for arr in reversed(self.diag):
             for st in arr.status:
                 if st.name == RIG_STATUS.name:

@@ -16,11 +16,13 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 
 from hoist_control.controllers import make_controller
 from hoist_control.gains import Gains
-from hoist_msgs_py.contract import (CDO_ESTIMATE, CONTROLLER_STATUS, DIAGNOSTICS, RIG_MEASUREMENT,
-                                    TDO_ESTIMATE, VALVE_COMMAND, stamp_to_ns)
+from hoist_msgs_py.contract import (CDO_ESTIMATE, CONTROLLER_READY, CONTROLLER_STATUS,
+                                    DIAGNOSTICS, RIG_MEASUREMENT, TDO_ESTIMATE, VALVE_COMMAND,
+                                    stamp_to_ns)
 from hoist_msgs_py.records import from_msg, stamp_ns_of, to_msg
 from hoist_observers.cdo import Cdo, CdoParams
 from hoist_observers.design_model import DesignModel
@@ -133,10 +135,13 @@ def test_lockstep_graph_of_node_processes_equals_the_offline_protocol(tmp_path):
         ex.add_node(rig_node)
         t_end = time.monotonic() + 60
 
+        ready = []
+        rig_node.create_subscription(Bool, CONTROLLER_READY.name,
+                                     lambda m: ready.append(m.data),
+                                     qos_profile(CONTROLLER_READY.qos))
+
         def controller_ready():
-            return any(s.name == CONTROLLER_STATUS.name and any(
-                kv.key == 'ready' and kv.value == 'True' for kv in s.values)
-                for d in diagnostics for s in d.status)
+            return ready[-1:] == [True]
 
         # Connected as the controller sees it: the rig and both observers discovered.
         while (pub.get_subscription_count() < 3

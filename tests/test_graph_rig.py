@@ -86,8 +86,12 @@ def test_topics_types_qos_and_clock_match_the_contract(procs, probe, tmp_path):
     assert np.all(a[:, A_V1] == 10.0) and np.all(a[:, A_V2] == -3.0)
     assert np.all(a[:, A_AGE] == 0) and np.all(a[:, A_SAFE] == 0)
     assert np.all(np.isnan(a[:, A_LAT]))            # lock-step: no wall-clock value recorded
+    assert probe.spin_until(lambda: probe.rig_statistics().get('profile_complete') == 1, 10)
+    assert probe.rig_statistics()['clamped'] == 40 and probe.rig_statistics()['safe_state'] == 0
+    # /diagnostics shows the same for people
     assert probe.spin_until(lambda: probe.rig_values().get('message') == 'profile complete', 10)
-    assert int(probe.rig_values()['clamped']) == 40
+    assert probe.rig_values()['clamped'] == '40'
+    assert probe.errors[-1:] == ['']               # latched: never in error
     assert rig.poll() is None                      # exit_at_end false: the rig idles
 
 
@@ -135,6 +139,10 @@ def test_nan_rejected_then_watchdog_latches_until_reset(procs, probe, tmp_path):
     probe.spin_until(lambda: 'watchdog' in probe.rig_values().get('message', ''), 5)
     vals = probe.rig_values()
     assert vals['rejected_nonfinite'] == '1' and vals['fault_kind'] == 'watchdog'
+    assert probe.spin_until(lambda: 'watchdog' in (probe.errors or [''])[-1], 5), probe.errors
+    assert probe.errors[-1] == vals['message']      # rig/error: the ERROR status's message
+    st = probe.rig_statistics()
+    assert st['rejected_nonfinite'] == 1 and st['safe_state'] == 1 and st['faults'] == 1
     # Latched: nothing moves until the reset.
     probe.spin_until(lambda: False, 0.5)
     assert max(k for k, _ in probe.y) == 5 and rig.poll() is None

@@ -94,6 +94,10 @@ class InProcessRig:
         self.y: List[int] = []
         self.applied: List[tuple] = []
         self.diag: List[Any] = []
+        self.statistics: List[Any] = []
+        self.node.create_subscription(JointState, contract.RIG_STATISTICS.name,
+                                      self.statistics.append,
+                                      qos_profile(contract.RIG_STATISTICS.qos))
         self.node.create_subscription(JointState, RIG_MEASUREMENT.name, self._on_y, q)
         self.node.create_subscription(JointState, RIG_APPLIED.name, self._on_applied, q)
         self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
@@ -175,10 +179,21 @@ def test_lockstep_reads_the_profile_after_open_and_merges_backend_diagnostics(ma
     a = np.array([v for _, v in r.applied])
     # Lock-step: the latency is a wall-clock fact, NaN in the record (bags reproducible) ...
     assert np.all(np.isnan(a[:, A_LAT])) and np.all(a[:, A_AGE] == 0)
+    from hoist_msgs_py.records import by_name
+
+    def statistics():
+        return by_name(contract.RIG_STATISTICS, r.statistics[-1]) if r.statistics else {}
+    assert r.spin_until(lambda: statistics().get('profile_complete') == 1, 2)
+    st = statistics()
+    # ... and kept in the rig's statistics (typed; /diagnostics shows them as text).
+    assert st['sample_index'] == 30 and st['n_steps'] == 30
+    assert st['latency_n'] == 30 and st['latency_p50_s'] > 0
+    # every channel has its source in the loop's values: none is left unknown after a run
+    assert all(math.isfinite(v) for v in st.values()), st
+    assert st['profile_complete'] == 1 and st['safe_state'] == 0 and st['rt_priority'] >= 0
     r.spin_until(lambda: r.rig_values().get('sample_index') == '30', 2)
     v = r.rig_values()
-    # ... and kept in the statistics on /diagnostics.
-    assert int(v['latency_n']) == 30 and float(v['latency_p50_ms']) > 0
+    assert v['latency_n'] == '30' and v['latency_p50_ms'] == f'{st["latency_p50_s"] * 1e3:.6g}'
     # The backend's counters are merged in; a clashing key does not replace the rig's own.
     assert v['fake_steps'] == '30'
     assert v['state'] == 'profile complete'

@@ -30,15 +30,17 @@ def contract_tables() -> str:
     for full, t in contract.topics_by_name(ns).items():
         lines.append(f'| `{full}` | `{t.msg_type}` | {t.publisher} | {_qos(t.qos)} | '
                      f'{t.description} |')
-    lines += ['', '| Service (resolved) | Type | What |', '|---|---|---|',
-              f'| `{ns}/{contract.RESET_FAULT_SERVICE}` | `std_srvs/srv/Trigger` | clear a '
-              'latched fault (refused while a limit is still crossed) |',
-              f'| `{ns}/{contract.ESTOP_SERVICE}` | `std_srvs/srv/Trigger` | e-stop: valves '
-              'to 0 V and latch a fault at once |',
-              f'| `{ns}/{contract.START_SERVICE}` | `std_srvs/srv/Trigger` | release a rig '
-              'started with `start.hold` (the graph runner, once the recorder matched every '
-              'topic) |']
-    for t in contract.RECORD_TOPICS:
+    lines += ['', 'The typed graph API: what programs learn from the nodes (latched, not '
+              'recorded).', '', '| Topic (resolved) | Type | Published by | QoS | What |',
+              '|---|---|---|---|---|']
+    for t in contract.FACT_TOPICS:
+        lines.append(f'| `{contract.resolve(t.name, ns)}` | `{t.msg_type}` | {t.publisher} | '
+                     f'{_qos(t.qos)} | {t.description} |')
+    lines += ['', '| Service (resolved) | Type | Served by | What |', '|---|---|---|---|']
+    for sv in contract.SERVICES:
+        lines.append(f'| `{contract.resolve(sv.name, ns)}` | `{sv.srv_type}` | {sv.server} | '
+                     f'{sv.description} |')
+    for t in contract.RECORD_TOPICS + tuple(f for f in contract.FACT_TOPICS if f.channels):
         lines += ['', f'### `{t.name}`', '', t.description, '',
                   '| Index | `name[i]` | Unit | Meaning |', '|---|---|---|---|']
         for i, c in enumerate(t.channels):

@@ -133,15 +133,15 @@ def test_bad_topics_and_non_bags_are_refused(tmp_path, capsys):
 
 
 def _wait_recorder_matched(domain, topic, timeout_s=30.0):
-    """Wait until the recorder's /diagnostics status reports a publisher of ``topic``.
+    """Wait until the recorder reports a publisher of ``topic`` (``recorder/matched``).
 
     The node under test publishes ``topic``; a fixed sleep for discovery once let the recorder
     match it 57 samples into the replay, so the bag missed the first commands.
     """
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
 
     from hoist_msgs_py.ros_qos import qos_profile
 
@@ -151,15 +151,13 @@ def _wait_recorder_matched(domain, topic, timeout_s=30.0):
     node = rclpy.create_node('match_probe', namespace='/hoist', context=ctx)
     seen = []
 
-    def on_diag(msg):
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            n = values.get(f'publishers /hoist/{topic}')
-            if n is not None:
-                seen.append(int(n))
+    def on_matched(msg):
+        matched = dict(zip(msg.name, msg.position))
+        if f'/hoist/{topic}' in matched:
+            seen.append(matched[f'/hoist/{topic}'])
 
-    node.create_subscription(DiagnosticArray, c.DIAGNOSTICS.name, on_diag,
-                             qos_profile(c.DIAGNOSTICS.qos))
+    node.create_subscription(JointState, c.RECORDER_MATCHED.name, on_matched,
+                             qos_profile(c.RECORDER_MATCHED.qos))
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     try:

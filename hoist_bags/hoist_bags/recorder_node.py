@@ -11,9 +11,11 @@ open chunk.
 SIGINT and SIGTERM close the bag cleanly (summary, index, ``metadata.yaml``); the message counts
 per topic are logged then and published on ``/diagnostics`` while recording, with the number of
 publishers each recording subscription has matched (``publishers <topic>``) and the topics
-with none (``unmatched``): the graph runner starts the rig once nothing it must record is
-unmatched (:func:`hoist_experiments.graph.run_one`). The status is published at once whenever a
-match count changes, and every ``diagnostics_period_s`` otherwise.
+with none (``unmatched``). The match counts go typed to programs on ``recorder/matched``
+(:data:`hoist_msgs_py.contract.RECORDER_MATCHED`, latched): the graph runner starts the rig
+once nothing it must record is unmatched (:func:`hoist_experiments.graph.run_one`). Both are
+published at once whenever a match count changes, the status also every
+``diagnostics_period_s``.
 
 Live view (``live_view.port`` >= 0; off by default): the recorder also serves the topics it
 records on a Foxglove WebSocket server (:class:`hoist_bags.live_view.LiveViewServer`, the
@@ -47,7 +49,8 @@ from rclpy.node import Node
 
 from hoist_bags.bag_writer import BagWriteError, BagWriter, WriterParams
 from hoist_msgs_py import contract
-from hoist_msgs_py.contract import ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS, Topic
+from hoist_msgs_py.contract import (ALL_TOPICS, DEFAULT_NAMESPACE, DIAGNOSTICS,
+                                    RECORDER_MATCHED, Topic)
 from hoist_msgs_py.cdr import cdr_stamp_ns
 from hoist_msgs_py.node_runtime import (ParameterRuleError, StatusSlot, declare,
                                         diagnostic_array, finite_rule, run_node, status)
@@ -172,11 +175,16 @@ class Recorder(Node):
             for topic in self._topics}
         self._diag_pub = None
         self._matched: Dict[str, int] = {}
+        from sensor_msgs.msg import JointState
+        self._matched_msg = JointState
+        self._matched_pub = self.create_publisher(JointState, RECORDER_MATCHED.name,
+                                                  qos_profile(RECORDER_MATCHED.qos))
         # Wall-clock timers: with use_sim_time the node's clock stands still until the rig
         # publishes /clock, and the graph runner waits for the status before it lets the rig
         # start.
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(FLUSH_PERIOD_S, self.flush, clock=steady)
+        self.create_timer(MATCH_POLL_S, self._on_match_poll, clock=steady)
         if p_diag > 0:
             from diagnostic_msgs.msg import DiagnosticArray
             self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
@@ -185,7 +193,6 @@ class Recorder(Node):
             # (node_runtime.StatusSlot), not between a measurement and its command.
             self._status_slot = StatusSlot(self._publish_status)
             self.create_timer(float(p_diag), self._status_slot.due, clock=steady)
-            self.create_timer(MATCH_POLL_S, self._on_match_poll, clock=steady)
         self.get_logger().info(f'recording {len(self._topics)} topics of '
                                f'{self.get_namespace()} to {self.writer.path}'
                                + (f'; live view on {self.live.url}' if self.live else ''))
@@ -260,7 +267,17 @@ class Recorder(Node):
         matched = self.matched_publishers()
         if matched != self._matched:
             self._matched = matched
-            self._publish_status()
+            self._publish_matched(matched)
+            if self._diag_pub is not None:
+                self._publish_status()
+
+    def _publish_matched(self, matched: Dict[str, int]) -> None:
+        """Publish ``RECORDER_MATCHED``: each recorded topic and its matched publishers."""
+        msg = self._matched_msg()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = list(matched)
+        msg.position = [float(n) for n in matched.values()]
+        self._matched_pub.publish(msg)
 
     def status_values(self) -> Dict[str, str]:
         """Return the counts (received, written, matched publishers per topic), writer state."""

@@ -36,6 +36,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_msgs.msg import Bool
 
 from hoist_control.registry import BACKSTEPPING, CONTROLLERS, OBSERVERS_USED
 from hoist_msgs_py import contract
@@ -225,6 +226,10 @@ class ControllerNode(Node):
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._status_slot.due,
                                              clock=steady)
         self._ready = False
+        self._ready_pub = self.create_publisher(Bool, contract.CONTROLLER_READY.name,
+                                                qos_profile(contract.CONTROLLER_READY.qos))
+        self._ready_sent = False
+        self._ready_pub.publish(Bool(data=False))
         self._ready_timer = self.create_timer(READY_POLL_S, self._check_ready, clock=steady)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
@@ -241,8 +246,9 @@ class ControllerNode(Node):
     def _check_ready(self) -> None:
         """Poll until the rig and the used observers are discovered; then say so at once.
 
-        A graph runner that starts the rig only when every controller status says
-        ``ready = True`` cannot lose the first estimates to a connection still being made.
+        A graph runner that starts the rig only once ``controller/ready``
+        (:data:`hoist_msgs_py.contract.CONTROLLER_READY`) is true cannot lose the first
+        estimates to a connection still being made; the status shows it as ``ready``.
         """
         seen = self._publishers_seen()
         used = self.sync.used
@@ -253,6 +259,9 @@ class ControllerNode(Node):
                                    ' seen')
             self._ready = True
             self._publish_diagnostics()
+        if ready != self._ready_sent:                    # the typed fact, latched
+            self._ready_sent = ready
+            self._ready_pub.publish(Bool(data=ready))
         self._ready = ready
 
     @property

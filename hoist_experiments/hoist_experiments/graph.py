@@ -444,33 +444,43 @@ def stop_nodes(procs: Iterable[NodeProcess], timeout_s: float = STOP_TIMEOUT_S) 
 
 @dataclass
 class _Watcher:
-    """The runner's own rclpy node: graph introspection and the rig's /diagnostics."""
+    """The runner's own rclpy node: graph introspection and the nodes' typed facts.
+
+    It reads ``RIG_STATISTICS`` (:attr:`rig_statistics`, channel name to number), ``RIG_ERROR``
+    (:attr:`rig_error`) and ``RECORDER_MATCHED`` (:attr:`recorder_matched`, resolved topic to
+    matched publishers); all three are latched, so it has their newest values whenever it
+    joins. It does not read ``/diagnostics``: that is for people and monitors.
+    """
 
     domain_id: int
     namespace: str
     context: Any = None
     node: Any = None
     executor: Any = None
-    rig_status: Dict[str, str] = field(default_factory=dict)
-    rig_message: str = ''
-    rig_level: int = 0
-    recorder_status: Dict[str, str] = field(default_factory=dict)
+    rig_statistics: Dict[str, float] = field(default_factory=dict)
+    rig_error: str = ''
+    recorder_matched: Optional[Dict[str, int]] = None
 
     def __enter__(self) -> '_Watcher':
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import String
+
+        from hoist_msgs_py.ros_qos import qos_profile
 
         self.context = Context()
         rclpy.init(context=self.context, domain_id=self.domain_id,
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node('graph_runner', namespace=self.namespace,
                                       context=self.context, start_parameter_services=False)
-        self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
-                                      self._on_diag, QoSProfile(
-                                          depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        for topic, msg_type, callback in (
+                (contract.RIG_STATISTICS, JointState, self._on_statistics),
+                (contract.RIG_ERROR, String, self._on_error),
+                (contract.RECORDER_MATCHED, JointState, self._on_matched)):
+            self.node.create_subscription(msg_type, topic.name, callback,
+                                          qos_profile(topic.qos))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         return self
@@ -481,17 +491,24 @@ class _Watcher:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
-    def _on_diag(self, msg: Any) -> None:
-        for st in msg.status:
-            if st.name == contract.RECORDER_STATUS.name:
-                self.recorder_status = {kv.key: kv.value for kv in st.values}
-            if st.name == contract.RIG_STATUS.name:
-                self.rig_status = {kv.key: kv.value for kv in st.values}
-                self.rig_message = st.message
-                try:
-                    self.rig_level = int(contract.level_of(st.level))
-                except ValueError:                  # not a level: take it as an error
-                    self.rig_level = int(contract.Level.ERROR)
+    def _on_statistics(self, msg: Any) -> None:
+        from hoist_msgs_py.records import RecordError, by_name
+        try:
+            self.rig_statistics = by_name(contract.RIG_STATISTICS, msg)
+        except RecordError as exc:          # another rig's contract: say so, keep the last
+            self.node.get_logger().warning(f'ignored a rig/statistics record: {exc}')
+
+    def _on_error(self, msg: Any) -> None:
+        self.rig_error = str(msg.data)
+
+    def _on_matched(self, msg: Any) -> None:
+        self.recorder_matched = {str(n): int(c) for n, c in zip(msg.name, msg.position)
+                                 if math.isfinite(c)}
+
+    def rig_fact(self, name: str, default: float = math.nan) -> float:
+        """Return the newest ``RIG_STATISTICS`` value ``name`` (``default`` if none or NaN)."""
+        value = self.rig_statistics.get(name, math.nan)
+        return value if math.isfinite(value) else default
 
     def spin(self, seconds: float) -> None:
         """Process callbacks for about ``seconds``."""
@@ -504,8 +521,8 @@ class _Watcher:
 
     def unmatched_by_recorder(self, topics: Sequence[str]) -> List[str]:
         """Return which of ``topics`` (resolved) the recorder reports no publisher on yet."""
-        st = self.recorder_status
-        return [t for t in topics if int(st.get(f'publishers {t}', '0') or 0) < 1]
+        matched = self.recorder_matched or {}
+        return [t for t in topics if matched.get(t, 0) < 1]
 
     def call_trigger(self, service: str, timeout_s: float) -> Tuple[bool, str]:
         """Call a std_srvs/Trigger service of the graph; (False, why) if it did not answer."""
@@ -722,27 +739,27 @@ def process_flags_for(node: str, timing: str, rt_priority: Optional[int]) -> Lis
     return []
 
 
-def realtime_summary(status: Mapping[str, str]) -> Dict[str, Any]:
-    """Return the ``realtime`` object of ``metrics.json`` from the rig's last status.
+def realtime_summary(statistics: Mapping[str, float]) -> Dict[str, Any]:
+    """Return the ``realtime`` object of ``metrics.json`` from the rig's last statistics.
 
-    The rig's own measurements (ticks, command age shares, sample-to-command latency,
-    overruns, faults) and what its process ran with (``rt_priority``: the SCHED_FIFO
-    priority the rig's thread had, 0: normal scheduling; ``memory_locked``), as numbers; a
-    value the status lacks is None.
+    ``statistics`` is the newest ``RIG_STATISTICS`` record by channel name. The rig's own
+    measurements (ticks, command age shares, sample-to-command latency in ms, overruns,
+    faults) and what its process ran with (``rt_priority``: the SCHED_FIFO priority the rig's
+    thread had, 0: normal scheduling; ``memory_locked``); a value not known (NaN, missing) is
+    None.
     """
-    def num(key: str, kind: type) -> Any:
-        text = status.get(key)
-        try:
-            value = float(text)
-        except (TypeError, ValueError):
+    def num(key: str, kind: type, scale: float = 1.0) -> Any:
+        value = statistics.get(key, math.nan)
+        if not math.isfinite(value):
             return None
-        return int(value) if kind is int and math.isfinite(value) else value
-    keys = (('ticks', int), ('share_age_ge_1', float), ('share_age_ge_2', float),
-            ('latency_p50_ms', float), ('latency_p99_ms', float), ('latency_max_ms', float),
-            ('overruns', int), ('faults', int), ('rt_priority', int))
-    out = {key: num(key, kind) for key, kind in keys}
-    locked = status.get('memory_locked')
-    out['memory_locked'] = None if locked not in ('True', 'False') else locked == 'True'
+        return int(value) if kind is int else value * scale
+    out: Dict[str, Any] = {key: num(key, kind) for key, kind in (
+        ('ticks', int), ('share_age_ge_1', float), ('share_age_ge_2', float))}
+    for q in ('p50', 'p99', 'max'):
+        out[f'latency_{q}_ms'] = num(f'latency_{q}_s', float, 1e3)
+    out.update({key: num(key, int) for key in ('overruns', 'faults', 'rt_priority')})
+    locked = num('memory_locked', int)
+    out['memory_locked'] = None if locked is None else locked == 1
     return out
 
 
@@ -865,10 +882,10 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             k0 = 0
             while rig.popen.poll() is None:
                 watch.spin(0.1)
-                k = int(watch.rig_status.get('sample_index', '0') or 0)
+                k = int(watch.rig_fact('sample_index', 0))
                 if bar is not None and k > bar.n:
-                    if bar.total is None and watch.rig_status.get('n_steps', 'None') != 'None':
-                        bar.total = int(watch.rig_status['n_steps'])
+                    if bar.total is None and math.isfinite(watch.rig_fact('n_steps')):
+                        bar.total = int(watch.rig_fact('n_steps'))
                     bar.update(k - bar.n)
                 for p in procs[:-1]:
                     if p.name not in dead and p.popen.poll() is not None:
@@ -890,18 +907,18 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
                     cpu0, k0 = dict(cpu), k
             watch.spin(0.3)
             if cpu0 is not None:             # CPU per step while running, start-up excluded
-                k1 = int(watch.rig_status.get('sample_index', '0') or 0)
+                k1 = int(watch.rig_fact('sample_index', 0))
                 facts['cpu_us_per_step'] = {n: (cpu[n] - cpu0[n]) / max(k1 - k0, 1) * 1e6
                                             for n in cpu0}
             rc = rig.popen.poll()
-            status = dict(watch.rig_status)
-            facts['rig_status'] = status
+            statistics = dict(watch.rig_statistics)
+            facts['rig_statistics'] = statistics
             facts['rig_exit_code'] = rc
             reasons = [f'node {n!r} exited with code {c} mid-run' for n, c in dead.items()]
             if rc is None:
                 reasons.append('the rig was stopped')
             elif rc != 0:
-                reasons.append(f'rig: {watch.rig_message}' if watch.rig_level >= 2
+                reasons.append(f'rig: {watch.rig_error}' if watch.rig_error
                                else f'rig exited with code {rc}')
                 if rc != 3 and not dead:            # not a fault: a failure of the rig
                     raise _fail(f"graph run {controller!r}: node 'rig' exited with code "
@@ -928,7 +945,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
         raise _fail(f'graph run {controller!r}: the recorder ({rec_unit}) exited with code '
                     f'{codes.get(rec_unit)}; the bag may be incomplete', procs, rec_proc)
     if cpu_by_node and cpu_file.is_file():
-        k_all = max(int(float(status.get('sample_index', '0') or 0)), 1)
+        k_all = max(int(watch.rig_fact('sample_index', 0)), 1)
         by_node = json.loads(cpu_file.read_text(encoding='utf-8'))
         # Without each node's longest call: the rig's first tick compiles its model.
         facts['cpu_us_per_step_by_node'] = {n: (v['cpu_s'] - v['max_call_s']) / k_all * 1e6
@@ -948,8 +965,8 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     except Exception as exc:  # the reader's own errors say what is wrong with the bag
         raise _fail(f'graph run {controller!r}: cannot read the bag {bag_dir}: {exc}', procs,
                     rec_proc) from exc
-    steps = int(float(status.get('sample_index', '0') or 0))
-    sps = float(status.get('steps_per_s', 'nan') or 'nan')
+    steps = int(watch.rig_fact('sample_index', 0))
+    sps = watch.rig_fact('steps_per_s')
     wall_s = steps / sps if steps and math.isfinite(sps) and sps > 0 else wall_total
     facts.update(steps=steps, steps_per_s=sps, wall_total_s=wall_total, bag=str(bag_dir))
     short = {t.name: len(record.series[t.name]) if t.name in record.series else 0
@@ -963,7 +980,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     record.controller = controller
     extra: Dict[str, Any] = {'layout': layout, 'timing': timing}
     if timing == 'realtime':
-        extra['realtime'] = realtime_summary(status)
+        extra['realtime'] = realtime_summary(statistics)
     record.meta.update({'mode': 'graph', 'timing': timing, 'layout': layout, 'graph': facts,
                         'metrics_extra': extra,
                         'seed': seed if seed is not None else getattr(scenario, 'seed', None)})
@@ -1019,7 +1036,8 @@ def _wait_recorder_then_start(watch: _Watcher, procs: Sequence[NodeProcess], ns:
     t_end = time.monotonic() + CONNECT_TIMEOUT_S
     unmatched = _wait_for(watch, procs, lambda: watch.unmatched_by_recorder(topics), t_end)
     if unmatched:
-        seen = 'no recorder status seen' if not watch.recorder_status else 'the recorder reports'
+        seen = ('nothing seen on recorder/matched' if watch.recorder_matched is None
+                else 'as recorder/matched reports')
         raise _fail(f'the recorder did not match a publisher within {CONNECT_TIMEOUT_S:g} s on: '
                     f'{", ".join(unmatched)} ({seen})', procs,
                     next((p for p in procs if p.name == 'recorder'), None))

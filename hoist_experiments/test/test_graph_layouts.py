@@ -33,21 +33,24 @@ def test_a_bad_layout_is_refused_by_name(layout, recorder, words):
         process_units(layout, recorder)
 
 
-def test_realtime_summary_reads_the_rigs_status_as_numbers():
-    status = {'ticks': '29900', 'share_age_ge_1': '0.000301', 'share_age_ge_2': '0',
-              'latency_p50_ms': '0.41', 'latency_p99_ms': '0.93', 'overruns': '3',
-              'faults': '0', 'latency_max_ms': 'nan'}
-    got = realtime_summary(status)
+def test_realtime_summary_takes_the_rigs_typed_statistics():
+    nan = float('nan')
+    statistics = {'ticks': 29900.0, 'share_age_ge_1': 0.000301, 'share_age_ge_2': 0.0,
+                  'latency_p50_s': 0.41e-3, 'latency_p99_s': 0.93e-3, 'overruns': 3.0,
+                  'faults': 0.0, 'latency_max_s': nan}
+    got = realtime_summary(statistics)
     assert got['ticks'] == 29900 and isinstance(got['ticks'], int)
     assert got['share_age_ge_1'] == 0.000301 and got['share_age_ge_2'] == 0.0
-    assert got['latency_p99_ms'] == 0.93 and got['overruns'] == 3 and got['faults'] == 0
-    assert got['latency_max_ms'] != got['latency_max_ms']           # NaN stays NaN (null)
+    assert got['latency_p50_ms'] == pytest.approx(0.41, rel=1e-12)
+    assert got['latency_p99_ms'] == pytest.approx(0.93, rel=1e-12)
+    assert got['overruns'] == 3 and got['faults'] == 0
+    assert got['latency_max_ms'] is None                # NaN: not known, null in metrics.json
     assert realtime_summary({})['ticks'] is None
     assert realtime_summary({})['rt_priority'] is None
     assert realtime_summary({})['memory_locked'] is None
-    run = realtime_summary({'rt_priority': '50', 'memory_locked': 'True'})
+    run = realtime_summary({'rt_priority': 50.0, 'memory_locked': 1.0})
     assert run['rt_priority'] == 50 and run['memory_locked'] is True
-    assert realtime_summary({'rt_priority': '0', 'memory_locked': 'False'})['memory_locked'] \
+    assert realtime_summary({'rt_priority': 0.0, 'memory_locked': 0.0})['memory_locked'] \
         is False
 
 

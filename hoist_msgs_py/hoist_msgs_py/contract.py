@@ -89,6 +89,8 @@ SAMPLE_QOS = QosSpec('reliable', 'volatile', 1000)
 CLOCK_QOS = QosSpec('best_effort', 'volatile', 1)
 #: ``/diagnostics``: the diagnostic_aggregator default.
 DIAGNOSTICS_QOS = QosSpec('reliable', 'volatile', 10)
+#: State facts (:data:`FACT_TOPICS`): the newest value only, kept for a late joiner.
+STATE_QOS = QosSpec('reliable', 'transient_local', 1)
 
 
 @dataclass(frozen=True)
@@ -239,6 +241,103 @@ DIAGNOSTICS = Topic(
     qos=DIAGNOSTICS_QOS,
 )
 
+# ------------------------------------------------------------------ typed graph API
+# What a program learns from a node comes typed, on these topics; /diagnostics says the same
+# for people and monitors and is never parsed (tests/test_no_diagnostics_parsing.py).
+
+RIG_STATISTICS = Topic(
+    name='rig/statistics',
+    msg_type=RECORD_TYPE,
+    publisher='rig_sim or rig_driver',
+    description='The progress, safety counters and timing statistics of the rig loop, as '
+                'numbers (/diagnostics shows them as text): sent with the status of the rig, '
+                'every '
+                'diagnostics_period_s, on a fault, a reset, a transition and at the end; '
+                'stamped with the sample k it stands at; NaN where not known (yet).',
+    channels=(
+        _ch('sample_index', '1', 'k, the sample the rig stands at'),
+        _ch('n_steps', '1', 'samples in the profile (NaN: endless, or not configured yet)'),
+        _ch('profile_complete', '1', '1 once the profile has ended, else 0'),
+        _ch('safe_state', '1', '1 while a fault is latched (valves at 0 V), else 0'),
+        _ch('faults', '1', 'faults latched since the start'),
+        _ch('commands', '1', 'valve commands taken by the safety layer'),
+        _ch('rejected_nonfinite', '1', 'commands refused for a NaN or infinite voltage'),
+        _ch('rejected_malformed', '1', 'commands refused by the record codec'),
+        _ch('clamped', '1', 'commands clamped to +-voltage_max_v'),
+        _ch('stale', '1', 'commands older than the watchdog window'),
+        _ch('future', '1', 'commands stamped after the sample the rig stands at'),
+        _ch('commands_while_inactive', '1', 'valve commands ignored outside *active*'),
+        _ch('steps_per_s', '1/s', 'samples stepped per wall second since the first command '
+            '(real time: since the warm-up)'),
+        _ch('ticks', '1', 'samples applied (real time: since the warm-up)'),
+        _ch('latency_n', '1', 'sample-to-command latencies received (real time)'),
+        _ch('latency_p50_s', 's', 'median wall time from y[k] out to command k in'),
+        _ch('latency_p99_s', 's', '99th percentile of the same'),
+        _ch('latency_max_s', 's', 'largest of the same'),
+        _ch('share_age_ge_1', '1', 'share of samples applied with a command >= 1 sample old'),
+        _ch('share_age_ge_2', '1', 'share of samples applied with a command >= 2 samples old'),
+        _ch('max_age_samples', '1', 'oldest command applied, samples'),
+        _ch('overruns', '1', 'real-time ticks more than a period late'),
+        _ch('step_publish_s', 's', 'lock-step: mean time per step publishing y[k+1] and /clock'),
+        _ch('step_wait_command_s', 's', 'lock-step: mean time per step waiting for the command'),
+        _ch('step_apply_s', 's', 'lock-step: mean time per step applying it (safety, '
+            'rig/applied_voltage)'),
+        _ch('step_backend_s', 's', 'lock-step: mean time per step in the backend and the limit '
+            'check'),
+        _ch('rt_priority', '1', 'SCHED_FIFO priority of the thread of the rig (0: normal '
+            'scheduling)'),
+        _ch('memory_locked', '1', '1 if mlockall is in force, else 0'),
+    ),
+    qos=STATE_QOS,
+)
+
+RIG_BACKEND = Topic(
+    name='rig/backend',
+    msg_type=RECORD_TYPE,
+    publisher='rig_driver (a backend with counters of its own)',
+    description='The counters of the backend (RigBackend.diagnostics(), numbers only; the UDP '
+                'link of rig_driver: tx_packets, rx_accepted, rx_rejected_<reason>, '
+                'skipped_samples, rtt_mean_s ...): name[j] a counter, position[j] its value, '
+                'as the backend names them; sent with rig/statistics; never by a backend '
+                'without counters (rig_sim).',
+    qos=STATE_QOS,
+)
+
+RIG_ERROR = Topic(
+    name='rig/error',
+    msg_type='std_msgs/msg/String',
+    publisher='rig_sim or rig_driver',
+    description='Why the rig is in error, as its ERROR status says it (`fault: <reason>` '
+                'while a fault is latched, `configure failed: <why>` after a refused '
+                'configure); empty while there is none. Sent when it changes and on every '
+                'refused configure.',
+    qos=STATE_QOS,
+)
+
+RECORDER_MATCHED = Topic(
+    name='recorder/matched',
+    msg_type=RECORD_TYPE,
+    publisher='recorder',
+    description='Publishers matched by each recording subscription: name[j] is a recorded '
+                'topic (resolved), position[j] its matched publishers; sent at start and '
+                'whenever a count changes (the graph runner releases the rig once every topic '
+                'it records has one).',
+    qos=STATE_QOS,
+)
+
+CONTROLLER_READY = Topic(
+    name='controller/ready',
+    msg_type='std_msgs/msg/Bool',
+    publisher='controller',
+    description='True once the controller has discovered the measurement of the rig and the '
+                'estimates of every observer it uses; sent at start and when it changes.',
+    qos=STATE_QOS,
+)
+
+#: The typed facts of the graph (not recorded: the bag holds the run, /diagnostics the status).
+FACT_TOPICS: Tuple[Topic, ...] = (RIG_STATISTICS, RIG_BACKEND, RIG_ERROR, RECORDER_MATCHED,
+                                  CONTROLLER_READY)
+
 #: The sample streams, in the order the recorder and the analysis list them.
 RECORD_TOPICS: Tuple[Topic, ...] = (RIG_MEASUREMENT, RIG_APPLIED, TDO_ESTIMATE, CDO_ESTIMATE,
                                     VALVE_COMMAND)
@@ -252,12 +351,46 @@ SCENARIO_METADATA_KEY = 'hoist.scenario'
 #: Bag ``custom_data`` key of the scenario's name.
 SCENARIO_NAME_METADATA_KEY = 'scenario'
 
+
+@dataclass(frozen=True)
+class Service:
+    """A service of the contract.
+
+    Parameters
+    ----------
+    name : str
+        Service name, relative (resolved in the node's namespace).
+    srv_type : str
+        ROS 2 type name, ``pkg/srv/Type``.
+    server : str
+        The node that serves it.
+    description : str
+        What a call does and answers.
+    """
+
+    name: str
+    srv_type: str
+    server: str
+    description: str
+
+
 #: Services of the rig (std_srvs/srv/Trigger), relative names.
 RESET_FAULT_SERVICE = 'rig/reset_fault'
 ESTOP_SERVICE = 'rig/estop'
 #: Releases a rig started with ``start.hold`` (the graph runner calls it once the recorder has
 #: matched a publisher on every topic it must record).
 START_SERVICE = 'rig/start'
+
+#: Every service of the graph.
+SERVICES: Tuple[Service, ...] = (
+    Service(RESET_FAULT_SERVICE, 'std_srvs/srv/Trigger', 'rig_sim or rig_driver',
+            'clear a latched fault (refused while a limit is still crossed)'),
+    Service(ESTOP_SERVICE, 'std_srvs/srv/Trigger', 'rig_sim or rig_driver',
+            'e-stop: valves to 0 V and latch a fault at once'),
+    Service(START_SERVICE, 'std_srvs/srv/Trigger', 'rig_sim or rig_driver',
+            'release a rig started with `start.hold` (the graph runner, once '
+            '`recorder/matched` shows a publisher on every topic it records)'),
+)
 
 
 # ------------------------------------------------------------------ /diagnostics
@@ -348,8 +481,15 @@ def topics_by_name(namespace: str = DEFAULT_NAMESPACE) -> Dict[str, Topic]:
     namespace : str
         The graph namespace, for example ``'/hoist'`` or ``'/rig2'``.
     """
+    return {resolve(t.name, namespace): t for t in ALL_TOPICS}
+
+
+def resolve(name: str, namespace: str = DEFAULT_NAMESPACE) -> str:
+    """Return the topic or service ``name`` of the contract resolved in ``namespace``."""
+    if name.startswith('/'):
+        return name
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
-    return {(t.name if t.name.startswith('/') else f'{ns}/{t.name}'): t for t in ALL_TOPICS}
+    return f'{ns}/{name}'
 
 
 def stamp_to_ns(k: int, dt_s: float = SAMPLE_PERIOD_S) -> int:

@@ -10,9 +10,9 @@ ros2cli is not installable here; this calls the standard lifecycle_msgs services
 
 ``NODE`` is resolved in ``--namespace`` (default ``/hoist``) unless it starts with ``/``.
 After a transition the new state is printed. A transition the node refuses (a configure that
-cannot reach the target, say) exits 1 and prints the node's newest ``/diagnostics`` status
-(which names the cause); a node that does not answer within ``--timeout`` exits 3; a usage
-error exits 2.
+cannot reach the target, say) exits 1 and prints the cause the node publishes on its error
+topic (``<node>/error``, :func:`error_topic`); a node that does not answer within
+``--timeout`` exits 3; a usage error exits 2.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from typing import Any, Callable, List, Optional, Sequence
+from typing import Any, List, Optional, Sequence
 
 from hoist_msgs_py import contract
 
@@ -122,39 +122,41 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-class _StatusWatch:
-    """The /diagnostics statuses of the node named ``short_name`` (``<name>: <task>``)."""
+def error_topic(target: str) -> str:
+    """Return the error topic of the managed node ``target`` (``<node>/error``).
 
-    def __init__(self, node: Any, short_name: str) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
+    The rig's is :data:`hoist_msgs_py.contract.RIG_ERROR` (``rig/error`` in its namespace):
+    why it is in error, empty while it is not, latched.
+    """
+    return f'{target}/{contract.RIG_ERROR.name.rsplit("/", 1)[-1]}'
+
+
+class _ErrorWatch:
+    """The error texts the managed node publishes (``<node>/error``, latched), in order."""
+
+    def __init__(self, node: Any, target: str) -> None:
+        from std_msgs.msg import String
 
         from hoist_msgs_py.ros_qos import qos_profile
 
-        self.seen: List[Any] = []
-        self._prefix = f'{short_name}: '
-        node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name, self._on_diag,
-                                 qos_profile(contract.DIAGNOSTICS.qos))
+        self.seen: List[str] = []
+        node.create_subscription(String, error_topic(target),
+                                 lambda msg: self.seen.append(str(msg.data)),
+                                 qos_profile(contract.RIG_ERROR.qos))
 
-    def _on_diag(self, msg: Any) -> None:
-        self.seen.extend(st for st in msg.status if st.name.startswith(self._prefix))
+    def cause_after(self, n: int, executor: Any, wait_s: float) -> str:
+        """Return the cause of a refusal: the newest non-empty text after the first ``n`` seen.
 
-    def newest_after(self, n: int, executor: Any, wait_s: float,
-                     prefer: Optional[Callable[[Any], bool]] = None) -> Optional[Any]:
-        """Return the newest status after the first ``n`` seen, waiting up to ``wait_s``.
-
-        With ``prefer``, wait (up to ``wait_s``) for a status it accepts and return the newest
-        such one, else the newest status: a status the node published before the request can
-        still arrive after it (seen on a loaded machine), and it does not say why.
+        Waits up to ``wait_s`` for one (the node sends it before its answer, but on another
+        connection), then takes what else is queued (the latched text of an earlier refusal
+        may come first); without one, the newest non-empty text seen at all, else ``''``.
         """
         t_end = time.monotonic() + wait_s
-        while time.monotonic() < t_end:
-            fresh = self.seen[n:]
-            if fresh and (prefer is None or any(prefer(st) for st in fresh)):
-                break
+        while time.monotonic() < t_end and not any(self.seen[n:]):
             executor.spin_once(timeout_sec=0.05)
-        fresh = self.seen[n:]
-        chosen = [st for st in fresh if prefer(st)] if prefer is not None else []
-        return (chosen or fresh or [None])[-1]
+        executor.spin_once(timeout_sec=0.05)
+        texts = [text for text in self.seen if text]
+        return texts[-1] if texts else ''
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -176,7 +178,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     executor.add_node(node)
     try:
         client = LifecycleClient(node, executor, target)
-        watch = _StatusWatch(node, target.rsplit('/', 1)[-1])
+        watch = _ErrorWatch(node, target)
         n_seen = 0
         if args.command == 'transitions':
             items = client.available_transitions(args.timeout)
@@ -201,10 +203,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                   '(is it running, in this ROS_DOMAIN_ID?)', file=sys.stderr)
             return EXIT_NO_ANSWER
         if args.command != 'get' and not ok:
-            # the refusal's own status is not OK and names the cause
-            st = watch.newest_after(n_seen, executor, 3.0,
-                                    prefer=lambda st: st.level != st.OK)
-            why = f': {st.message}' if st is not None else ''
+            # the node's error topic names the cause
+            cause = watch.cause_after(n_seen, executor, 3.0)
+            why = f': {cause}' if cause else ''
             print(f'hoist-lifecycle: {target} refused {args.command}{why}; state '
                   f'{state.label} [{state.id}]', file=sys.stderr)
             return EXIT_REFUSED

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import Any, Sequence, Tuple
+from typing import Any, Dict, Sequence, Tuple
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from hoist_msgs_py.cdr import (ENCAPSULATION_LE, CdrError, cdr_stamp_ns, decode_
 from hoist_msgs_py.contract import SAMPLE_PERIOD_S, Topic
 
 __all__ = ['RecordError', 'RecordCodec', 'to_msg', 'stamp_ns_of', 'sample_of', 'from_msg',
-           'check_record', 'stamp_text']
+           'by_name', 'check_record', 'stamp_text']
 
 
 class RecordError(ValueError):
@@ -100,6 +100,17 @@ def from_msg(topic: Topic, msg: Any, *, require_finite: bool = False) -> Tuple[i
     values = np.asarray(msg.position, dtype=np.float64)
     check_record(topic, tuple(msg.name), values, require_finite)
     return stamp_ns_of(msg), values
+
+
+def by_name(topic: Topic, msg: Any) -> Dict[str, float]:
+    """Return a channel record of ``topic`` as ``{channel: value}`` (the checks of from_msg).
+
+    Raises
+    ------
+    RecordError
+        As :func:`from_msg`.
+    """
+    return dict(zip(topic.channel_names, from_msg(topic, msg)[1].tolist()))
 
 
 def check_record(topic: Topic, names: Tuple[str, ...], values: np.ndarray,

@@ -9,7 +9,10 @@ contract (the control_toolbox ``PidROS`` half; the loop is the ``Pid`` half):
 - a steady-clock timer calls :meth:`RigLoop.tick` (period dt in real time, at most 5 ms in
   lock-step);
 - the loop publishes ``RIG_MEASUREMENT`` y[k], ``/clock`` = k dt, ``RIG_APPLIED`` and the
-  ``/diagnostics`` status through the callables this node gives it;
+  ``/diagnostics`` status through the callables this node gives it; with each status the node
+  publishes the same facts typed, for programs: ``RIG_STATISTICS`` (progress, counters,
+  timing statistics as numbers) and, when it changes, ``RIG_ERROR`` (why the rig is in error,
+  empty while it is not); both latched (transient local), never per sample;
 - ``RESET_FAULT_SERVICE`` and ``ESTOP_SERVICE`` call :meth:`RigLoop.reset_fault` and
   :meth:`RigLoop.estop`; ``START_SERVICE`` calls :meth:`RigLoop.release_start` (a rig started
   with ``start.hold`` waits for it before sample 0).
@@ -52,19 +55,23 @@ is brought up step by step, ``docs/real-rig.md``; ``hoist-lifecycle`` drives the
 
 from __future__ import annotations
 
+import math
 import time
-from typing import Any, Callable, Dict, Optional, Sequence, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Union
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock as RclpyClock, ClockType
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.cdr import encode_clock
-from hoist_msgs_py.contract import CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
+from hoist_msgs_py.contract import (CLOCK, DIAGNOSTICS, RIG_APPLIED, RIG_BACKEND, RIG_ERROR,
+                                    RIG_MEASUREMENT, RIG_STATISTICS, VALVE_COMMAND)
 from hoist_msgs_py.managed_node import ManagedNode
 from hoist_msgs_py.node_runtime import (ParameterRuleError, declare, declare_executor,
                                         diagnostic_array, finite_rule, freeze_start_up,
@@ -131,6 +138,31 @@ _PARAMS = (
      'before exiting (exit_at_end, exit_on_fault) keep the node up this '
      'long so the last messages are delivered, s'),
 )
+
+
+#: ``RIG_STATISTICS`` channels taken from a status value of another name, times a scale (the
+#: status shows ms and us, the typed record carries SI).
+_STATISTIC_OF = {'latency_p50_s': ('latency_p50_ms', 1e-3),
+                 'latency_p99_s': ('latency_p99_ms', 1e-3),
+                 'latency_max_s': ('latency_max_ms', 1e-3),
+                 'step_publish_s': ('step_publish_us', 1e-6),
+                 'step_wait_command_s': ('step_wait_command_us', 1e-6),
+                 'step_apply_s': ('step_apply_us', 1e-6),
+                 'step_backend_s': ('step_backend_us', 1e-6)}
+
+
+def statistics_record(values: Dict[str, Any]) -> List[float]:
+    """Return the ``RIG_STATISTICS`` values, in contract order, of the rig's status values.
+
+    ``values`` are the typed values the status is built from (numbers, booleans, None, before
+    any formatting); a channel they lack, or hold None or text for, is NaN.
+    """
+    out = []
+    for name in RIG_STATISTICS.channel_names:
+        key, scale = _STATISTIC_OF.get(name, (name, 1.0))
+        v = values.get(key)
+        out.append(float(v) * scale if isinstance(v, (int, float, np.number)) else math.nan)
+    return out
 
 
 def declare_rig_parameters(node: Any) -> RigLoopParams:
@@ -213,6 +245,11 @@ class RigNode(ManagedNode):
         self._pub_clock = self.create_publisher(Clock, CLOCK.name, qos_profile(CLOCK.qos))
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name,
                                                qos_profile(DIAGNOSTICS.qos))
+        self._pub_stats = sample_publisher(self, RIG_STATISTICS)       # latched, typed facts
+        self._pub_error = self.create_publisher(String, RIG_ERROR.name, qos_profile(RIG_ERROR.qos))
+        self._pub_backend = self.create_publisher(JointState, RIG_BACKEND.name,
+                                                  qos_profile(RIG_BACKEND.qos))
+        self._error_sent: Optional[str] = None
         self._sub_cmd = sample_subscription(self, VALVE_COMMAND,
                                             quiet_at_shutdown(self, self._on_command))
         self._cmd_codec = RecordCodec(VALVE_COMMAND)
@@ -296,6 +333,7 @@ class RigNode(ManagedNode):
             self._configure_error = f'configure failed: {exc}'
             self.get_logger().error(f'{self._configure_error}; the rig stays unconfigured, '
                                     'valves at 0 V')
+            self._error_sent = None             # every refusal is sent, the same text or not
             self._publish_idle_status(force=True)
             return TransitionCallbackReturn.FAILURE
         self._configure_error = ''
@@ -445,5 +483,28 @@ class RigNode(ManagedNode):
                       rt_priority=thread_rt_priority(), memory_locked=memory_locked())
         st = status(self.get_name(), contract.RIG_STATUS.task, level, message, values,
                     hardware_id=self.backend.hardware_id)
-        self._pub_diag.publish(diagnostic_array(contract.stamp_to_ns(k, self.loop.dt_s),
-                                                [st]))
+        stamp_ns = contract.stamp_to_ns(k, self.loop.dt_s)
+        self._pub_diag.publish(diagnostic_array(stamp_ns, [st]))
+        self._publish_facts(level, message, values, k, stamp_ns)
+
+    def _publish_facts(self, level: str, message: str, values: Dict[str, Any], k: int,
+                       stamp_ns: int) -> None:
+        """Publish the status's facts typed: statistics, backend counters, error if changed."""
+        c = self.loop.safety.counters
+        facts = dict(values, sample_index=k, n_steps=self.loop.n_steps,
+                     profile_complete=int(self.loop.state == 'profile complete'),
+                     safe_state=int(self.loop.safety.faulted), faults=sum(c.faults.values()),
+                     commands=c.commands, rejected_nonfinite=c.rejected_nonfinite,
+                     rejected_malformed=self.loop.malformed, clamped=c.clamped, stale=c.stale,
+                     future=c.future, memory_locked=int(bool(values.get('memory_locked'))))
+        self._pub_stats.publish(stamp_ns, statistics_record(facts))
+        counters = {key: float(v) for key, v in self.backend.diagnostics().items()
+                    if isinstance(v, (int, float, np.number))}
+        if counters:
+            msg = JointState(name=list(counters), position=list(counters.values()))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            self._pub_backend.publish(msg)
+        error = message if level == 'error' else ''
+        if error != self._error_sent:
+            self._error_sent = error
+            self._pub_error.publish(String(data=error))

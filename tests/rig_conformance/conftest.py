@@ -372,6 +372,11 @@ class Seen:
     applied: List[Tuple[float, int, np.ndarray]] = field(default_factory=list)
     clock_ns: List[int] = field(default_factory=list)
     diag: List[Tuple[float, Any]] = field(default_factory=list)
+    #: The rig's typed facts: (wall, {channel: value}) of rig/statistics and rig/backend.
+    statistics: List[Tuple[float, Dict[str, float]]] = field(default_factory=list)
+    backend: List[Tuple[float, Dict[str, float]]] = field(default_factory=list)
+    #: (wall, {resolved topic: publishers}) of recorder/matched.
+    matched: List[Tuple[float, Dict[str, float]]] = field(default_factory=list)
     sent: List[Tuple[float, int, Tuple[float, float]]] = field(default_factory=list)
     #: (wall, sample answered, kind) of every bad command published (:func:`bad_commands`).
     bad_sent: List[Tuple[float, int, str]] = field(default_factory=list)
@@ -416,6 +421,16 @@ class Commander:
                                       qos_profile(contract.CLOCK.qos, 1000))
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS.name, self._on_diag,
                                       qos_profile(DIAGNOSTICS.qos))
+        for topic, into in ((contract.RIG_BACKEND, self.seen.backend),
+                            (contract.RECORDER_MATCHED, self.seen.matched)):
+            self.node.create_subscription(
+                JointState, topic.name,
+                lambda m, into=into: into.append((time.monotonic(),
+                                                  dict(zip(m.name, m.position)))),
+                qos_profile(topic.qos))
+        self.node.create_subscription(JointState, contract.RIG_STATISTICS.name,
+                                      self._on_statistics,
+                                      qos_profile(contract.RIG_STATISTICS.qos))
         self.reset_client = self.node.create_client(Trigger, contract.RESET_FAULT_SERVICE)
         self.estop_client = self.node.create_client(Trigger, contract.ESTOP_SERVICE)
         self.start_client = self.node.create_client(Trigger, contract.START_SERVICE)
@@ -512,6 +527,14 @@ class Commander:
 
     def _on_diag(self, msg: Any) -> None:
         self.seen.diag.append((time.monotonic(), msg))
+
+    def _on_statistics(self, msg: Any) -> None:
+        from hoist_msgs_py.records import RecordError, by_name
+        try:
+            self.seen.statistics.append((time.monotonic(),
+                                         by_name(contract.RIG_STATISTICS, msg)))
+        except RecordError as exc:
+            self.seen.malformed.append(str(exc))
 
     # ---- helpers for the script
     def call(self, which: str, timeout_s: float = 5.0) -> Any:
@@ -616,13 +639,9 @@ class Commander:
         return len(self.safe_episode_starts())
 
     def recorder_unmatched(self, topics: Sequence[str]) -> List[str]:
-        """Return which of ``topics`` the recorder's newest status shows no publisher on."""
-        for _, arr in reversed(list(self.seen.diag)):
-            for st in arr.status:
-                if st.name == contract.RECORDER_STATUS.name:
-                    v = status_values(st)
-                    return [t for t in topics if int(v.get(f'publishers {t}', '0')) < 1]
-        return list(topics)
+        """Return which of ``topics`` the recorder reports no publisher on (recorder/matched)."""
+        matched = self.seen.matched[-1][1] if self.seen.matched else {}
+        return [t for t in topics if matched.get(t, 0) < 1]
 
     def last_k(self) -> int:
         return self.seen.y[-1][1] if self.seen.y else -1
@@ -647,6 +666,7 @@ class Commander:
 
 
 def status_values(status: Any) -> Dict[str, str]:
+    """Return what a status shows: its key-values, as text (for people: compare, not parse)."""
     return {kv.key: kv.value for kv in status.values}
 
 
@@ -770,6 +790,8 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
         time.sleep(0.25)                                  # one more diagnostics period
         _check_alive(proc, target)
         ev['final_status_t'], ev['final_status'] = rig_statuses(cmd.seen)[-1]
+        ev['final_statistics_t'], ev['final_statistics'] = cmd.seen.statistics[-1]
+        ev['final_backend'] = cmd.seen.backend[-1][1] if cmd.seen.backend else {}
     finally:
         cmd.policy = lambda k: []
         rc = proc.stop()

@@ -280,8 +280,7 @@ def test_diagnostics_report_the_lifecycle_state_in_every_state(lifecycle_run):
     for _, st in rig_statuses(r.seen):
         assert st.hardware_id, st
         assert contract.level_of(st.level) in (contract.Level.OK, contract.Level.WARN)
-    ignored = max(int(status_values(st).get('commands_while_inactive', 0))
-                  for _, st in rig_statuses(r.seen))
+    ignored = max(s['commands_while_inactive'] for _, s in r.seen.statistics)
     assert ignored >= 5
 
 
@@ -340,7 +339,7 @@ def test_failed_configure_names_the_cause_and_stays_unconfigured(cause, tmp_path
     try:
         r = lifecycle(domain, 'configure')
         assert r.returncode == 1, (r.stdout, r.stderr)
-        assert expect in r.stderr, r.stderr          # the CLI shows the rig's status
+        assert expect in r.stderr, r.stderr          # the CLI shows the rig's rig/error
         assert 'state unconfigured [1]' in r.stderr
         assert proc.alive(), proc.text()
         assert 'configure failed: ' in proc.text() and expect in proc.text()

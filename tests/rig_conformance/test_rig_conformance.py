@@ -149,8 +149,8 @@ def test_realtime_runs_at_1khz_without_gaps_in_the_bag(realtime_run):
         # The target keeps its own clock: after a late host tick it has moved on, the driver
         # takes its newest sample and counts the ones it never got (a 59-sample gap once with
         # two busy loops beside the suite). Every other tick is recorded.
-        skipped = max([int(float(status_values(st).get('skipped_samples', '0')))
-                       for _, st in rig_statuses(realtime_run.seen)] or [0])
+        skipped = max([b.get('skipped_samples', 0) for _, b in realtime_run.seen.backend]
+                      or [0])
         assert len(missing) <= skipped, (missing[:10], len(missing), skipped)
     else:
         assert missing == [], missing[:10]                         # every tick recorded
@@ -177,8 +177,9 @@ def test_commands_beyond_10v_are_clamped(lockstep_run):
     applied = applied_by_k(lockstep_run)
     for k in range(CLAMP_FROM, CLAMP_TO):
         np.testing.assert_array_equal(applied[k][list(I_U)], np.clip(CLAMP_V, -10, 10))
-    v = status_values(lockstep_run.events['final_status'])
-    assert int(v['clamped']) == CLAMP_TO - CLAMP_FROM
+    assert lockstep_run.events['final_statistics']['clamped'] == CLAMP_TO - CLAMP_FROM
+    v = status_values(lockstep_run.events['final_status'])   # shown to people the same
+    assert v['clamped'] == str(CLAMP_TO - CLAMP_FROM)
 
 
 # ----------------------------------------------------------------------- 6. NaN rejection
@@ -186,8 +187,8 @@ def test_nonfinite_commands_are_rejected_counted_never_applied(lockstep_run):
     applied = applied_by_k(lockstep_run)
     for k in range(NAN_FROM, NAN_TO):
         np.testing.assert_array_equal(applied[k][list(I_U)], normal_v(k))
-    v = status_values(lockstep_run.events['final_status'])
-    assert int(v['rejected_nonfinite']) == 2 * (NAN_TO - NAN_FROM)
+    st = lockstep_run.events['final_statistics']
+    assert st['rejected_nonfinite'] == 2 * (NAN_TO - NAN_FROM)
     assert all(np.all(np.isfinite(a[list(I_U)])) for _, _, a in lockstep_run.seen.applied)
 
 
@@ -361,9 +362,10 @@ def test_diagnostics_present_periodic_and_meaningful(lockstep_run):
         assert key in v, key
     assert final.level == final.OK and v['safe_state'] == '0'
     assert v['timing'] == 'lockstep'                     # the params file is honoured
-    assert int(v['sample_index']) >= END_AT
-    assert int(v['faults']) == 2                         # the watchdog and the e-stop
-    t_final = lockstep_run.events['final_status_t']
+    st = lockstep_run.events['final_statistics']           # the same facts, typed
+    assert st['sample_index'] >= END_AT and st['safe_state'] == 0
+    assert st['faults'] == 2                             # the watchdog and the e-stop
+    t_final = lockstep_run.events['final_statistics_t']
     sent_before = sum(1 for t, _, _ in lockstep_run.seen.sent if t < t_final - 0.05)
     sent_all = len(lockstep_run.seen.sent) + 1           # + the late command while latched
     # the bad commands that reach the safety layer (well-formed, stamped out of the window)
@@ -371,15 +373,18 @@ def test_diagnostics_present_periodic_and_meaningful(lockstep_run):
            if BAD_KINDS[kind] != 'rejected_malformed']
     sent_before += sum(1 for t, _ in bad if t < t_final - 0.05)
     sent_all += len(bad)
-    assert sent_before <= int(v['commands']) <= sent_all  # every command counted
+    assert sent_before <= st['commands'] <= sent_all     # every command counted
     gaps = np.diff([t for t, _ in statuses])
     assert np.median(gaps) < 0.3                        # diagnostics_period_s = 0.1 s
     # The backend's counters are merged into the rig's status (RigBackend.diagnostics).
+    b = lockstep_run.events['final_backend']               # and typed on rig/backend
     if lockstep_run.rig == 'rig_driver':
-        assert int(v['timeouts']) == 0 and int(v['rx_accepted']) > END_AT
-        assert (int(v['rx_rejected']) > 0) != bool(EXTERNAL_TARGET)   # injected faults seen
+        assert b['timeouts'] == 0 and b['rx_accepted'] > END_AT
+        assert (b['rx_rejected'] > 0) != bool(EXTERNAL_TARGET)   # injected faults seen
+        assert 'rx_accepted' in v                        # and shown to people
     else:
         assert 'rx_rejected' not in v and 'timeouts' not in v     # the simulation has no link
+        assert b == {}
 
 
 # ---------------------------------------------------------------------- 12b. bad input
@@ -412,10 +417,10 @@ def test_bad_input_is_refused_counted_exactly_and_never_locks_the_controller_out
     assert max(ages) <= 1 and min(ages) >= 0             # no -2e12 age from a rogue stamp
     # the counters at the end of the session: exactly what was sent (the final status came
     # after the last bad command: the bursts end at BAD_TO, long before END_AT)
-    v = status_values(run.events['final_status'])
+    st = run.events['final_statistics']
     expected = _bad_counts(run)
     for counter, n in expected.items():
-        assert int(v[counter]) == n, (counter, v[counter], n)
+        assert st[counter] == n, (counter, st[counter], n)
     bursts = len(run.seen.bad_sent) // len(BAD_KINDS)
     assert expected['future'] == 3 * bursts and expected['stale'] == bursts
     # and the rig said so in its log, in the rate-limited summary
@@ -431,13 +436,12 @@ def test_bad_input_in_real_time_with_the_recorder(realtime_run):
     k_bad = run.seen.bad_sent[0][1]
     assert k_bad >= RT_BAD_AT and {k for _, k, _ in run.seen.bad_sent} == {k_bad}
     # counters: the last status of the session came after the burst
-    t_last, st = rig_statuses(run.seen)[-1]
+    t_last, st = run.seen.statistics[-1]
     assert t_last > run.seen.bad_sent[-1][0]
-    v = status_values(st)
     expected = _bad_counts(run)
-    assert int(v['future']) == expected['future'] == 3
-    assert int(v['rejected_malformed']) == expected['rejected_malformed'] == 4
-    assert int(v['stale']) >= expected['stale'] == 1     # late commands may add to it
+    assert st['future'] == expected['future'] == 3
+    assert st['rejected_malformed'] == expected['rejected_malformed'] == 4
+    assert st['stale'] >= expected['stale'] == 1         # late commands may add to it
     # nothing refused was applied (the bad commands carry 0.25 V, no normal one does)
     assert (0.25, -0.25) not in {tuple(a[list(I_U)]) for _, _, a in run.seen.applied}
     # no rogue stamp was taken as the newest command: every fault after the burst names a
@@ -499,25 +503,26 @@ def test_bad_parameters_are_refused_by_name(rig, tmp_path):
 
 
 def test_driver_counts_the_targets_malformed_datagrams_by_reason(lockstep_run):
-    v = status_values(lockstep_run.events['final_status'])     # link counters merged in
+    v = lockstep_run.events['final_backend']                  # the link counters, typed
     if lockstep_run.rig == 'rig_sim':
-        assert 'rx_accepted' not in v                    # no link, no link counters
+        assert v == {}                                   # no link, no link counters
+        assert 'rx_accepted' not in status_values(lockstep_run.events['final_status'])
         return
     if EXTERNAL_TARGET:                                  # a real target injects nothing
-        assert int(v['rx_rejected']) == 0 and int(v['timeouts']) == 0, v
+        assert v['rx_rejected'] == 0 and v['timeouts'] == 0, v
         return
     n_meas = int(v['rx_accepted'])
     for reason in ('checksum', 'length', 'version', 'sequence', 'session', 'magic'):
-        assert int(v[f'rx_rejected_{reason}']) >= 1, reason
+        assert v[f'rx_rejected_{reason}'] >= 1, reason
     # one injected datagram per INJECT_EVERY measurements (the one handshake included)
     from .conftest import INJECT_EVERY
-    assert abs(int(v['rx_rejected']) - n_meas // INJECT_EVERY) <= 2
-    assert int(v['timeouts']) == 0 and int(v['skipped_samples']) == 0
-    by_reason = ', '.join(f'{r}={v["rx_rejected_" + r]}' for r in
+    assert abs(v['rx_rejected'] - n_meas // INJECT_EVERY) <= 2
+    assert v['timeouts'] == 0 and v['skipped_samples'] == 0
+    by_reason = ', '.join(f'{r}={v["rx_rejected_" + r]:.0f}' for r in
                           ('checksum', 'length', 'version', 'sequence', 'session', 'magic'))
-    print(f'[rig_driver] link: {n_meas} datagrams accepted, {v["rx_rejected"]} malformed '
-          f'rejected ({by_reason}), rtt mean {float(v["rtt_mean_s"]) * 1e3:.3f} ms')
-    assert math.isfinite(float(v['rtt_mean_s']))
+    print(f'[rig_driver] link: {n_meas} datagrams accepted, {v["rx_rejected"]:.0f} malformed '
+          f'rejected ({by_reason}), rtt mean {v["rtt_mean_s"] * 1e3:.3f} ms')
+    assert math.isfinite(v['rtt_mean_s'])
 
 
 def test_driver_without_a_target_exits_with_a_clear_error(tmp_path):
