@@ -149,8 +149,11 @@ class Recorder(Node):
             raise ParameterRuleError(f'parameter {err}') from None
         output = Path(p_out) if p_out else default_output(p_label)
         self._topics: List[Topic] = [known[n] for n in p_topics]
-        self.writer = BagWriter(output, namespace=self.get_namespace(), topics=self._topics,
-                                label=p_label or None, custom_data=custom, params=params)
+        try:
+            self.writer = BagWriter(output, namespace=self.get_namespace(), topics=self._topics,
+                                    label=p_label or None, custom_data=custom, params=params)
+        except BagWriteError as err:        # e.g. the output holds files: a refused parameter
+            raise ParameterRuleError(f'parameter output: {err}') from None
         self.live: Optional[LiveViewServer] = None
         if p_live >= 0:
             self.live = LiveViewServer(live_channels(self.get_namespace(), list(p_topics)),
