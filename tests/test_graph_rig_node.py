@@ -198,6 +198,22 @@ def test_lockstep_reads_the_profile_after_open_and_merges_backend_diagnostics(ma
     assert v['fake_steps'] == '30'
     assert v['state'] == 'profile complete'
     assert v['backend.state'] == 'clashes with the rig key'
+    # The typed facts are latched: a subscriber that joins after the run gets the last ones.
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from hoist_msgs_py.ros_qos import qos_profile
+    late: Dict[str, List[Any]] = {'statistics': [], 'backend': [], 'error': []}
+    for key, topic, msg_type in (('statistics', contract.RIG_STATISTICS, JointState),
+                                 ('backend', contract.RIG_BACKEND, JointState),
+                                 ('error', contract.RIG_ERROR, String)):
+        r.node.create_subscription(msg_type, topic.name, late[key].append,
+                                   qos_profile(topic.qos))
+    assert r.spin_until(lambda: all(late.values()), 10), {k: len(v) for k, v in late.items()}
+    assert by_name(contract.RIG_STATISTICS, late['statistics'][-1]) == statistics()
+    assert dict(zip(late['backend'][-1].name, late['backend'][-1].position)) == {
+        'fake_steps': 30.0}                    # numbers only: the backend's 'state' is text
+    assert [m.data for m in late['error']] == ['']
 
 
 def test_realtime_behind_schedule_still_takes_commands_and_service_calls(make_rig):
