@@ -24,7 +24,7 @@ from typing import Any, List, Optional, Sequence
 
 from hoist_msgs_py import contract
 
-__all__ = ['TRANSITIONS', 'build_parser', 'main', 'LifecycleClient']
+__all__ = ['TRANSITIONS', 'build_parser', 'main', 'LifecycleClient', 'error_topic']
 
 #: Transitions by label (lifecycle_msgs/msg/Transition; ``shutdown`` is taken from the state
 #: the node is in, as ``ros2 lifecycle set`` does).
