@@ -402,6 +402,8 @@ def run_lockstep(rig: str, tmp: Path) -> Run:
         time.sleep(0.25)                                  # one more diagnostics period
         _check_alive(proc, target)
         ev['final_status_t'], ev['final_status'] = rig_statuses(cmd.seen)[-1]
+        ev['final_statistics_t'], ev['final_statistics'] = cmd.seen.statistics[-1]
+        ev['final_backend'] = cmd.seen.backend[-1][1] if cmd.seen.backend else {}
     finally:
         cmd.policy = lambda k: []
         rc = proc.stop()
