@@ -25,7 +25,9 @@ A bad value exits with status 2 and a message naming the parameter.
 
 from __future__ import annotations
 
+import math
 import sys
+import time
 from typing import Any, Dict, List, Optional, Sequence
 
 from hoist_msgs_py import contract
@@ -84,7 +86,9 @@ def make_node(**kwargs: Any) -> Any:
                 for resolved in self._channels:
                     self._subscribe(resolved)
             self._bad_stamps_said = 0
-            self.create_timer(1.0, self._say_bad_stamps)      # at most one line a second
+            self._bad_stamps_said_at = -math.inf
+            # checked often, said at most once a second: the first line comes at once
+            self.create_timer(0.1, self._say_bad_stamps)
             self._diag_pub = None
             if period > 0:
                 from diagnostic_msgs.msg import DiagnosticArray
@@ -124,8 +128,9 @@ def make_node(**kwargs: Any) -> Any:
 
         def _say_bad_stamps(self) -> None:
             bad = self.server.clock.bad_stamps
-            if bad > self._bad_stamps_said:
-                self._bad_stamps_said = bad
+            now = time.monotonic()
+            if bad > self._bad_stamps_said and now - self._bad_stamps_said_at >= 1.0:
+                self._bad_stamps_said, self._bad_stamps_said_at = bad, now
                 self.get_logger().warning(
                     f'{bad} messages with a bad stamp (negative, or more than '
                     f'{FUTURE_LIMIT_S:g} s ahead of the newest sample) so far: served '
