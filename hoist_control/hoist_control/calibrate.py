@@ -46,11 +46,10 @@ from hoist_msgs_py.channels import (N_Y, Y_F1, Y_K, Y_PA1, Y_PA2, Y_PB1, Y_PB2, 
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
 from hoist_plant.profile import profile_velocity
 from hoist_plant.rig import (MAX_INPUT_DELAY, N_NOISE, N_STATE, N_TRUTH, P_A, P_ALPHA_T,
-                             P_ALPHA_V, P_DT, P_EA, P_LC, P_LC0, P_LV0, P_LV00, P_PHI, P_R,
-                             P_R0, P_SG, P_TAUR, S_PA, S_PB, S_Q, S_QD, S_SD, S_TF,
-                             S_TH, S_THD, S_UBUF, S_VD, S_VM, S_VP, S_WC, S_WCD, S_XM, S_XP,
-                             S_YC, S_YCD, S_ZF, S_ZFD, T_TENSION, pack_params,
-                             rig_reset_kernel, rig_step_kernel)
+                             P_ALPHA_V, P_DT, P_EA, P_LV0, P_R, P_R0, P_TAUR, S_PA, S_PB,
+                             S_SD, S_TF, S_TH, S_UBUF, S_VD, S_VM, S_VP, S_XM, S_XP, S_YC,
+                             T_TENSION, pack_params, rig_reset_kernel, rig_step_kernel,
+                             rope_forces)
 
 __all__ = ['CalibrationError', 'Session', 'load_session', 'reconstruct_profile',
            'noise_levels', 'replay_loop', 'Problem', 'ParamInfo', 'classify_parameters',
@@ -316,26 +315,12 @@ def noise_levels(sessions: Sequence[Session], blocks: int = 20) -> Dict[str, Dic
 
 @nb.njit(cache=True)
 def _rope_forces(state, p, i):
-    """Vertical and catenary tension of rope ``i`` at ``state`` (docs/rig-model.md, 2)."""
-    sgn = 1.0 - 2.0 * i
-    hh = state[S_XP + i] + p[P_PHI + i] * state[S_ZF]
-    hd = state[S_VP + i] + p[P_PHI + i] * state[S_ZFD]
-    ya = state[S_YC] + sgn * p[P_A] * state[S_TH]
-    yad = state[S_YCD] + sgn * p[P_A] * state[S_THD]
-    q = state[S_Q + i]
-    qd = state[S_QD + i]
-    lv = p[P_LV00 + i] - q
-    ev = p[P_LV0] + hh - ya - lv
-    evd = hd - yad + qd
-    fv = p[P_EA + i] / lv * (ev + p[P_TAUR] * evd)
-    s_w = p[P_R + i] / p[P_R0] * state[S_SD + i]
-    lc = p[P_LC0 + i] + q - s_w
-    kc = math.pi * math.pi / (4.0 * p[P_LC])
-    w = state[S_WC + i]
-    ec = p[P_LC] + p[P_SG] * hh + kc * w * w - lc
-    ecd = p[P_SG] * hd + 2.0 * kc * w * state[S_WCD + i] - qd \
-        + p[P_R + i] / p[P_R0] * state[S_VD + i]
-    fc = p[P_EA + i] / lc * (ec + p[P_TAUR] * ecd)
+    """Return the rig's rope tensions of rope ``i`` (:func:`hoist_plant.rig.rope_forces`).
+
+    The drum's speed ripple is left out of the catenary's damping term: its share of the
+    catenary tension stays with the sheave friction the anchor keeps.
+    """
+    fv, fc, lv, ev, evd, lc, hh = rope_forces(state, p, i, p[P_R + i] / p[P_R0] * state[S_VD + i])
     return fv, fc, lv, evd, hh, lc
 
 

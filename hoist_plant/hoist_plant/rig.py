@@ -73,7 +73,7 @@ the packed hoisting profile (:func:`hoist_plant.profile.profile_pack`).
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import numba
 import numpy as np
@@ -86,7 +86,7 @@ from .profile import HoistProfile, N_PROFILE, profile_pack, profile_phase, profi
 from .scenario import _MAX_INPUT_DELAY, Scenario
 from .sensors import adc_lsb, encoder_lsb_m, filter_alpha, quantise
 
-__all__ = ['RigModel', 'rig_step_kernel', 'rig_reset_kernel', 'pack_params',
+__all__ = ['RigModel', 'rig_step_kernel', 'rig_reset_kernel', 'rope_forces', 'pack_params',
            'N_STATE', 'N_DYN', 'N_PARAMS', 'N_NOISE', 'N_TRUTH', 'N_Y']
 
 # ---- state ------------------------------------------------------------------------------
@@ -307,6 +307,52 @@ def _lugre(v: float, z: float, f_c: float, f_s: float, v_s: float, sigma0: float
 
 
 @numba.njit(cache=True, error_model='numpy')
+def rope_forces(x: np.ndarray, p: np.ndarray, i: int, sd_w: float
+                ) -> Tuple[float, float, float, float, float, float, float]:
+    r"""Return the tensions of rope ``i``'s two segments at state ``x`` (docs/rig-model.md, 2).
+
+    Hooke's law (2) per segment, with the rope's own length and material damping
+    :math:`\tau_r` (the paper lumps both segments into one stiffness :math:`k_f`):
+
+    .. math::
+
+        F_{ci} = \frac{EA_i}{l_{ci}} (e_{ci} + \tau_r \dot e_{ci}), \quad
+        F_{vi} = \frac{EA_i}{l_{vi}} (e_{vi} + \tau_r \dot e_{vi})
+
+    ``sd_w`` is the rate of rope wound in by drum ``i``, m/s. The forces are returned as
+    computed, negative when a segment is slack (the caller clamps them at 0).
+
+    Returns
+    -------
+    (f_v, f_c, l_v, e_v, de_v, l_c, h)
+        Vertical and catenary tension, N; the vertical segment's unstretched length, stretch
+        and stretch rate; the catenary's unstretched length, m; the sheave height, m.
+    """
+    sgn = 1.0 - 2.0 * i
+    # geometry: sheave height h_i = x_pi + phi_i z_f; rope attachment y +- a theta
+    hh = x[S_XP + i] + p[P_PHI + i] * x[S_ZF]
+    hd = x[S_VP + i] + p[P_PHI + i] * x[S_ZFD]
+    ya = x[S_YC] + sgn * p[P_A] * x[S_TH]
+    yad = x[S_YCD] + sgn * p[P_A] * x[S_THD]
+    q = x[S_Q + i]
+    qd = x[S_QD + i]
+    w = x[S_WC + i]
+    wd = x[S_WCD + i]
+    # catenary side: unstretched l_c = l_c0 + q - s_w, geometric L_c + h sin(gamma) + sag
+    lc = p[P_LC0 + i] + q - p[P_R + i] / p[P_R0] * x[S_SD + i]
+    kc = math.pi * math.pi / (4.0 * p[P_LC])
+    ec = p[P_LC] + p[P_SG] * hh + kc * w * w - lc
+    ecd = p[P_SG] * hd + 2.0 * kc * w * wd - qd + sd_w
+    fc = p[P_EA + i] / lc * (ec + p[P_TAUR] * ecd)                    # (2), catenary segment
+    # vertical side: unstretched l_v = l_v0 - q, geometric L_v0 + h - y_att
+    lv = p[P_LV00 + i] - q
+    ev = p[P_LV0] + hh - ya - lv
+    evd = hd - yad + qd
+    fv = p[P_EA + i] / lv * (ev + p[P_TAUR] * evd)                    # (2), vertical segment
+    return fv, fc, lv, ev, evd, lc, hh
+
+
+@numba.njit(cache=True, error_model='numpy')
 def _derivatives(x: np.ndarray, t: float, p: np.ndarray, r_sp: np.ndarray, gust: float,
                  fcat: np.ndarray, dx: np.ndarray, aux: np.ndarray) -> None:
     """Right-hand side of the rig's equations of motion (docs/rig-model.md, sections 2-8).
@@ -335,37 +381,19 @@ def _derivatives(x: np.ndarray, t: float, p: np.ndarray, r_sp: np.ndarray, gust:
         ripple = 1.0 + p[P_RIPF] * math.sin(p[P_RIPN] * x[S_SD + i] / p[P_R0] + 2.1 * i)
         sdot[i] = vd * ripple
         dx[S_SD + i] = sdot[i]
-        s_w = p[P_R + i] / p[P_R0] * x[S_SD + i]           # rope wound in, true radius
-        sd_w = p[P_R + i] / p[P_R0] * sdot[i]
-        # geometry: sheave height h_i = x_pi + phi_i z_f; rope attachment y +- a theta
-        sgn = 1.0 - 2.0 * i
-        hh = x[S_XP + i] + p[P_PHI + i] * x[S_ZF]
-        hd = x[S_VP + i] + p[P_PHI + i] * x[S_ZFD]
-        ya = x[S_YC] + sgn * p[P_A] * x[S_TH]
-        yad = x[S_YCD] + sgn * p[P_A] * x[S_THD]
-        q = x[S_Q + i]
-        qd = x[S_QD + i]
-        w = x[S_WC + i]
-        wd = x[S_WCD + i]
-        # catenary side: unstretched l_c = l_c0 + q - s_w, geometric L_c + h sin(gamma) + sag
-        lc = p[P_LC0 + i] + q - s_w
-        kc = math.pi * math.pi / (4.0 * p[P_LC])
-        ec = p[P_LC] + sg * hh + kc * w * w - lc
-        ecd = sg * hd + 2.0 * kc * w * wd - qd + sd_w
-        f = p[P_EA + i] / lc * (ec + p[P_TAUR] * ecd)
-        fc[i] = f if f > 0.0 else 0.0
+        sd_w = p[P_R + i] / p[P_R0] * sdot[i]             # rope wound in, true radius
+        fvi, fci, lvi, evi, evd, lc, hh = rope_forces(x, p, i, sd_w)
+        fc[i] = fci if fci > 0.0 else 0.0
         # drum load: the change of the catenary pull (the loop integrator holds F_0)
         dx[S_VD + i] = p[P_KPD + i] * ev_d + x[S_ZD + i] \
             - (fc[i] * p[P_R + i] / p[P_R0] - p[P_F0]) / p[P_MD]
-        # vertical side: unstretched l_v = l_v0 - q, geometric L_v0 + h - y_att
-        lvi = p[P_LV00 + i] - q
-        evi = p[P_LV0] + hh - ya - lvi
-        evd = hd - yad + qd
-        f = p[P_EA + i] / lvi * (evi + p[P_TAUR] * evd)
-        fv[i] = f if f > 0.0 else 0.0
+        fv[i] = fvi if fvi > 0.0 else 0.0
         ev[i] = evi
         edv[i] = evd
         lv[i] = lvi
+        qd = x[S_QD + i]
+        w = x[S_WC + i]
+        wd = x[S_WCD + i]
         # head sheave: F_c - F_v = Coulomb + viscous bearing friction (the F_f of (1))
         ffr = _lugre(qd, x[S_ZSH + i], p[P_FSH + i], p[P_FSH + i], 1.0, p[P_S0SH],
                      p[P_S1SH], p[P_CSH], dx, S_ZSH + i)
