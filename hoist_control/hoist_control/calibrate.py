@@ -627,14 +627,26 @@ class Problem:
 
 # ---- fitting ------------------------------------------------------------------------------
 
-def laplace(jac: np.ndarray, resid: np.ndarray, sizes: Sequence[int], n_free: int
-            ) -> Dict[str, Any]:
-    """Return the Laplace and the window-clustered sandwich covariance in z.
+def laplace(jac: np.ndarray, resid: np.ndarray, sizes: Sequence[int], n_free: int,
+            z: Optional[Sequence[float]] = None) -> Dict[str, Any]:
+    r"""Return the Laplace, the window-clustered sandwich and the window jackknife in z.
 
     ``jac``, ``resid``: Jacobian and residual of :meth:`Problem.residual` (data rows in window
-    order of ``sizes``, then ``n_free`` prior rows). The sandwich's meat carries the
-    small-sample factor :math:`G / (G - 1)` of G windows (CR1); the intervals then use the
-    t quantile with G - 1 degrees of freedom (:func:`interval_quantile`).
+    order of ``sizes``, then ``n_free`` prior rows); ``z`` the point they were taken at. The
+    sandwich's meat carries the small-sample factor :math:`G / (G - 1)` of G windows (CR1).
+    The jackknife (CR3) deletes one fit window at a time, each by one Gauss-Newton step from
+    ``z`` with the prior kept,
+
+    .. math::
+
+        \delta_w = -(H - J_w^T J_w)^{-1} (\nabla - J_w^T r_w), \quad
+        V_J = \frac{G - 1}{G} \sum_w (\delta_w - \bar\delta)(\delta_w - \bar\delta)^T
+              + H^{-1} S^{-2} H^{-1},
+
+    :math:`\nabla = J^T r + S^{-2} z` (0 at an exact optimum); the last term is the prior's
+    share, as in the sandwich's meat (a parameter the data do not touch keeps its prior's
+    width). The intervals use the t
+    quantile with G - 1 degrees of freedom (:func:`interval_quantile`).
     """
     p = n_free
     nd = int(sum(sizes))
@@ -642,20 +654,30 @@ def laplace(jac: np.ndarray, resid: np.ndarray, sizes: Sequence[int], n_free: in
     rd = resid[:nd]
     prec = np.eye(p) / Z_SD ** 2
     h = jd.T @ jd + prec
+    zz = np.zeros(p) if z is None else np.asarray(z, dtype=np.float64)
+    grad = jd.T @ rd + prec @ zz
     meat = np.zeros((p, p))
+    deltas = []
     o = 0
     for sz in sizes:
-        g = jd[o:o + sz].T @ rd[o:o + sz]
+        jw = jd[o:o + sz]
+        g = jw.T @ rd[o:o + sz]
         meat += np.outer(g, g)
+        deltas.append(-np.linalg.lstsq(h - jw.T @ jw, grad - g, rcond=None)[0])
         o += sz
     h_inv = np.linalg.pinv(h)
     cov_l = h_inv
     g_n = len(sizes)
     cr1 = g_n / (g_n - 1.0) if g_n > 1 else float('inf')     # small-sample factor (CR1)
     cov_s = h_inv @ (cr1 * meat + prec) @ h_inv
+    if g_n > 1:
+        dev = np.array(deltas) - np.mean(deltas, axis=0)
+        cov_j = (g_n - 1.0) / g_n * dev.T @ dev + h_inv @ prec @ h_inv
+    else:
+        cov_j = np.full((p, p), np.inf)
     col = np.sqrt(np.sum(jd * jd, axis=0))
-    return {'cov_laplace': cov_l, 'cov_sandwich': cov_s, 'jac_col_norm': col,
-            'hessian': h, 'clusters': g_n}
+    return {'cov_laplace': cov_l, 'cov_sandwich': cov_s, 'cov_jackknife': cov_j,
+            'jac_col_norm': col, 'hessian': h, 'clusters': g_n}
 
 
 def interval_quantile(clusters: int, level: float = 0.95) -> float:
@@ -710,14 +732,16 @@ def fit_restart(problem: Problem, z0: Sequence[float], max_nfev: int = 40) -> Di
         r = problem.residual(z0)
         return {'z': [], 'cost': float(0.5 * r @ r), 'nfev': 1, 'status': 0, 'clusters': 0,
                 'message': 'no free parameter', 'cov_laplace': [], 'cov_sandwich': [],
+                'cov_jackknife': [],
                 'jac_col_norm': [], 'n_resid': int(r.size)}
     fj = ForwardJacobian(problem.residual, JAC_STEP_Z)
     fit = least_squares(fj.residual, z0, jac=fj, method='trf', x_scale=1.0,
                         max_nfev=max_nfev, xtol=1e-6, ftol=1e-8, gtol=1e-8)
-    lap = laplace(fit.jac, fit.fun, problem.window_sizes(), z0.size)
+    lap = laplace(fit.jac, fit.fun, problem.window_sizes(), z0.size, fit.x)
     return {'z': fit.x.tolist(), 'cost': float(fit.cost), 'nfev': int(fit.nfev),
             'status': int(fit.status), 'message': str(fit.message),
             'clusters': int(lap['clusters']),
             'cov_laplace': lap['cov_laplace'].tolist(),
             'cov_sandwich': lap['cov_sandwich'].tolist(),
+            'cov_jackknife': lap['cov_jackknife'].tolist(),
             'jac_col_norm': lap['jac_col_norm'].tolist(), 'n_resid': int(fit.fun.size)}

@@ -53,16 +53,20 @@ __all__ = ['calibrate', 'restart_task', 'main', 'build_parser', 'EXIT_USAGE']
 EXIT_USAGE = 2
 EXIT_CLUSTER = 1
 #: Layout version of DIR (manifest and parts).
-LAYOUT = 1
+LAYOUT = 2
 #: Posterior / prior standard deviation (in z) at or above which a parameter counts as not
 #: informed by the data (left at its prior), and above which as weakly informed.
 NOT_INFORMED_RATIO = 0.9
 WEAK_RATIO = 0.5
+#: Covariance the intervals are taken from (docs/calibration.md, section 3): the window
+#: jackknife (``cov_jackknife``) or the window-clustered sandwich (``cov_sandwich``).
+INTERVAL_COV = 'cov_jackknife'
 #: Method name of the intervals in calibration.json.
-INTERVAL_METHOD = ('laplace_sandwich: Gauss-Newton covariance at the optimum with the prior, '
-                   'corrected for residuals correlated within a window (window-clustered '
-                   'sandwich, G/(G-1) factor), 95 % t interval (G-1 degrees of freedom, G fit '
-                   'windows) in z mapped to the value')
+INTERVAL_METHOD = ('window_jackknife: delete-one-fit-window jackknife (CR3) of the estimate '
+                   'in z, each deletion one Gauss-Newton step from the optimum with the prior '
+                   'kept, 95 % t interval (G-1 degrees of freedom, G fit windows) in z mapped '
+                   'to the value; the Laplace and the window-clustered sandwich (CR1) are '
+                   'reported beside it')
 
 
 def restart_task(problem: Problem, z0: Sequence[float]) -> Dict[str, Any]:
@@ -234,10 +238,20 @@ def _summarise(results: Mapping[Tuple[int, int], Mapping[str, Any]],
     best = results[best_key]
     ci_best = best_key[0]
     z = np.array(best['z'], dtype=np.float64)
-    cov = np.array(best['cov_sandwich'], dtype=np.float64).reshape(len(free), len(free))
-    cov_l = np.array(best['cov_laplace'], dtype=np.float64).reshape(len(free), len(free))
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0)) if len(free) else np.zeros(0)
-    sd_l = np.sqrt(np.maximum(np.diag(cov_l), 0.0)) if len(free) else np.zeros(0)
+
+    def cov_of(key: str) -> np.ndarray:
+        return np.array(best[key], dtype=np.float64).reshape(len(free), len(free))
+
+    def sd_of(c: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(c), 0.0)) if len(free) else np.zeros(0)
+
+    cov_s = cov_of('cov_sandwich')
+    cov_j = cov_of('cov_jackknife')
+    cov = cov_j if INTERVAL_COV == 'cov_jackknife' else cov_s
+    sd = sd_of(cov)
+    sd_l = sd_of(cov_of('cov_laplace'))
+    sd_s = sd_of(cov_s)
+    sd_j = sd_of(cov_j)
     inflation = float(np.median(sd / np.maximum(sd_l, 1e-300)) ** 2) if len(free) else 1.0
     inflation = max(1.0, inflation)
     values = problems[ci_best].values(z)
@@ -248,7 +262,8 @@ def _summarise(results: Mapping[Tuple[int, int], Mapping[str, Any]],
         ratio = float(sd[i] / Z_SD)
         cls = _class_of(ratio)
         entry = {'kind': 'fit', 'identifiability': cls, 'posterior_prior_sd_ratio': ratio,
-                 'laplace_sd_z': float(sd_l[i]), 'sandwich_sd_z': float(sd[i]),
+                 'laplace_sd_z': float(sd_l[i]), 'sandwich_sd_z': float(sd_s[i]),
+                 'jackknife_sd_z': float(sd_j[i]), 'sd_z': float(sd[i]),
                  'jacobian_column_norm': float(best['jac_col_norm'][i]),
                  'prior_median': prior_median(pr), 'prior_ci95': prior_interval(pr),
                  'z': float(z[i])}
@@ -281,7 +296,7 @@ def _summarise(results: Mapping[Tuple[int, int], Mapping[str, Any]],
                   'identifiability': 'identified' if len(vals_ok) == 1 else (
                       'not_informed' if len(vals_ok) == len(by_name[n].values) else 'weak'),
                   'how': 'one fit per value; values whose cost exceeds the best by less than '
-                         'chi2(1, 0.95) = 3.84 (deflated by the sandwich inflation) form the set',
+                         'chi2(1, 0.95) = 3.84 (deflated by the variance inflation) form the set',
                   'prior_values': list(by_name[n].values)}
     for n, v in fixed.items():
         if n in per:
@@ -308,7 +323,7 @@ def _summarise(results: Mapping[Tuple[int, int], Mapping[str, Any]],
               if len(same) > 1 and len(free) else None)
     return {'values': {n: values[n] for n in priors.names}, 'parameters': per,
             'free': list(free), 'correlation': corr, 'correlation_order': list(free),
-            'interval_method': INTERVAL_METHOD, 'sandwich_inflation': inflation,
+            'interval_method': INTERVAL_METHOD, 'variance_inflation': inflation,
             'interval_quantile': q, 'fit_windows': int(best.get('clusters', 0)),
             'restart_spread_sd_z': spread, 'best_fit': {k: best[k] for k in
                                                         ('cost', 'nfev', 'status', 'message',
@@ -476,7 +491,7 @@ def _figures(out: Path, prob: Problem, sims: Sequence[np.ndarray], report: Mappi
         for j, (n, e) in enumerate(fit):
             ax.plot([-Z95, Z95], [j, j], color='0.8', lw=6)
             if e['identifiability'] != 'not_informed' and 'z' in e:
-                zc, sdz = e['z'], e['sandwich_sd_z']
+                zc, sdz = e['z'], e['sd_z']
                 qt = report.get('interval_quantile', Z95)
                 ax.plot([(zc - qt * sdz) / Z_SD, (zc + qt * sdz) / Z_SD], [j, j],
                         color='C3', lw=2)
@@ -507,8 +522,8 @@ def report_markdown(report: Mapping[str, Any]) -> str:
              f'Bags: {", ".join(s["bag"] for s in report["sessions"])}; windows of '
              f'{report["window_s"]} s re-anchored on the recording, {report["burn_in_s"]} s '
              f'burn-in, every {report["holdout_every"]}th window held out. Intervals: '
-             f'{report["interval_method"]} (sandwich inflation '
-             f'{report["sandwich_inflation"]:.2f}).',
+             f'{report["interval_method"]} (variance inflation over the Laplace '
+             f'{report["variance_inflation"]:.2f}).',
              '']
     for s in report['sessions']:
         for note in s['notes']:
