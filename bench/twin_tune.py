@@ -12,6 +12,7 @@ over the rigs and its 95 % normal interval.
 
     .venv/bin/python bench/twin_tune.py [--rigs 20] [--seed 2300] [--controller pi]
                                         [--trials 40] [--train-rigs 4] [--profile full]
+                                        [--eval-seeds 4] [--restarts 2] [--workers 2]
 """
 
 import argparse
@@ -57,6 +58,7 @@ def main() -> None:
     parser.add_argument('--eval-seeds', type=int, default=4)
     parser.add_argument('--profile', choices=('full', 'short'), default='full')
     parser.add_argument('--workers', type=int, default=2)
+    parser.add_argument('--restarts', type=int, default=2, help="hoist-calibrate's --restarts")
     parser.add_argument('--out', default=None)
     args = parser.parse_args()
     tmp = None if args.out else tempfile.TemporaryDirectory()
@@ -79,7 +81,8 @@ def main() -> None:
             write_run(bag, run_offline(truth, 'pi', seed=noise_seed))
         # the user knows the design their controllers were given (the bag does not)
         _run(['hoist-calibrate', bag, '--out', d / 'twin', '--workers', args.workers,
-              '--no-figures', '--design-ea', truth.ropes.nominal_ea_n])
+              '--restarts', args.restarts, '--no-figures', '--design-ea',
+              truth.ropes.nominal_ea_n])
         twin_priors = d / 'twin' / 'twin_priors.yaml'
         truth_yaml = d / 'truth.yaml'
         data = truth.to_dict()
@@ -118,6 +121,10 @@ def main() -> None:
         m, lo, hi = mean_interval(s)
         print(f'\nmean share over {s.size} rigs: {m:.2f} [{lo:.2f}, {hi:.2f}] (95 %); '
               f'load average {os.getloadavg()[0]:.1f}')
+    print(f'{args.rigs} rigs of seed {args.seed}, profile {args.profile}, {args.trials} trials, '
+          f'{args.train_rigs} training rigs, {args.eval_seeds} evaluation seeds, '
+          f'{args.restarts} calibration start(s); rigs without a truth-tuned improvement: '
+          f'{len(shares) - s.size}')
     if tmp is not None:
         tmp.cleanup()
 
