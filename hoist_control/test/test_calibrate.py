@@ -119,6 +119,49 @@ def test_a_second_run_reuses_the_finished_fits(drawn, calibrated, capsys):
     assert 'another seed' in capsys.readouterr().err
 
 
+def test_twin_tune_deploy_on_the_drawn_rig(drawn, calibrated):
+    """Twin -> tune -> deploy at the smallest size (docs/calibration.md, section 6).
+
+    hoist-tune on the twin's priors; every gain set it tried then runs on the twin and on the
+    drawn rig (the truth) with the same noise: the twin must predict each one's RMSE of
+    F_z1 - F_z2 and so rank them as the truth does, and the twin-tuned gains must get most of
+    the improvement over the fixed gains that the truth's best candidate gets.
+    """
+    from hoist_control.batch import run_rig_metrics
+    from hoist_control.tune import main as tune_main
+    from hoist_control.tune import settings_of
+
+    out = calibrated['out']
+    tdir = drawn['root'] / 'tune_twin'
+    code = tune_main(['--controller', 'pi', '--priors', str(out / 'twin_priors.yaml'),
+                      '--train-rigs', '1', '--test-rigs', '1', '--trials', '4', '--seed', '5',
+                      '--workers', '1', '--out', str(tdir)])
+    assert code == 0
+    rep = json.loads((tdir / 'tuning.json').read_text())
+    twin = load_scenario(out / 'twin.yaml')
+    # the deployed controllers' design is the one the twin was given (--design-ea)
+    truth = drawn['scenario'].replace({'ropes.nominal_ea_n': twin.ropes.nominal_ea_n})
+    seed = drawn['record'].meta.get('seed', 0) + 1
+
+    def rmse(scen, params):
+        return run_rig_metrics(scen, ['pi'], seed, gains={'pi': settings_of('pi', params)[
+            'gains']})['pi']['rmse_n']
+
+    tried = [e['params'] for e in rep['log'] if e.get('feasible')]
+    assert len(tried) >= 3, rep['log']
+    on_truth = np.array([rmse(truth, prm) for prm in tried])
+    on_twin = np.array([rmse(twin, prm) for prm in tried])
+    # within 1.1 % when written
+    np.testing.assert_allclose(on_twin, on_truth, rtol=0.03)
+    assert np.argmin(on_twin) == np.argmin(on_truth), (on_twin, on_truth)
+    fixed = rmse(truth, {})
+    tuned = rmse(truth, rep['best']['params'])
+    best = float(on_truth.min())
+    assert best < 0.95 * fixed, (fixed, on_truth)
+    # the share of the best candidate's improvement the twin-tuned gains get: 0.95 when written
+    assert (fixed - tuned) / (fixed - best) > 0.8, (fixed, tuned, best)
+
+
 def _bad(argv, capsys):
     code = main(argv)
     return code, capsys.readouterr().err
