@@ -10,6 +10,7 @@ against the noise floor, and the wall time of rig 0 with 1 and with 2 workers.
 
     .venv/bin/python bench/calibrate.py [--rigs 20] [--seed 2200] [--profile full]
                                         [--workers 2] [--restarts 2] [--timing] [--out DIR]
+                                        [--reuse]
 
 ``--profile short`` runs 6 s sessions instead of the drawn 27-39 s ones (a quick check).
 """
@@ -87,6 +88,9 @@ def main() -> None:
     parser.add_argument('--timing', action='store_true',
                         help='also calibrate rig 0 with 1 worker (and 2) and print both times')
     parser.add_argument('--out', default=None, help='keep the bags and outputs here')
+    parser.add_argument('--reuse', action='store_true',
+                        help='summarise the rigs already calibrated in --out as they are '
+                             "(their wall time is calibration.json's, the load average today's)")
     args = parser.parse_args()
     tmp = None if args.out else tempfile.TemporaryDirectory()
     root = Path(args.out or tmp.name)
@@ -103,9 +107,13 @@ def main() -> None:
             (root / f'rig{i:03d}_truth.json').write_text(json.dumps(truth))
         truth = json.loads((root / f'rig{i:03d}_truth.json').read_text())
         out = root / f'rig{i:03d}_out'
-        walls.append(calibrate(bag, out, args.workers, args.restarts))
+        done = out / 'calibration.json'
+        if args.reuse and done.exists():
+            walls.append(json.loads(done.read_text())['wall_s'])
+        else:
+            walls.append(calibrate(bag, out, args.workers, args.restarts))
         loads.append(os.getloadavg()[0])
-        rep = json.loads((out / 'calibration.json').read_text())
+        rep = json.loads(done.read_text())
         ratios.append(rep['heldout']['ratio_to_noise_floor'])
         q = rep['interval_quantile']
         for n, t in standardised(rep, truth).items():
