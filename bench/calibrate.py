@@ -88,6 +88,9 @@ def main() -> None:
     parser.add_argument('--timing', action='store_true',
                         help='also calibrate rig 0 with 1 worker (and 2) and print both times')
     parser.add_argument('--out', default=None, help='keep the bags and outputs here')
+    parser.add_argument('--only', default=None,
+                        help='comma-separated rig numbers to run instead of 0..rigs-1 (several '
+                             'processes on one --out; summarise all with --reuse)')
     parser.add_argument('--reuse', action='store_true',
                         help='summarise the rigs already calibrated in --out as they are '
                              "(their wall time is calibration.json's, the load average today's)")
@@ -100,7 +103,8 @@ def main() -> None:
     walls = []
     loads = []
     tvals: dict = {}
-    for i in range(args.rigs):
+    order = range(args.rigs) if args.only is None else [int(t) for t in args.only.split(',')]
+    for i in order:
         bag = root / f'rig{i:03d}_bag'
         if not bag.exists():
             truth = record(args.seed, i, args.profile == 'short', bag)
