@@ -48,7 +48,8 @@ from hoist_control.calibrate import (BURN_IN_S, HOLDOUT_EVERY, OUT_CHANNELS, WIN
                                      noise_levels, prior_interval, prior_median, to_value)
 from hoist_control.priors import Priors, PriorsError, load_priors
 
-__all__ = ['calibrate', 'restart_task', 'main', 'build_parser', 'EXIT_USAGE']
+__all__ = ['calibrate', 'restart_task', 'main', 'build_parser', 'fit_warning',
+           'EXIT_USAGE', 'POOR_FIT_MEAN_SQUARE']
 
 EXIT_USAGE = 2
 EXIT_CLUSTER = 1
@@ -58,6 +59,9 @@ LAYOUT = 2
 #: informed by the data (left at its prior), and above which as weakly informed.
 NOT_INFORMED_RATIO = 0.9
 WEAK_RATIO = 0.5
+#: Mean square of the scaled residual (1 at a perfect twin) above which the best fit is
+#: reported as failed (docs/calibration.md, section 5.1: 1.2-1.5 converged, 128 and more not).
+POOR_FIT_MEAN_SQUARE = 4.0
 #: Covariance the intervals are taken from (docs/calibration.md, section 3): the window
 #: jackknife (``cov_jackknife``) or the window-clustered sandwich (``cov_sandwich``).
 INTERVAL_COV = 'cov_jackknife'
@@ -67,6 +71,15 @@ INTERVAL_METHOD = ('window_jackknife: delete-one-fit-window jackknife (CR3) of t
                    'kept, 95 % t interval (G-1 degrees of freedom, G fit windows) in z mapped '
                    'to the value; the Laplace and the window-clustered sandwich (CR1) are '
                    'reported beside it')
+
+
+def fit_warning(mean_square: float) -> Optional[str]:
+    """Return the warning for a best fit whose scaled residual has ``mean_square``, or None."""
+    if math.isfinite(mean_square) and mean_square < POOR_FIT_MEAN_SQUARE:
+        return None
+    return (f'the best fit leaves residuals of {mean_square:.3g} x the noise in mean square '
+            f'(a twin that fits has about 1-1.5): a local minimum, its values and intervals '
+            "are not the rig's; run again with more --restarts")
 
 
 def restart_task(problem: Problem, z0: Sequence[float]) -> Dict[str, Any]:
@@ -321,7 +334,9 @@ def _summarise(results: Mapping[Tuple[int, int], Mapping[str, Any]],
     same = [np.array(r['z']) for k, r in results.items() if k[0] == ci_best]
     spread = (np.std(np.stack(same), axis=0, ddof=1).tolist()
               if len(same) > 1 and len(free) else None)
+    mean_square = 2.0 * float(best['cost']) / max(1, int(best['n_resid']))
     return {'values': {n: values[n] for n in priors.names}, 'parameters': per,
+            'residual_mean_square': mean_square, 'fit_warning': fit_warning(mean_square),
             'free': list(free), 'correlation': corr, 'correlation_order': list(free),
             'interval_method': INTERVAL_METHOD, 'variance_inflation': inflation,
             'interval_quantile': q, 'fit_windows': int(best.get('clusters', 0)),
@@ -528,6 +543,8 @@ def report_markdown(report: Mapping[str, Any]) -> str:
     for s in report['sessions']:
         for note in s['notes']:
             lines.append(f'- partial: {s["bag"]}: {note}')
+    if report.get('fit_warning'):
+        lines.append(f'- **failed fit**: {report["fit_warning"]}')
     lines += ['', '| parameter | kind | identifiability | value | 95 % interval | prior 95 % | '
               'moved (prior sd) |', '|---|---|---|---|---|---|---|']
     for n, e in report['parameters'].items():
@@ -629,6 +646,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for s in report['sessions']:
         for note in s['notes']:
             print(f'hoist-calibrate: partial: {s["bag"]}: {note}', file=sys.stderr)
+    if report.get('fit_warning'):
+        print(f'hoist-calibrate: warning: {report["fit_warning"]}', file=sys.stderr)
     print(report_markdown(report))
     print(f'written to {args.out} ({report["wall_s"]:.1f} s)')
     return 0

@@ -68,6 +68,15 @@ def test_identified_parameters_cover_the_drawn_values(drawn, calibrated):
     assert rep['peak_speed_mps']['value'] == pytest.approx(truth['peak_speed_mps'], rel=1e-6)
 
 
+def test_a_failed_fit_is_reported_as_such(calibrated):
+    from hoist_control.calibrate_cli import fit_warning
+
+    rep = calibrated['report']
+    assert 1.0 < rep['residual_mean_square'] < 2.0 and rep['fit_warning'] is None
+    assert fit_warning(1.5) is None
+    assert 'local minimum' in fit_warning(128.0) and '--restarts' in fit_warning(float('nan'))
+
+
 def test_twin_predicts_held_out_windows_near_the_noise_floor(drawn, calibrated):
     held = calibrated['report']['heldout']
     assert held['samples'] > 400
