@@ -46,11 +46,10 @@ from hoist_msgs_py.channels import (N_Y, Y_F1, Y_K, Y_PA1, Y_PA2, Y_PB1, Y_PB2, 
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT
 from hoist_plant.profile import profile_velocity
 from hoist_plant.rig import (MAX_INPUT_DELAY, N_NOISE, N_STATE, N_TRUTH, P_A, P_ALPHA_T,
-                             P_ALPHA_V, P_DT, P_EA, P_LC, P_LC0, P_LV0, P_LV00, P_PHI, P_R,
-                             P_R0, P_SG, P_TAUR, S_PA, S_PB, S_Q, S_QD, S_SD, S_TF,
-                             S_TH, S_THD, S_UBUF, S_VD, S_VM, S_VP, S_WC, S_WCD, S_XM, S_XP,
-                             S_YC, S_YCD, S_ZF, S_ZFD, T_TENSION, pack_params,
-                             rig_reset_kernel, rig_step_kernel)
+                             P_ALPHA_V, P_DT, P_EA, P_LV0, P_R, P_R0, P_TAUR, S_PA, S_PB,
+                             S_SD, S_TF, S_TH, S_UBUF, S_VD, S_VM, S_VP, S_XM, S_XP, S_YC,
+                             T_TENSION, pack_params, rig_reset_kernel, rig_step_kernel,
+                             rope_forces)
 
 __all__ = ['CalibrationError', 'Session', 'load_session', 'reconstruct_profile',
            'noise_levels', 'replay_loop', 'Problem', 'ParamInfo', 'classify_parameters',
@@ -316,26 +315,12 @@ def noise_levels(sessions: Sequence[Session], blocks: int = 20) -> Dict[str, Dic
 
 @nb.njit(cache=True)
 def _rope_forces(state, p, i):
-    """Vertical and catenary tension of rope ``i`` at ``state`` (docs/rig-model.md, 2)."""
-    sgn = 1.0 - 2.0 * i
-    hh = state[S_XP + i] + p[P_PHI + i] * state[S_ZF]
-    hd = state[S_VP + i] + p[P_PHI + i] * state[S_ZFD]
-    ya = state[S_YC] + sgn * p[P_A] * state[S_TH]
-    yad = state[S_YCD] + sgn * p[P_A] * state[S_THD]
-    q = state[S_Q + i]
-    qd = state[S_QD + i]
-    lv = p[P_LV00 + i] - q
-    ev = p[P_LV0] + hh - ya - lv
-    evd = hd - yad + qd
-    fv = p[P_EA + i] / lv * (ev + p[P_TAUR] * evd)
-    s_w = p[P_R + i] / p[P_R0] * state[S_SD + i]
-    lc = p[P_LC0 + i] + q - s_w
-    kc = math.pi * math.pi / (4.0 * p[P_LC])
-    w = state[S_WC + i]
-    ec = p[P_LC] + p[P_SG] * hh + kc * w * w - lc
-    ecd = p[P_SG] * hd + 2.0 * kc * w * state[S_WCD + i] - qd \
-        + p[P_R + i] / p[P_R0] * state[S_VD + i]
-    fc = p[P_EA + i] / lc * (ec + p[P_TAUR] * ecd)
+    """Return the rig's rope tensions of rope ``i`` (:func:`hoist_plant.rig.rope_forces`).
+
+    The drum's speed ripple is left out of the catenary's damping term: its share of the
+    catenary tension stays with the sheave friction the anchor keeps.
+    """
+    fv, fc, lv, ev, evd, lc, hh = rope_forces(state, p, i, p[P_R + i] / p[P_R0] * state[S_VD + i])
     return fv, fc, lv, evd, hh, lc
 
 
@@ -642,14 +627,26 @@ class Problem:
 
 # ---- fitting ------------------------------------------------------------------------------
 
-def laplace(jac: np.ndarray, resid: np.ndarray, sizes: Sequence[int], n_free: int
-            ) -> Dict[str, Any]:
-    """Return the Laplace and the window-clustered sandwich covariance in z.
+def laplace(jac: np.ndarray, resid: np.ndarray, sizes: Sequence[int], n_free: int,
+            z: Optional[Sequence[float]] = None) -> Dict[str, Any]:
+    r"""Return the Laplace, the window-clustered sandwich and the window jackknife in z.
 
     ``jac``, ``resid``: Jacobian and residual of :meth:`Problem.residual` (data rows in window
-    order of ``sizes``, then ``n_free`` prior rows). The sandwich's meat carries the
-    small-sample factor :math:`G / (G - 1)` of G windows (CR1); the intervals then use the
-    t quantile with G - 1 degrees of freedom (:func:`interval_quantile`).
+    order of ``sizes``, then ``n_free`` prior rows); ``z`` the point they were taken at. The
+    sandwich's meat carries the small-sample factor :math:`G / (G - 1)` of G windows (CR1).
+    The jackknife (CR3) deletes one fit window at a time, each by one Gauss-Newton step from
+    ``z`` with the prior kept,
+
+    .. math::
+
+        \delta_w = -(H - J_w^T J_w)^{-1} (\nabla - J_w^T r_w), \quad
+        V_J = \frac{G - 1}{G} \sum_w (\delta_w - \bar\delta)(\delta_w - \bar\delta)^T
+              + H^{-1} S^{-2} H^{-1},
+
+    :math:`\nabla = J^T r + S^{-2} z` (0 at an exact optimum); the last term is the prior's
+    share, as in the sandwich's meat (a parameter the data do not touch keeps its prior's
+    width). The intervals use the t
+    quantile with G - 1 degrees of freedom (:func:`interval_quantile`).
     """
     p = n_free
     nd = int(sum(sizes))
@@ -657,20 +654,30 @@ def laplace(jac: np.ndarray, resid: np.ndarray, sizes: Sequence[int], n_free: in
     rd = resid[:nd]
     prec = np.eye(p) / Z_SD ** 2
     h = jd.T @ jd + prec
+    zz = np.zeros(p) if z is None else np.asarray(z, dtype=np.float64)
+    grad = jd.T @ rd + prec @ zz
     meat = np.zeros((p, p))
+    deltas = []
     o = 0
     for sz in sizes:
-        g = jd[o:o + sz].T @ rd[o:o + sz]
+        jw = jd[o:o + sz]
+        g = jw.T @ rd[o:o + sz]
         meat += np.outer(g, g)
+        deltas.append(-np.linalg.lstsq(h - jw.T @ jw, grad - g, rcond=None)[0])
         o += sz
     h_inv = np.linalg.pinv(h)
     cov_l = h_inv
     g_n = len(sizes)
     cr1 = g_n / (g_n - 1.0) if g_n > 1 else float('inf')     # small-sample factor (CR1)
     cov_s = h_inv @ (cr1 * meat + prec) @ h_inv
+    if g_n > 1:
+        dev = np.array(deltas) - np.mean(deltas, axis=0)
+        cov_j = (g_n - 1.0) / g_n * dev.T @ dev + h_inv @ prec @ h_inv
+    else:
+        cov_j = np.full((p, p), np.inf)
     col = np.sqrt(np.sum(jd * jd, axis=0))
-    return {'cov_laplace': cov_l, 'cov_sandwich': cov_s, 'jac_col_norm': col,
-            'hessian': h, 'clusters': g_n}
+    return {'cov_laplace': cov_l, 'cov_sandwich': cov_s, 'cov_jackknife': cov_j,
+            'jac_col_norm': col, 'hessian': h, 'clusters': g_n}
 
 
 def interval_quantile(clusters: int, level: float = 0.95) -> float:
@@ -725,14 +732,16 @@ def fit_restart(problem: Problem, z0: Sequence[float], max_nfev: int = 40) -> Di
         r = problem.residual(z0)
         return {'z': [], 'cost': float(0.5 * r @ r), 'nfev': 1, 'status': 0, 'clusters': 0,
                 'message': 'no free parameter', 'cov_laplace': [], 'cov_sandwich': [],
+                'cov_jackknife': [],
                 'jac_col_norm': [], 'n_resid': int(r.size)}
     fj = ForwardJacobian(problem.residual, JAC_STEP_Z)
     fit = least_squares(fj.residual, z0, jac=fj, method='trf', x_scale=1.0,
                         max_nfev=max_nfev, xtol=1e-6, ftol=1e-8, gtol=1e-8)
-    lap = laplace(fit.jac, fit.fun, problem.window_sizes(), z0.size)
+    lap = laplace(fit.jac, fit.fun, problem.window_sizes(), z0.size, fit.x)
     return {'z': fit.x.tolist(), 'cost': float(fit.cost), 'nfev': int(fit.nfev),
             'status': int(fit.status), 'message': str(fit.message),
             'clusters': int(lap['clusters']),
             'cov_laplace': lap['cov_laplace'].tolist(),
             'cov_sandwich': lap['cov_sandwich'].tolist(),
+            'cov_jackknife': lap['cov_jackknife'].tolist(),
             'jac_col_norm': lap['jac_col_norm'].tolist(), 'n_resid': int(fit.fun.size)}

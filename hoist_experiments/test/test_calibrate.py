@@ -68,6 +68,15 @@ def test_identified_parameters_cover_the_drawn_values(drawn, calibrated):
     assert rep['peak_speed_mps']['value'] == pytest.approx(truth['peak_speed_mps'], rel=1e-6)
 
 
+def test_a_failed_fit_is_reported_as_such(calibrated):
+    from hoist_experiments.calibrate_cli import fit_warning
+
+    rep = calibrated['report']
+    assert 1.0 < rep['residual_mean_square'] < 2.0 and rep['fit_warning'] is None
+    assert fit_warning(1.5) is None
+    assert 'local minimum' in fit_warning(128.0) and '--restarts' in fit_warning(float('nan'))
+
+
 def test_twin_predicts_held_out_windows_near_the_noise_floor(drawn, calibrated):
     held = calibrated['report']['heldout']
     assert held['samples'] > 400
@@ -117,6 +126,49 @@ def test_a_second_run_reuses_the_finished_fits(drawn, calibrated, capsys):
     code = main([str(drawn['bag']), '--out', str(out), '--restarts', '1', '--seed', '8'])
     assert code == 2
     assert 'another seed' in capsys.readouterr().err
+
+
+def test_twin_tune_deploy_on_the_drawn_rig(drawn, calibrated):
+    """Twin -> tune -> deploy at the smallest size (docs/calibration.md, section 6).
+
+    hoist-tune on the twin's priors; every gain set it tried then runs on the twin and on the
+    drawn rig (the truth) with the same noise: the twin must predict each one's RMSE of
+    F_z1 - F_z2 and so rank them as the truth does, and the twin-tuned gains must get most of
+    the improvement over the fixed gains that the truth's best candidate gets.
+    """
+    from hoist_experiments.batch import run_rig_metrics
+    from hoist_experiments.tune import main as tune_main
+    from hoist_experiments.tune import settings_of
+
+    out = calibrated['out']
+    tdir = drawn['root'] / 'tune_twin'
+    code = tune_main(['--controller', 'pi', '--priors', str(out / 'twin_priors.yaml'),
+                      '--train-rigs', '1', '--test-rigs', '1', '--trials', '4', '--seed', '5',
+                      '--workers', '1', '--out', str(tdir)])
+    assert code == 0
+    rep = json.loads((tdir / 'tuning.json').read_text())
+    twin = load_scenario(out / 'twin.yaml')
+    # the deployed controllers' design is the one the twin was given (--design-ea)
+    truth = drawn['scenario'].replace({'ropes.nominal_ea_n': twin.ropes.nominal_ea_n})
+    seed = drawn['record'].meta.get('seed', 0) + 1
+
+    def rmse(scen, params):
+        return run_rig_metrics(scen, ['pi'], seed, gains={'pi': settings_of('pi', params)[
+            'gains']})['pi']['rmse_n']
+
+    tried = [e['params'] for e in rep['log'] if e.get('feasible')]
+    assert len(tried) >= 3, rep['log']
+    on_truth = np.array([rmse(truth, prm) for prm in tried])
+    on_twin = np.array([rmse(twin, prm) for prm in tried])
+    # within 1.1 % when written
+    np.testing.assert_allclose(on_twin, on_truth, rtol=0.03)
+    assert np.argmin(on_twin) == np.argmin(on_truth), (on_twin, on_truth)
+    fixed = rmse(truth, {})
+    tuned = rmse(truth, rep['best']['params'])
+    best = float(on_truth.min())
+    assert best < 0.95 * fixed, (fixed, on_truth)
+    # the share of the best candidate's improvement the twin-tuned gains get: 0.95 when written
+    assert (fixed - tuned) / (fixed - best) > 0.8, (fixed, tuned, best)
 
 
 def _bad(argv, capsys):
