@@ -27,6 +27,7 @@ import pytest
 
 from hoist_msgs_py import contract
 from hoist_msgs_py.contract import RIG_APPLIED, RIG_MEASUREMENT, VALVE_COMMAND
+from toolkit import SpinThread
 
 #: The rig's watchdog in this run, s (lock-step graph runs default to 2 s, see graph.py). Not
 #: the rig's 20 ms: in lock-step the controller answers each sample as fast as it can, and on a
@@ -67,22 +68,7 @@ class Listener:
         self.node.create_subscription(JointState, VALVE_COMMAND.name, self._on_cmd, q)
         self.executor = EventsExecutor(context=self.ctx)
         self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:                                   # this thread only (Linux: a thread is a task)
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), LISTENER_NICE)
-        except OSError:
-            pass
-        while not self._stop.is_set():
-            try:
-                self.executor.spin_once(timeout_sec=0.01)
-            except Exception:  # noqa: BLE001 - the context is shut down under us
-                if self._stop.is_set():
-                    return
-                raise
+        self._spinner = SpinThread(self.executor, LISTENER_NICE)
 
     def _on_y(self, msg: Any) -> None:
         from hoist_msgs_py.records import sample_of
@@ -101,8 +87,7 @@ class Listener:
 
     def close(self) -> None:
         import rclpy
-        self._stop.set()
-        self._thread.join(2.0)
+        self._spinner.stop()
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)

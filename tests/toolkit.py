@@ -10,11 +10,12 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
-__all__ = ['REPO', 'VENV_BIN', 'FAKE_GRAPH', 'isolated_env', 'Procs', 'wait_for',
+__all__ = ['REPO', 'VENV_BIN', 'FAKE_GRAPH', 'isolated_env', 'Procs', 'SpinThread', 'wait_for',
            'published_by']
 
 REPO = Path(__file__).resolve().parents[1]
@@ -102,6 +103,42 @@ class Procs:
                 p.wait(5)
 
     close = stop_all
+
+
+class SpinThread:
+    """Spin ``executor`` in a background thread (niceness ``nice``) until :meth:`stop`.
+
+    The one spin thread of the tests' in-process nodes: an exception ends the thread (and is
+    raised again by :meth:`stop`), except the one of a context shut down under it.
+    """
+
+    def __init__(self, executor: Any, nice: int = 0) -> None:
+        self.executor = executor
+        self.nice = nice
+        self._stop = threading.Event()
+        self._error: Optional[BaseException] = None
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:                                   # this thread only (Linux: a thread is a task)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+        except OSError:
+            pass
+        while not self._stop.is_set():
+            try:
+                self.executor.spin_once(timeout_sec=0.01)
+            except Exception as exc:  # noqa: BLE001 - context shut down under us
+                if not self._stop.is_set():
+                    self._error = exc
+                return
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Stop spinning and join; raise what ended the thread early, if anything did."""
+        self._stop.set()
+        self.thread.join(timeout_s)
+        if self._error is not None:
+            raise self._error
 
 
 def wait_for(cond: Callable[[], Any], timeout_s: float, what: str) -> None:

@@ -29,6 +29,7 @@ from hoist_msgs_py.contract import (DIAGNOSTICS, RIG_APPLIED, RIG_MEASUREMENT,  
                                     VALVE_COMMAND)
 from hoist_msgs_py.host_probe import Gap, HostProbe, overlap_s, stolen_gaps  # noqa: E402
 from bad_input import BAD_KINDS as BAD_CLASS  # noqa: E402
+from toolkit import SpinThread  # noqa: E402
 from bad_input import RIG_COUNTER, bad_messages, refused_kinds  # noqa: E402
 
 
@@ -213,7 +214,6 @@ class Commander:
         from rclpy.experimental import EventsExecutor
         self.executor = EventsExecutor(context=self.ctx)
         self.executor.add_node(self.node)
-        self._stop = threading.Event()
         # No collection pauses while it answers the rig: the objects so far are frozen, the
         # collector is off until close(). (A gen-2 pass over the earlier sessions' records is
         # the suspect of one 20 ms silence of the commander under SCHED_RR; not proven.)
@@ -228,8 +228,7 @@ class Commander:
         except OSError:
             pass
         self._cpu0 = thread_cpu_s()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
+        self._spinner = SpinThread(self.executor, PRIORITY_NICE)
 
     def busiest_threads(self, n: int = 4) -> str:
         """Return the ``n`` threads of this process that used the most CPU since it began."""
@@ -239,19 +238,6 @@ class Commander:
                        for tid, (name, cpu) in now.items()), reverse=True)[:n]
         py = {t.native_id: t.name for t in threading.enumerate()}
         return ', '.join(f'{py.get(tid, name)} ({tid}) {cpu:.2f} s' for cpu, name, tid in used)
-
-    def _spin(self) -> None:
-        try:                                   # this thread only (Linux: a thread is a task)
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PRIORITY_NICE)
-        except OSError:
-            pass
-        while not self._stop.is_set():
-            try:
-                self.executor.spin_once(timeout_sec=0.01)
-            except Exception:  # noqa: BLE001 - context shut down under us
-                if self._stop.is_set():
-                    return
-                raise
 
     def _queued_measurements(self) -> List[Any]:
         """Take the measurements that arrived behind the one being handled (oldest first)."""
@@ -444,8 +430,7 @@ class Commander:
 
     def close(self) -> None:
         import rclpy
-        self._stop.set()
-        self._thread.join(2.0)
+        self._spinner.stop()
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
