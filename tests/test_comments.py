@@ -36,9 +36,6 @@ HISTORY = re.compile('|'.join([
 #: TODO(issue 20): files outside this change that still carry history; the lead removes
 #: each entry once the helper editing that file has merged. Do not add files here.
 TODO_ALLOWED = {
-    'hoist_experiments/hoist_experiments/calibrate.py': 'issue 21 in the module docstring',
-    'hoist_experiments/hoist_experiments/calibrate_cli.py': 'issue 21 in the module docstring',
-    'hoist_experiments/hoist_experiments/calibrate_table3.py': 'issue 21 in the docstring',
     'hoist_experiments/hoist_experiments/graph.py': 'median/max us of a chunk span',
 }
 

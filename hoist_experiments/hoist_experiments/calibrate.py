@@ -1,4 +1,4 @@
-r"""Calibration core: fit the rig model's uncertain parameters to recorded sessions (issue 21).
+r"""Calibration core: fit the rig model's uncertain parameters to recorded sessions.
 
 Pure (no rclpy). The method, the window length and what the intervals mean are in
 docs/calibration.md; in short:

@@ -1,4 +1,4 @@
-"""``hoist-calibrate``: a digital twin of the rig from recorded bags (issue 21).
+"""``hoist-calibrate``: a digital twin of the rig from recorded bags.
 
 .. code-block:: text
 

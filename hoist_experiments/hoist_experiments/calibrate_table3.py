@@ -1,4 +1,4 @@
-"""``hoist-calibrate --table3 FILE``: fit the model family to a published Table 3 (issue 21).
+"""``hoist-calibrate --table3 FILE``: fit the model family to a published Table 3.
 
 The split is written down in docs/fidelity.md, section 6, before any run: fit the rows of
 none, PI and BC (peak and RMSE of F_z1 - F_z2, the project's fixed gains, seed 0, the whole
