@@ -1,11 +1,13 @@
 """A synthetic run (no ROS, no rig model) for the bag tests, benchmarks and the fixture bag."""
 
+from pathlib import Path
+
 import numpy as np
 
 from hoist_bags.run_record import RunRecord, record_from_arrays
 from hoist_msgs_py import contract as c
 
-__all__ = ['synthetic_run']
+__all__ = ['synthetic_run', 'write_incident_bag']
 
 
 def synthetic_run(n: int, controller: str = 'synthetic', seed: int = 0) -> RunRecord:
@@ -34,3 +36,28 @@ def synthetic_run(n: int, controller: str = 'synthetic', seed: int = 0) -> RunRe
               c.VALVE_COMMAND.name: applied[:, :2].copy()}
     stamps = np.array([c.stamp_to_ns(i) for i in k], dtype=np.int64)
     return record_from_arrays(controller, arrays, stamps)
+
+
+def write_incident_bag(path: Path) -> Path:
+    """Write a bag of an incident at ``path`` and return the path.
+
+    Four samples of measurements and commands; at sample 1 three commands that break the
+    contract: reversed names, a stamp 2^31-1 s, garbage CDR.
+    """
+    from hoist_bags.bag_writer import BagWriter
+    from hoist_msgs_py.cdr import encode_joint_state
+
+    names = list(c.VALVE_COMMAND.channel_names)
+    y_names = c.RIG_MEASUREMENT.channel_names
+    with BagWriter(path, topics=(c.RIG_MEASUREMENT, c.VALVE_COMMAND)) as w:
+        for k in range(4):
+            w.write(c.RIG_MEASUREMENT, encode_joint_state(k * 1_000_000, y_names,
+                                                          np.zeros(len(y_names))))
+            w.write(c.VALVE_COMMAND, encode_joint_state(k * 1_000_000, names, [1.0, 2.0]))
+            if k == 1:
+                w.write(c.VALVE_COMMAND, encode_joint_state(k * 1_000_000, names[::-1],
+                                                            [3.0, 4.0]))
+                w.write(c.VALVE_COMMAND, encode_joint_state((2 ** 31 - 1) * 10 ** 9, names,
+                                                            [5.0, 6.0]))
+                w.write(c.VALVE_COMMAND, b'\x00\x01\x00\x00' + bytes(12))
+    return Path(path)

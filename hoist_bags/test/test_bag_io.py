@@ -11,7 +11,7 @@ from hoist_bags.bag_reader import BagError, BagTruncatedWarning, read_run
 from hoist_bags.bag_writer import (BagWriteError, BagWriter, WriterParams, check_output_path,
                                    encode_clock, encode_record, header_stamp_ns, write_run)
 
-from hoist_bags.synthetic import synthetic_run
+from hoist_bags.synthetic import synthetic_run, write_incident_bag
 
 
 def _ts():
@@ -224,16 +224,7 @@ def test_records_breaking_the_contract_are_left_out_with_a_warning(tmp_path):
     from hoist_bags.bag_reader import BagSkippedWarning, decode_records
 
     names = list(c.VALVE_COMMAND.channel_names)
-    y_names = c.RIG_MEASUREMENT.channel_names
-    with BagWriter(tmp_path / 'b', topics=(c.RIG_MEASUREMENT, c.VALVE_COMMAND)) as w:
-        for k in range(4):
-            w.write(c.RIG_MEASUREMENT, encode_record(k * 1_000_000, y_names,
-                                                     np.zeros(len(y_names))))
-            w.write(c.VALVE_COMMAND, encode_record(k * 1_000_000, names, [1.0, 2.0]))
-            if k == 1:
-                w.write(c.VALVE_COMMAND, encode_record(k * 1_000_000, names[::-1], [3.0, 4.0]))
-                w.write(c.VALVE_COMMAND, encode_record((2 ** 31 - 1) * 10 ** 9, names, [5.0, 6.0]))
-                w.write(c.VALVE_COMMAND, b'\x00\x01\x00\x00' + bytes(12))
+    write_incident_bag(tmp_path / 'b')
     with pytest.warns(BagSkippedWarning, match=r'left out 3 message\(s\).*valve_command 3'):
         run = read_run(tmp_path / 'b')
     cmd = run.series[c.VALVE_COMMAND.name]

@@ -9,11 +9,11 @@ import pytest
 from hoist_msgs_py import contract as c
 from hoist_bags.bag_reader import BagSkippedWarning, BagTruncatedWarning, read_run
 from hoist_bags.bag_stream import BagStream, SampleIndexTally
-from hoist_bags.bag_writer import BagWriter, write_run
+from hoist_bags.bag_writer import write_run
 from hoist_msgs_py.cdr import encode_joint_state as encode_record
 from hoist_bags.mcap_chunks import McapChunks
 
-from hoist_bags.synthetic import synthetic_run
+from hoist_bags.synthetic import synthetic_run, write_incident_bag
 
 FIXTURE = pathlib.Path(__file__).resolve().parents[2] / 'bags' / 'fixtures' / 'tiny'
 
@@ -84,17 +84,7 @@ def test_a_truncated_bag_streams_up_to_the_cut_with_read_runs_warning(tmp_path):
 
 
 def test_an_incident_bag_streams_with_the_bad_messages_skipped(tmp_path):
-    names = list(c.VALVE_COMMAND.channel_names)
-    y_names = c.RIG_MEASUREMENT.channel_names
-    with BagWriter(tmp_path / 'b', topics=(c.RIG_MEASUREMENT, c.VALVE_COMMAND)) as w:
-        for k in range(4):
-            w.write(c.RIG_MEASUREMENT, encode_record(k * 1_000_000, y_names,
-                                                     np.zeros(len(y_names))))
-            w.write(c.VALVE_COMMAND, encode_record(k * 1_000_000, names, [1.0, 2.0]))
-            if k == 1:
-                w.write(c.VALVE_COMMAND, encode_record(k * 1_000_000, names[::-1], [3.0, 4.0]))
-                w.write(c.VALVE_COMMAND, encode_record((2 ** 31 - 1) * 10 ** 9, names, [5.0, 6.0]))
-                w.write(c.VALVE_COMMAND, b'\x00\x01\x00\x00' + bytes(12))
+    write_incident_bag(tmp_path / 'b')
     stream, _, caught = _same_as_read_run(tmp_path / 'b', 1 << 20)
     assert [w.category for w in caught] == [BagSkippedWarning]
     assert 'left out 3 message(s)' in str(caught[0].message)
