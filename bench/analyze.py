@@ -97,7 +97,7 @@ def cpu_s(pid: int) -> float:
 
 
 def bench_recorder(tmp: Path, seconds: float, kill: bool) -> None:
-    from hoist_experiments.graph import child_setup, pick_domain_id
+    from hoist_experiments.graph_processes import child_setup, pick_domain_id
     env = dict(os.environ, ROS_DOMAIN_ID=str(pick_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
     bag = tmp / ('killed' if kill else 'recorded')
@@ -152,7 +152,7 @@ def main() -> int:
     parser.add_argument('--recorder', type=float, default=0.0, metavar='S')
     parser.add_argument('--kill', action='store_true')
     args = parser.parse_args()
-    from hoist_experiments.graph import stop_on_signals
+    from hoist_experiments.graph_processes import stop_on_signals
     stop_on_signals()            # SIGTERM / SIGHUP stop the recorder as Ctrl-C does
     tmp = Path(tempfile.mkdtemp(prefix='bench_analyze_'))
     try:

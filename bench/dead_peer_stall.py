@@ -92,7 +92,7 @@ def subscriber() -> None:
 def run(transport: str, kills: int, domain: int) -> Dict[str, object]:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                **TRANSPORTS[transport])
-    from hoist_experiments.graph import child_setup
+    from hoist_experiments.graph_processes import child_setup
     me = [sys.executable, os.path.abspath(__file__)]
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, 'pub.json')

@@ -30,7 +30,8 @@ import os
 import tempfile
 import time
 
-from hoist_experiments.graph import pick_domain_id, run_one, stop_on_signals
+from hoist_experiments.graph import GraphOptions, run_one
+from hoist_experiments.graph_processes import pick_domain_id, stop_on_signals
 from hoist_msgs_py.scenario import load_named_scenario
 
 
@@ -92,14 +93,12 @@ def main() -> None:
             ap.error(f'--publication-modes: {mode!r} is not sync or async')
         with tempfile.TemporaryDirectory() as out:
             t0 = time.monotonic()
-            _, wall, facts = run_one(ctrl, scenario, out, progress=False, executor=ex,
-                                     max_steps=args.max_steps, env=env, niceness=nice,
-                                     rig_overrides={'clock_period_samples':
-                                                    args.clock_period},
-                                     layout=layout, recorder=args.recorder, gc_mode=args.gc,
-                                     cpu_by_node=args.cpu_by_node and layout == 'composed',
-                                     sim_time=sim_time,
-                                     intra_process=ipc != 'off')
+            _, wall, facts = run_one(ctrl, scenario, out, GraphOptions(
+                progress=False, executor=ex, max_steps=args.max_steps, env=env,
+                niceness=nice, rig_overrides={'clock_period_samples': args.clock_period},
+                layout=layout, recorder=args.recorder, gc_mode=args.gc,
+                cpu_by_node=args.cpu_by_node and layout == 'composed', sim_time=sim_time,
+                intra_process=ipc != 'off'))
             st = facts['rig_statistics']
             f = {k: st.get(k, float('nan')) for k in ('steps_per_s', 'latency_p50_s',
                                                       'latency_p99_s')}

@@ -26,8 +26,9 @@ import threading
 import time
 from pathlib import Path
 
-from hoist_experiments.graph import (cpu_seconds, graph_environment, run_one, start_live_view,
-                                     stop_nodes, stop_on_signals)
+from hoist_experiments.graph import GraphOptions, run_one, start_live_view
+from hoist_experiments.graph_processes import (cpu_seconds, graph_environment, stop_nodes,
+                                               stop_on_signals)
 from hoist_bags.live_view import SUBPROTOCOL
 from hoist_msgs_py.scenario import load_named_scenario
 
@@ -128,10 +129,10 @@ def one_run(case: str, scenario, controller: str, timing: str, env: dict,
             overrides = dict(rig_overrides)
             if with_client:
                 overrides['start.settle_s'] = 3.0
-            _, wall, facts = run_one(controller, scenario, Path(out), timing=timing,
-                                     progress=False, env=env, rig_overrides=overrides,
-                                     live_view_port=port if where == 'recorder' else None,
-                                     rt_priority=rt_priority, cpu_by_node=True)
+            _, wall, facts = run_one(controller, scenario, Path(out), GraphOptions(
+                timing=timing, progress=False, env=env, rig_overrides=overrides,
+                live_view_port=port if where == 'recorder' else None,
+                rt_priority=rt_priority, cpu_by_node=True))
             viewer_cpu = (cpu_seconds(viewer.popen.pid) - cpu0 if viewer is not None
                           else float('nan'))
         finally:

@@ -97,7 +97,7 @@ def bench_rclpy(n: int) -> float:
     from hoist_msgs_py import dds_transport
     from hoist_msgs_py.ros_qos import qos_profile
 
-    from hoist_experiments.graph import pick_domain_id
+    from hoist_experiments.graph_processes import pick_domain_id
     os.environ.setdefault('ROS_DOMAIN_ID', str(pick_domain_id()))
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     dds_transport.configure()

@@ -36,9 +36,10 @@ from pathlib import Path
 import numpy as np
 
 import hiccup
-from hoist_experiments.graph import (REALTIME_WARMUP_SAMPLES, graph_environment, pick_domain_id,
-                                     realtime_summary,
-                                     run_one, start_fake_target, stop_nodes, stop_on_signals)
+from hoist_experiments.graph import GraphOptions, realtime_summary, run_one, start_fake_target
+from hoist_experiments.graph_params import REALTIME_WARMUP_SAMPLES
+from hoist_experiments.graph_processes import (graph_environment, pick_domain_id, stop_nodes,
+                                               stop_on_signals)
 from hoist_msgs_py.contract import RIG_APPLIED
 from hoist_msgs_py.node_runtime import DEFAULT_RT_PRIORITY
 from hoist_msgs_py.scenario import load_named_scenario
@@ -154,15 +155,12 @@ def run_case(args, scenario, env, overrides, nice, priority, ipc) -> dict:
                                              args.target_timeout_s)
             overrides.update(target_port=port, open_timeout_s=20.0)
         try:
-            record, wall, facts = run_one(args.controller, scenario, out, timing='realtime',
-                                          progress=False, executor=args.executor, env=env,
-                                          rig_overrides=overrides, layout=args.layout,
-                                          recorder=args.recorder, gc_mode=args.gc,
-                                          cpu_by_node=(args.cpu_by_node
-                                                       and args.layout == 'composed'),
-                                          niceness=nice, rig=args.rig,
-                                          rt_priority=args.rt_priority,
-                                          intra_process=ipc == 'on')
+            record, wall, facts = run_one(args.controller, scenario, out, GraphOptions(
+                timing='realtime', progress=False, executor=args.executor, env=env,
+                rig_overrides=overrides, layout=args.layout, recorder=args.recorder,
+                gc_mode=args.gc, cpu_by_node=args.cpu_by_node and args.layout == 'composed',
+                niceness=nice, rig=args.rig, rt_priority=args.rt_priority,
+                intra_process=ipc == 'on'))
         finally:
             if target is not None:
                 stop_nodes([target])

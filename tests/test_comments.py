@@ -39,7 +39,6 @@ TODO_ALLOWED = {
     'hoist_experiments/hoist_experiments/calibrate.py': 'issue 21 in the module docstring',
     'hoist_experiments/hoist_experiments/calibrate_cli.py': 'issue 21 in the module docstring',
     'hoist_experiments/hoist_experiments/calibrate_table3.py': 'issue 21 in the docstring',
-    'hoist_experiments/hoist_experiments/graph.py': 'median/max us of a chunk span',
 }
 
 

@@ -42,9 +42,10 @@ def _wait_for_text(path: Path, text: str, alive, timeout_s: float) -> bool:
 
 def test_kill_9_of_the_composed_process_puts_the_target_at_0_v_within_its_watchdog(tmp_path,
                                                                                    domain_id):
-    from hoist_experiments.graph import (find_executable, graph_environment, node_parameters,
-                                         start_container, start_fake_target, stop_nodes,
-                                         write_params_file)
+    from hoist_experiments.graph import start_fake_target
+    from hoist_experiments.graph_params import node_parameters, write_params_file
+    from hoist_experiments.graph_processes import (find_executable, graph_environment,
+                                                   start_container, stop_nodes)
     from hoist_msgs_py import contract
     from hoist_msgs_py.scenario import load_scenario
 

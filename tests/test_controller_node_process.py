@@ -82,7 +82,7 @@ def _finish(proc, timeout_s: float = 20.0) -> str:
     try:
         return proc.communicate(timeout=timeout_s)[0]
     except subprocess.TimeoutExpired:
-        from hoist_experiments.graph import process_stacks
+        from hoist_experiments.graph_processes import process_stacks
 
         stacks = process_stacks(proc.pid)
         proc.kill()

@@ -218,8 +218,10 @@ def kill_one(tmp_path: Path, domain: int, params: dict, victim: str, rig_wait_s:
     """Start the graph's processes as run_graph does, kill ``victim`` once this test has seen
     sample :data:`KILL_AT`; return (listener, processes, kill time, rig exit code, the exit
     codes of the others but the victim)."""
-    from hoist_experiments.graph import (NODES, find_executable, graph_environment, start_node,
-                                         stop_nodes, write_params_file)
+    from hoist_experiments.graph import NODES
+    from hoist_experiments.graph_params import write_params_file
+    from hoist_experiments.graph_processes import (find_executable, graph_environment,
+                                                   start_node, stop_nodes)
 
     env = graph_environment(domain, base={k: v for k, v in os.environ.items()
                                           if k != 'ROS_DOMAIN_ID'})
@@ -248,7 +250,7 @@ def kill_one(tmp_path: Path, domain: int, params: dict, victim: str, rig_wait_s:
 def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path, monkeypatch,
                                                                        domain_id):
     """The graph's processes started here (as run_graph starts them), the controller killed."""
-    from hoist_experiments.graph import node_parameters
+    from hoist_experiments.graph_params import node_parameters
 
     scenario, path = long_scenario()
     bag_dir = tmp_path / 'bag'
@@ -271,7 +273,8 @@ def test_kill_9_of_the_controller_rig_goes_safe_and_nodes_stop_cleanly(tmp_path,
 def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, monkeypatch,
                                                                     domain_id):
     """What hoist-experiment --mode graph runs per controller reports the abort and why."""
-    from hoist_experiments.graph import GraphError, graph_environment, run_one
+    from hoist_experiments.graph import GraphOptions, run_one
+    from hoist_experiments.graph_processes import GraphError, graph_environment
 
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -283,10 +286,10 @@ def test_kill_9_of_the_controller_run_graph_reports_the_run_aborted(tmp_path, mo
 
     def run() -> None:
         try:
-            result['value'] = run_one('pi', scenario, out, timing='lockstep', progress=False,
-                                      env=graph_environment(domain_id),
-                                      rig_overrides={'command_timeout_s': WATCHDOG_S},
-                                      layout='processes')   # one node to kill
+            result['value'] = run_one('pi', scenario, out, GraphOptions(
+                timing='lockstep', progress=False, env=graph_environment(domain_id),
+                rig_overrides={'command_timeout_s': WATCHDOG_S},
+                layout='processes'))   # one node to kill
         except GraphError as exc:
             result['error'] = exc
 
@@ -353,7 +356,7 @@ def test_kill_9_of_another_peer_never_stalls_the_rig(victim, tmp_path, monkeypat
     the run: exit 0, no fault, its watchdog (250 ms, lock-step) never tripped; the controller
     carries on without the dead observer (zero estimates, a warning).
     """
-    from hoist_experiments.graph import node_parameters
+    from hoist_experiments.graph_params import node_parameters
 
     scenario, path = long_scenario()
     domain = domain_id

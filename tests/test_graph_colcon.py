@@ -39,7 +39,7 @@ def test_colcon_build_and_start_each_executable_from_the_ament_index(
 
     from ament_index_python.packages import get_packages_with_prefixes
 
-    from hoist_experiments.graph import find_executable
+    from hoist_experiments.graph_processes import find_executable
     found = get_packages_with_prefixes()
     for pkg in PACKAGES:
         assert found.get(pkg) == str(install / pkg), (pkg, found.get(pkg))

@@ -6,18 +6,19 @@ import pytest
 
 
 def test_node_that_dies_at_start_is_named(tmp_path, tiny_scenario, ros_env):
-    from hoist_experiments.graph import GraphError, run_graph
+    from hoist_experiments.graph import GraphOptions, run_graph
+    from hoist_experiments.graph_processes import GraphError
 
     with pytest.raises(GraphError) as err:
-        run_graph(tiny_scenario, ['no_such_controller'], tmp_path, progress=False,
-                  env=dict(os.environ))
+        run_graph(tiny_scenario, ['no_such_controller'], tmp_path,
+                  GraphOptions(progress=False, env=dict(os.environ)))
     text = str(err.value)
     assert "'controller'" in text and 'exited with code 2' in text
     assert 'no_such_controller' in text            # the node's own stderr line
 
 
 def test_domain_and_discovery_kept_or_set(monkeypatch):
-    from hoist_experiments.graph import graph_environment
+    from hoist_experiments.graph_processes import graph_environment
 
     monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
     monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
@@ -48,7 +49,7 @@ def test_domain_and_discovery_kept_or_set(monkeypatch):
 def test_params_file_layout(tmp_path, tiny_scenario):
     import yaml
 
-    from hoist_experiments.graph import node_parameters, write_params_file
+    from hoist_experiments.graph_params import node_parameters, write_params_file
 
     params = node_parameters('mdobc', tiny_scenario, tmp_path / 's.yaml', tmp_path / 'bag',
                              None, 'lockstep')
@@ -65,20 +66,22 @@ def test_params_file_layout(tmp_path, tiny_scenario):
 
 
 def test_an_existing_bag_is_never_overwritten(tmp_path, tiny_scenario, ros_env):
-    from hoist_experiments.graph import GraphError, run_graph
+    from hoist_experiments.graph import GraphOptions, run_graph
+    from hoist_experiments.graph_processes import GraphError
 
     old = tmp_path / 'bags' / 'pi'
     old.mkdir(parents=True)
     (old / 'metadata.yaml').write_text('the only copy of an earlier run\n')
     with pytest.raises(GraphError, match='exists already'):
-        run_graph(tiny_scenario, ['pi'], tmp_path, progress=False, env=dict(os.environ))
+        run_graph(tiny_scenario, ['pi'], tmp_path,
+                  GraphOptions(progress=False, env=dict(os.environ)))
     assert (old / 'metadata.yaml').read_text() == 'the only copy of an earlier run\n'
 
 
 def test_the_params_files_carry_one_gain_set_to_the_observers_and_the_controller(
         tmp_path, tiny_scenario):
     from hoist_control.gains import Gains, gains_from_parameters
-    from hoist_experiments.graph import node_parameters
+    from hoist_experiments.graph_params import node_parameters
     from hoist_observers.cdo import CdoParams
     from hoist_observers.tdo import TdoParams
 

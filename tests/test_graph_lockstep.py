@@ -21,7 +21,7 @@ def graph_run(tmp_path_factory, tiny_overrides, new_domain_id):
     750 samples of each of the six controllers."""
     import os
 
-    from hoist_experiments.graph import run_graph
+    from hoist_experiments.graph import GraphOptions, run_graph
     from hoist_control.registry import CONTROLLERS
     from hoist_msgs_py.scenario import load_scenario
 
@@ -29,8 +29,8 @@ def graph_run(tmp_path_factory, tiny_overrides, new_domain_id):
     scenario = load_scenario(overrides=tiny_overrides)
     env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    records, wall = run_graph(scenario, list(CONTROLLERS), out, progress=False, env=env,
-                              layout='composed')
+    records, wall = run_graph(scenario, list(CONTROLLERS), out,
+                              GraphOptions(progress=False, env=env, layout='composed'))
     return scenario, out, records, wall
 
 
@@ -109,15 +109,15 @@ def test_processes_layout_gives_the_composed_bag_and_equals_offline(graph_run, t
     """
     import os
 
-    from hoist_experiments.graph import run_graph
+    from hoist_experiments.graph import GraphOptions, run_graph
     from hoist_experiments.offline import run_offline
 
     scenario, out1, _, _ = graph_run
     out2 = tmp_path_factory.mktemp('graph_processes')
     env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    records, _ = run_graph(scenario, ['mdobc'], out2, progress=False, env=env,
-                           layout='processes')
+    records, _ = run_graph(scenario, ['mdobc'], out2,
+                           GraphOptions(progress=False, env=env, layout='processes'))
     record = records['mdobc']
     assert 'aborted' not in record.meta
     assert record.meta['layout'] == 'processes'
@@ -142,7 +142,7 @@ def test_graph_bag_carries_the_scenario_for_hoist_analyze(graph_run):
     import yaml
 
     from hoist_experiments.analyze import SCENARIO_KEY, scenario_of
-    from hoist_experiments.graph import SCENARIO_METADATA_KEY
+    from hoist_msgs_py.contract import SCENARIO_METADATA_KEY
 
     scenario, out, records, _ = graph_run
     assert SCENARIO_METADATA_KEY == SCENARIO_KEY
@@ -171,15 +171,15 @@ def test_intra_process_off_gives_the_same_bags_for_every_controller(graph_run, t
     the six bags hold the same messages (topic, log time, bytes), /diagnostics aside."""
     import os
 
-    from hoist_experiments.graph import run_graph
+    from hoist_experiments.graph import GraphOptions, run_graph
     from hoist_control.registry import CONTROLLERS
 
     scenario, out_on, _, _ = graph_run
     out_off = tmp_path_factory.mktemp('graph_intra_off')
     env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    run_graph(scenario, list(CONTROLLERS), out_off, progress=False, env=env,
-              layout='composed', intra_process=False)
+    run_graph(scenario, list(CONTROLLERS), out_off,
+              GraphOptions(progress=False, env=env, layout='composed', intra_process=False))
     for controller in CONTROLLERS:
         a = _messages(out_on / 'bags' / controller)
         b = _messages(out_off / 'bags' / controller)
@@ -248,14 +248,15 @@ def test_a_reader_in_another_process_gets_every_message_with_intra_process_on(
     measurement subscriber than the graph has, this counter."""
     import os
 
-    from hoist_experiments.graph import run_one
+    from hoist_experiments.graph import GraphOptions, run_one
 
     domain = new_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     counter = _TopicCounter(domain)
     try:
-        run_one('mdobc', tiny_scenario, tmp_path, env=env, progress=False,
-                rig_overrides={'start.measurement_subscribers': 5, 'start.settle_s': 1.0})
+        run_one('mdobc', tiny_scenario, tmp_path, GraphOptions(
+            env=env, progress=False,
+            rig_overrides={'start.measurement_subscribers': 5, 'start.settle_s': 1.0}))
     finally:
         counter.close()
     bag = _messages(tmp_path / 'bags' / 'mdobc')

@@ -138,7 +138,8 @@ def test_a_signal_to_the_runner_mid_graph_leaves_no_node(sig, tmp_path, domain_i
 
 def test_stop_on_signals_turns_sighup_and_sigterm_into_keyboardinterrupt():
     code = ('import os, signal\n'
-            'from hoist_experiments.graph import Stopped, interrupted_exit_code, stop_on_signals\n'
+            'from hoist_experiments.graph_processes import (Stopped, interrupted_exit_code,\n'
+            '                                           stop_on_signals)\n'
             'stop_on_signals()\n'
             'for sig in (signal.SIGHUP, signal.SIGTERM):\n'
             '    try:\n'
@@ -147,7 +148,7 @@ def test_stop_on_signals_turns_sighup_and_sigterm_into_keyboardinterrupt():
             '    except KeyboardInterrupt as exc:\n'
             '        assert isinstance(exc, Stopped) and exc.signum == sig\n'
             '        print(exc, interrupted_exit_code(exc))\n'
-            '    import hoist_experiments.graph as g\n'
+            '    import hoist_experiments.graph_processes as g\n'
             '    g._stop_signal.clear()\n'
             'print("done")\n')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
@@ -159,7 +160,7 @@ def test_stop_on_signals_turns_sighup_and_sigterm_into_keyboardinterrupt():
 
 def test_a_second_stop_signal_does_not_cut_the_stop_short():
     code = ('import os, signal, time\n'
-            'from hoist_experiments.graph import stop_on_signals\n'
+            'from hoist_experiments.graph_processes import stop_on_signals\n'
             'stop_on_signals()\n'
             'try:\n'
             '    os.kill(os.getpid(), signal.SIGTERM)\n'
@@ -178,7 +179,7 @@ def test_a_child_whose_runner_died_before_prctl_ends_itself():
     """The race of PR_SET_PDEATHSIG: a parent that died before the setting took hold is seen
     from the child (its parent pid changed) and the child exits 125 before exec."""
     code = ('import os, subprocess, sys\n'
-            'from hoist_experiments import graph\n'
+            'from hoist_experiments import graph_processes as graph\n'
             'real = os.getpid\n'
             'os.getpid = lambda: -1          # the runner the child will not find\n'
             'setup = graph.child_setup()\n'
@@ -189,7 +190,7 @@ def test_a_child_whose_runner_died_before_prctl_ends_itself():
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 0, proc.stderr
-    from hoist_experiments.graph import EXIT_ORPHANED
+    from hoist_experiments.graph_processes import EXIT_ORPHANED
     assert proc.stdout.strip() == f"{EXIT_ORPHANED} ''", proc.stdout
 
 
@@ -198,7 +199,7 @@ def test_a_child_forked_from_another_thread_outlives_that_thread(tmp_path):
     thread (a test's runner thread) must not die with it, so it is not set there."""
     import threading
 
-    from hoist_experiments.graph import start_process, stop_nodes
+    from hoist_experiments.graph_processes import start_process, stop_nodes
 
     box = {}
     t = threading.Thread(target=lambda: box.update(p=start_process(

@@ -367,11 +367,12 @@ def test_bad_live_view_flags_are_named(argv, words, capsys):
 
 def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_scenario,
                                                                domain_id):
-    """``run_graph(..., live_view_port=P)``: the recorder's live view equals its bag, composed."""
+    """``GraphOptions(live_view_port=P)``: the recorder's live view equals its bag, composed."""
     import socket
     import threading
 
-    from hoist_experiments.graph import graph_environment, run_graph
+    from hoist_experiments.graph import GraphOptions, run_graph
+    from hoist_experiments.graph_processes import graph_environment
 
     with socket.socket() as s:                  # a free port (the graph binds it right after)
         s.bind(('127.0.0.1', 0))
@@ -401,8 +402,9 @@ def test_graph_with_live_view_serves_what_the_recorder_records(tmp_path, tiny_sc
         # The recorder serves the live view from its start; the runner never waits for a
         # client, so the rig's settle time after the graph connected (5 s here) gives the
         # client its time to connect and subscribe before the 0.23 s run.
-        records, _ = run_graph(tiny_scenario, ['pi'], tmp_path, progress=False, env=env,
-                               live_view_port=port, rig_overrides={'start.settle_s': 5.0})
+        records, _ = run_graph(tiny_scenario, ['pi'], tmp_path, GraphOptions(
+            progress=False, env=env, live_view_port=port,
+            rig_overrides={'start.settle_s': 5.0}))
     finally:
         stop.set()
         thread.join(30)

@@ -65,7 +65,7 @@ def test_the_readme_by_hand_graph_runs_from_the_rig_venv(rig_venv, procs, tmp_pa
     """The five commands of the README (Each node runs on its own), their parameter files,
     the short profile; the rig exits at its end, and the bag holds every sample."""
     from hoist_bags.bag_reader import read_run
-    from hoist_experiments.graph import LOCKSTEP_WATCHDOG_S
+    from hoist_experiments.graph_params import LOCKSTEP_WATCHDOG_S
     from hoist_msgs_py import contract as c
     from hoist_msgs_py.scenario import packaged_scenario_path
 

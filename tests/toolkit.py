@@ -47,7 +47,7 @@ class Procs:
 
     def run(self, argv: Sequence[Any], name: str, cwd: Optional[Path] = None) -> subprocess.Popen:
         """Start ``argv`` (any program) with its output into ``<log_dir>/<name>-<n>.log``."""
-        from hoist_experiments.graph import child_setup
+        from hoist_experiments.graph_processes import child_setup
 
         log = self.log_dir / f'{name}-{len(self.procs)}.log'
         with open(log, 'w') as fh:

@@ -17,7 +17,8 @@ _EXPORTS = {
     'write_results': 'hoist_experiments.results',
     'write_figures': 'hoist_experiments.figures',
     'SessionAnalysis': 'hoist_experiments.session',
-    'GraphError': 'hoist_experiments.graph',
+    'GraphError': 'hoist_experiments.graph_processes',
+    'GraphOptions': 'hoist_experiments.graph',
     'run_graph': 'hoist_experiments.graph',
 }
 

@@ -597,7 +597,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _run(args: Any, work: Callable[[], Any]) -> Tuple[Any, int]:
     """Run ``work()``; return ``(its result, 0)``, or ``(None, exit code)`` once said why."""
-    from hoist_experiments.graph import interrupted_exit_code
+    from hoist_experiments.graph_processes import interrupted_exit_code
     from hoist_experiments.sweep import SweepError
 
     try:
@@ -618,7 +618,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``hoist-calibrate``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from hoist_experiments.graph import stop_on_signals
+    from hoist_experiments.graph_processes import stop_on_signals
     stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
     try:
         priors = load_priors(args.priors)

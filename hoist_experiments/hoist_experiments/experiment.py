@@ -158,7 +158,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``hoist-experiment``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from hoist_experiments.graph import interrupted_exit_code, stop_on_signals
+    from hoist_experiments.graph_processes import interrupted_exit_code, stop_on_signals
     from hoist_msgs_py.scenario import ScenarioError, load_scenario
 
     stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C, nodes included
@@ -175,16 +175,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.mode == 'offline':
         records, wall = run_offline_all(scenario, args.controllers, args.seed)
     else:
-        from hoist_experiments.graph import GraphError, run_graph
-
-        extra = {} if args.live_view is None else {'live_view_port': args.live_view}
-        if args.rt_priority is not None:
-            extra['rt_priority'] = args.rt_priority
+        from hoist_experiments.graph import GraphOptions, run_graph
+        from hoist_experiments.graph_processes import GraphError
 
         try:
-            records, wall = run_graph(scenario, list(args.controllers), args.out,
-                                      seed=args.seed, timing=args.timing, progress=True,
-                                      layout=args.layout, **extra)
+            options = GraphOptions(seed=args.seed, timing=args.timing, progress=True,
+                                   layout=args.layout, rt_priority=args.rt_priority,
+                                   live_view_port=args.live_view)
+            records, wall = run_graph(scenario, list(args.controllers), args.out, options)
         except GraphError as exc:
             print(f'hoist-experiment: the graph failed: {exc}', file=sys.stderr)
             return 1

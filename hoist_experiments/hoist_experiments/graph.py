@@ -22,9 +22,15 @@ declares). Every generated params file is kept in
 ``OUT/graph/<controller>/`` and every process's output in ``OUT/logs/<controller>/<process>.log``
 (``container.log`` composed).
 
+Every option of a run is one :class:`GraphOptions` (frozen, checked when made). The parts:
+:mod:`~hoist_experiments.graph_processes` (environment, start, stop, stacks, signals),
+:mod:`~hoist_experiments.graph_params` (parameters and params files) and
+:mod:`~hoist_experiments.graph_watcher` (the runner's own node).
+
 Discovery: the processes get ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
 unless the caller's environment sets them, and UDP instead of Fast DDS's shared-memory
-transport (:mod:`hoist_msgs_py.dds_transport`; see :func:`graph_environment`).
+transport (:mod:`hoist_msgs_py.dds_transport`; see
+:func:`~hoist_experiments.graph_processes.graph_environment`).
 """
 
 from __future__ import annotations
@@ -32,39 +38,35 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
-import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+from types import MappingProxyType
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
-import yaml
+from hoist_experiments.graph_params import (CONNECT_TIMEOUT_S, START_SETTLE_ONE_PROCESS_S,
+                                            node_parameters, write_params_file,
+                                            write_scenario_yaml)
+from hoist_experiments.graph_processes import (DDS_ENV, GraphError, NodeProcess, cpu_seconds,
+                                               failure, find_executable, graph_environment,
+                                               start_container, start_node, start_process,
+                                               stop_nodes)
+from hoist_experiments.graph_watcher import Watcher, wait_connected, wait_recorder_then_start
+from hoist_msgs_py import contract
+from hoist_msgs_py.container import GC_MODES, SIM_TIME_MODES
+from hoist_msgs_py.node_runtime import DEFAULT_RT_PRIORITY, EXECUTORS
 
-from hoist_msgs_py import contract, dds_transport
-from hoist_msgs_py.contract import SCENARIO_METADATA_KEY, SCENARIO_NAME_METADATA_KEY
-from hoist_msgs_py.domains import DomainLeases
+__all__ = ['DEATH_GRACE_S', 'NODES', 'LAYOUTS', 'RECORDER_PLACES', 'LOOP_NODES', 'RIGS',
+           'CONTAINER', 'TIMINGS', 'PREFER', 'LIVE_VIEW_NICENESS', 'GraphOptionsError',
+           'GraphOptions', 'process_units', 'process_flags_for', 'realtime_summary', 'run_one',
+           'run_graph', 'start_fake_target', 'start_live_view']
 
-#: The environment variables by which a process joins the graph's DDS domain.
-DDS_ENV = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', dds_transport.PROFILE_ENV,
-           'FASTDDS_BUILTIN_TRANSPORTS')
-#: Wall-clock watchdog of the rig in a lock-step experiment, s. The rig's default (20 ms) is
-#: for a real rig; a lock-stepped simulation on a loaded machine must not abort a run for a
-#: scheduler hiccup, and the sim time does not advance while it waits. See docs/timing.md.
-LOCKSTEP_WATCHDOG_S = 5.0
-#: Controller's wait for an observer estimate in a lock-step experiment, s (< the watchdog).
-LOCKSTEP_ESTIMATE_TIMEOUT_S = 2.0
 #: After a node died mid-run, wait the rig's watchdog time plus this for the rig to report its
 #: fault and exit, s.
 DEATH_GRACE_S = 5.0
-#: Real time: samples run lock-step before the 1 kHz tick starts, so that every node has run
-#: (and JIT-loaded) its core once; the profile's idle start covers them. See docs/timing.md.
-REALTIME_WARMUP_SAMPLES = 100
-#: Longest wait for the graph to connect (includes the nodes' start-up and JIT warm-up), s.
-CONNECT_TIMEOUT_S = 90.0
-#: Longest wait for a node to stop after SIGINT, then after SIGTERM, s.
-STOP_TIMEOUT_S = 10.0
 #: The nodes of a graph run: (node name, package, executable).
 NODES: Tuple[Tuple[str, str, str], ...] = (
     ('recorder', 'hoist_bags', 'recorder'),
@@ -88,578 +90,154 @@ LOOP_NODES = ('tdo', 'cdo', 'controller', 'rig')
 RIGS = ('rig_sim', 'rig_driver')
 #: Name of the composed process (its log is ``OUT/logs/<controller>/container.log``).
 CONTAINER = 'container'
+#: The timings of a run: the rig waits for every command (lock-step) or ticks at 1 kHz.
+TIMINGS = ('lockstep', 'realtime')
+#: Where :func:`~hoist_experiments.graph_processes.find_executable` looks first.
+PREFER = ('venv', 'ament')
+#: A namespace: ROS name tokens separated by ``/`` (leading and trailing ``/`` are dropped).
+_NAMESPACE = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
 
 
-class GraphError(RuntimeError):
-    """A graph run failed: a node died, the graph never connected, or the bag is unusable."""
+class GraphOptionsError(GraphError, ValueError):
+    """A :class:`GraphOptions` field has a value no run can take; the message names it."""
 
 
-#: The domain this runner leased for itself (held until the process ends).
-_RUNNER_DOMAIN = DomainLeases()
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
-def pick_domain_id() -> int:
-    """Return ``ROS_DOMAIN_ID`` from the environment, else one leased for this process.
+@dataclass(frozen=True)
+class GraphOptions:
+    """How :func:`run_one` and :func:`run_graph` run the graph: every option, checked at once.
 
-    The lease comes from the machine-wide allocator (:mod:`hoist_msgs_py.domains`: a file lock
-    per id, shared with every checkout's tests and runners) and is held until the process
-    ends, so no other graph on this machine gets the id meanwhile.
-    """
-    text = os.environ.get('ROS_DOMAIN_ID', '').strip()
-    if text:
-        try:
-            value = int(text)
-        except ValueError:
-            raise GraphError(f'ROS_DOMAIN_ID={text!r} is not an integer') from None
-        if not 0 <= value <= 232:
-            raise GraphError(f'ROS_DOMAIN_ID={value} is outside 0..232')
-        return value
-    return _RUNNER_DOMAIN['graph']
-
-
-def graph_environment(domain_id: Optional[int] = None,
-                      base: Optional[Mapping[str, str]] = None) -> Dict[str, str]:
-    """Return the environment of the graph's processes.
-
-    ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` are kept if ``base`` (default
-    ``os.environ``) sets them; otherwise ``domain_id`` (or :func:`pick_domain_id`) and
-    ``LOCALHOST``. Then :func:`hoist_msgs_py.dds_transport.configure` replaces Fast DDS's
-    shared-memory transport by UDP (``LOCALHOST`` becomes the packaged loopback profile under
-    ``SYSTEM_DEFAULT``): a reader killed with SIGKILL can block every writer to it for 1 s on
-    shared memory. ``PYTHONUNBUFFERED`` is set so that node logs reach the log files at once.
-    """
-    env = dict(os.environ if base is None else base)
-    if not env.get('ROS_DOMAIN_ID', '').strip():
-        env['ROS_DOMAIN_ID'] = str(pick_domain_id() if domain_id is None else domain_id)
-    if not env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip():
-        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    dds_transport.configure(env)
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
-
-
-def find_executable(package: str, executable: str, prefer: str = 'venv') -> str:
-    """Return the path of a node executable.
-
-    Parameters
+    Attributes
     ----------
-    package, executable : str
-        As ``ros2 run <package> <executable>`` takes them.
+    seed : int, optional
+        Seed of the rig; None takes the scenario's.
+    timing : str
+        One of :data:`TIMINGS`.
+    progress : bool
+        Show a progress bar per controller.
+    namespace : str
+        Namespace of every node.
+    executor : str
+        The nodes' executor (:data:`hoist_msgs_py.node_runtime.EXECUTORS`).
+    max_steps : int
+        Stop the rig after this many samples (0: the whole profile).
     prefer : str
-        ``'venv'``: the console script next to ``sys.executable`` first, then the ament index;
-        ``'ament'``: only ``<prefix>/lib/<package>/<executable>`` from the ament index (what
-        ``ros2 run`` finds after a colcon build).
+        Where the executables are looked up first (:data:`PREFER`).
+    env : mapping, optional
+        Full environment of the processes, with an integer ``ROS_DOMAIN_ID``; None:
+        :func:`~hoist_experiments.graph_processes.graph_environment`.
+    rig_overrides : mapping, optional
+        Rig parameters to set, e.g. ``{'command_timeout_s': 0.05}`` or rig_driver's
+        ``target_port`` (:func:`start_fake_target`).
+    niceness : mapping, optional
+        Niceness by process name (:func:`process_units`).
+    gains : Gains, optional
+        A :class:`hoist_control.gains.Gains` with the observers' parameters, written to the
+        ``tdo``, ``cdo`` and ``controller`` params files; None: ``Gains()``.
+    layout : str
+        Which nodes share a process (:data:`LAYOUTS`, :func:`process_units`).
+    recorder : str
+        Where the recorder runs composed (:data:`RECORDER_PLACES`).
+    gc_mode : str
+        The container's ``--gc`` (:data:`hoist_msgs_py.container.GC_MODES`).
+    cpu_by_node : bool
+        The container accounts its callbacks' CPU time by node
+        (``facts['cpu_us_per_step_by_node']``).
+    rig : str
+        The rig's executable (:data:`RIGS`): ``rig_sim``, or ``rig_driver`` against a real-time
+        target the caller started; the driver gets no scenario parameters, the target has the
+        scenario.
+    rt_priority : int, optional
+        ``--rt-priority`` (0..99) of the process that holds the rig (the container; None: its
+        own, SCHED_FIFO at 50 in real time and none in lock-step; 0: normal scheduling), and
+        in the processes layout of the loop's processes (:func:`process_flags_for`).
+    sim_time : str
+        The container's ``--sim-time`` (:data:`hoist_msgs_py.container.SIM_TIME_MODES`;
+        ``'shared'``: one ``/clock`` subscription per container).
+    live_view_port : int, optional
+        The recorder serves the live view on ``ws://127.0.0.1:PORT`` (0..65535) while it
+        records (its ``live_view.port``); None: no live view.
+    intra_process : bool
+        The container's ``--intra-process`` (on: no DDS between the nodes it holds).
+    scenario_path : str, optional
+        Where the scenario came from (:func:`run_graph` stores it in the records' meta only).
 
     Raises
     ------
-    GraphError
-        If neither place has it.
+    GraphOptionsError
+        If a field has a value no run can take; the message names the field.
     """
-    if prefer == 'venv':
-        candidate = Path(sys.executable).parent / executable
-        if candidate.is_file() and os.access(candidate, os.X_OK):
-            return str(candidate)
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
-        prefix = get_package_prefix(package)
-    except (ImportError, LookupError, ValueError) as exc:
-        raise GraphError(f'executable {executable!r} of package {package!r}: not next to '
-                         f'{sys.executable} and not in the ament index ({exc})') from None
-    except PackageNotFoundError as exc:  # pragma: no cover - subclass of LookupError
-        raise GraphError(str(exc)) from None
-    candidate = Path(prefix) / 'lib' / package / executable
-    if not (candidate.is_file() and os.access(candidate, os.X_OK)):
-        raise GraphError(f'executable {executable!r}: package {package!r} is in the ament index '
-                         f'at {prefix} but {candidate} is missing or not executable')
-    return str(candidate)
 
+    seed: Optional[int] = None
+    timing: str = 'lockstep'
+    progress: bool = True
+    namespace: str = contract.DEFAULT_NAMESPACE
+    executor: str = 'events'
+    max_steps: int = 0
+    prefer: str = 'venv'
+    env: Optional[Mapping[str, str]] = None
+    rig_overrides: Optional[Mapping[str, Any]] = None
+    niceness: Optional[Mapping[str, int]] = None
+    gains: Any = None
+    layout: str = 'composed'
+    recorder: str = 'container'
+    gc_mode: str = 'freeze'
+    cpu_by_node: bool = False
+    rig: str = 'rig_sim'
+    rt_priority: Optional[int] = None
+    sim_time: str = 'shared'
+    live_view_port: Optional[int] = None
+    intra_process: bool = True
+    scenario_path: Optional[str] = None
 
-def write_params_file(path: Path, node_fqn: str, params: Mapping[str, Any]) -> Path:
-    """Write a ``--params-file`` YAML for one node (``{node_fqn: {ros__parameters: ...}}``)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, 'w', encoding='utf-8') as fh:
-        yaml.safe_dump({node_fqn: {'ros__parameters': dict(params)}}, fh, sort_keys=True)
-    return path
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> GraphOptionsError:
+            return GraphOptionsError(f'GraphOptions.{name} {why}, got {getattr(self, name)!r}')
 
-
-def design_parameters(scenario: Any) -> Dict[str, Any]:
-    """Return the ``design.<key>`` and ``dt_s`` parameters of the observers and controller."""
-    out: Dict[str, Any] = {f'design.{k}': float(v) for k, v in scenario.design.items()}
-    out['dt_s'] = float(scenario.dt_s)
-    return out
-
-
-#: Longest wait for ``py-spy dump`` of a hung process, s.
-STACK_DUMP_TIMEOUT_S = 30.0
-
-
-def process_stacks(pid: int) -> str:
-    """Return the Python and native stacks of every thread of process ``pid``.
-
-    ``py-spy dump --native`` (requirements.txt) for the threads that run Python, then, where
-    ``gdb`` is installed, its ``thread apply all bt`` for every thread (py-spy shows neither
-    the DDS threads nor native frames it cannot unwind). Where a tool is missing, not
-    permitted or too slow, the text says so instead. Never raises.
-    """
-    import shutil
-
-    exe = shutil.which('py-spy', path=str(Path(sys.executable).parent)) or shutil.which('py-spy')
-    parts = [_tool_output([exe, 'dump', '--native', '--pid', str(pid)]) if exe
-             else 'py-spy not found: no Python stacks']
-    gdb = shutil.which('gdb')
-    if gdb is not None:
-        parts.append('--- gdb: thread apply all bt ---\n' + _tool_output(
-            [gdb, '-p', str(pid), '-batch', '-nx', '-ex', 'thread apply all bt']))
-    return '\n'.join(parts)
-
-
-def _tool_output(cmd: List[str]) -> str:
-    """Return what ``cmd`` printed, or why it could not run (never raises)."""
-    try:
-        run = subprocess.run(cmd, capture_output=True, text=True, timeout=STACK_DUMP_TIMEOUT_S)
-    except (OSError, subprocess.SubprocessError) as exc:
-        return f'no stacks from {Path(cmd[0]).name} ({exc})'
-    return (run.stdout + run.stderr).strip()
-
-
-def dump_stacks(proc: 'NodeProcess') -> None:
-    """Append the stacks of every thread of ``proc`` (:func:`process_stacks`) to its log."""
-    text = process_stacks(proc.popen.pid)
-    try:
-        with open(proc.log_path, 'a', encoding='utf-8') as fh:
-            fh.write(f'\n--- {proc.name} did not stop on SIGINT and SIGTERM; its stacks '
-                     f'before SIGKILL ---\n{text}\n')
-    except OSError as exc:
-        sys.stderr.write(f'{proc.name}: no stack dump ({exc})\n{text}\n')
-
-
-@dataclass
-class NodeProcess:
-    """One started node process and where its output goes."""
-
-    name: str
-    argv: List[str]
-    log_path: Path
-    popen: subprocess.Popen
-    log_file: Any = None
-
-    def tail(self, n: int = 15) -> str:
-        """Return the last ``n`` lines of the node's output."""
-        try:
-            if self.log_file is not None:
-                self.log_file.flush()
-            lines = self.log_path.read_text(encoding='utf-8', errors='replace').splitlines()
-        except OSError:
-            return '(no output)'
-        return '\n'.join(lines[-n:]) or '(no output)'
-
-
-def ros_args(namespace: str, params_file: Path, extra: Sequence[str] = ()) -> List[str]:
-    """Return a node's ``--ros-args -r __ns:=... --params-file ...`` (alone or composed)."""
-    return ['--ros-args', '-r', f'__ns:={namespace}', '--params-file', str(params_file),
-            *extra]
-
-
-def start_node(name: str, executable_path: str, namespace: str, params_file: Path,
-               log_path: Path, env: Mapping[str, str],
-               extra_ros_args: Sequence[str] = (), niceness: int = 0,
-               flags: Sequence[str] = ()) -> NodeProcess:
-    """Start a node process with ``--ros-args -r __ns:=... --params-file ...``.
-
-    ``niceness`` > 0 lowers the process's scheduling priority (``os.nice``); ``flags`` are
-    the process's own (``--rt-priority N``: :func:`hoist_msgs_py.node_runtime.process_flags`).
-    """
-    argv = [executable_path, *flags, *ros_args(namespace, params_file, extra_ros_args)]
-    return start_process(name, argv, log_path, env, niceness)
-
-
-def start_container(name: str, container_path: str,
-                    nodes: Sequence[Tuple[str, str, Path]], log_path: Path,
-                    env: Mapping[str, str], options: Sequence[str] = (),
-                    niceness: int = 0) -> NodeProcess:
-    """Start ``hoist_container`` with ``nodes`` (``(node, namespace, params file)``) composed.
-
-    Each node gets the same ``--ros-args`` as :func:`start_node` gives it alone;
-    ``options`` are the container's own (``--gc``, ``--cpu-report`` ...).
-    """
-    argv = [container_path, *options]
-    for node, namespace, params_file in nodes:
-        argv += ['--node', node, *ros_args(namespace, params_file)]
-    return start_process(name, argv, log_path, env, niceness)
-
-
-#: The signal a node process gets when its runner dies (Linux ``PR_SET_PDEATHSIG``): the
-#: node's clean stop, bounded by its teardown deadline (node_runtime.TEARDOWN_TIMEOUT_S).
-PARENT_DEATH_SIGNAL = signal.SIGTERM
-#: ``prctl`` option that sets the parent-death signal (linux/prctl.h).
-PR_SET_PDEATHSIG = 1
-#: Exit code of a child whose runner died before it could be told to follow it.
-EXIT_ORPHANED = 125
-
-
-def _load_prctl() -> Any:
-    """Return libc's ``prctl`` (ctypes), or None where the platform has none."""
-    if not sys.platform.startswith('linux'):
-        return None
-    try:
-        import ctypes
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-
-
-_PRCTL = _load_prctl()
-
-
-def child_setup(niceness: int = 0) -> Optional[Any]:
-    """Return the ``preexec_fn`` of a node process: niceness, and death with its runner.
-
-    The child gets :data:`PARENT_DEATH_SIGNAL` when the runner's process ends, even by
-    SIGKILL, and ends itself at once if the runner died before the setting took hold (its
-    parent is then no longer the runner). Linux delivers the signal when the *thread* that
-    forked the child ends, so it is set only when forking from the main thread (which lives
-    as long as the process); elsewhere, and where prctl is missing, only ``niceness`` is set.
-    Returns None when there is nothing to do.
-    """
-    import threading
-
-    parent = os.getpid()
-    pdeath = _PRCTL is not None and threading.current_thread() is threading.main_thread()
-    if not pdeath and not niceness:
-        return None
-
-    def setup() -> None:
-        if niceness:
-            os.nice(niceness)
-        if pdeath:
-            _PRCTL(PR_SET_PDEATHSIG, int(PARENT_DEATH_SIGNAL), 0, 0, 0)
-            if os.getppid() != parent:          # the runner died before prctl took hold
-                os._exit(EXIT_ORPHANED)
-    return setup
-
-
-def start_process(name: str, argv: Sequence[str], log_path: Path, env: Mapping[str, str],
-                  niceness: int = 0) -> NodeProcess:
-    """Start ``argv`` with its output into ``log_path``, in a process group of its own.
-
-    ``niceness`` > 0 lowers the process's priority; < 0 raises it (``os.nice``; that needs
-    CAP_SYS_NICE, the real-time loop's lever on a shared machine: docs/timing.md). The
-    process ends with its runner (:func:`child_setup`). Its own process group keeps a
-    terminal's Ctrl-C to the runner, which stops the nodes in order (:func:`stop_nodes`).
-    """
-    argv = list(argv)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    log_file = open(log_path, 'w', encoding='utf-8')
-    popen = subprocess.Popen(argv, stdout=log_file, stderr=subprocess.STDOUT, env=dict(env),
-                             stdin=subprocess.DEVNULL, preexec_fn=child_setup(niceness),
-                             process_group=0)
-    return NodeProcess(name, argv, log_path, popen, log_file)
-
-
-#: Signals a runner turns into the clean stop SIGINT takes (:func:`stop_on_signals`).
-STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
-
-
-class Stopped(KeyboardInterrupt):
-    """Raised in the main thread by a SIGTERM or SIGHUP (:func:`stop_on_signals`)."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(f'stopped by {signal.Signals(signum).name}')
-        self.signum = signum
-
-
-_stop_signal: List[int] = []
-
-
-def _on_stop_signal(signum: int, frame: Any) -> None:
-    if _stop_signal:                # the stop is under way: let it finish in order
-        sys.stderr.write(f'{signal.Signals(signum).name}: already stopping\n')
-        return
-    _stop_signal.append(signum)
-    raise Stopped(signum)
-
-
-def stop_on_signals() -> None:
-    """Make SIGTERM and SIGHUP take the path of SIGINT in this process.
-
-    Each raises a KeyboardInterrupt (:class:`Stopped`), so every ``finally`` runs and
-    :func:`run_one` stops its nodes in order. The first one raises; later ones are ignored
-    while the stop goes on (SIGINT still raises). Call it from the main thread of a runner
-    (a console script or a bench).
-    """
-    for sig in STOP_SIGNALS:
-        signal.signal(sig, _on_stop_signal)
-
-
-def interrupted_exit_code(exc: BaseException) -> int:
-    """Return a runner's exit code after ``exc``: 128 + the signal (SIGINT: 130)."""
-    return 128 + int(getattr(exc, 'signum', signal.SIGINT))
-
-
-def cpu_seconds(pid: int) -> float:
-    """Return the CPU time (user + system) a live process has used, s (NaN if unknown)."""
-    try:
-        with open(f'/proc/{pid}/stat', encoding='ascii') as fh:
-            fields = fh.read().rsplit(')', 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-    except (OSError, ValueError, IndexError):
-        return math.nan
-
-
-def stop_nodes(procs: Iterable[NodeProcess], timeout_s: float = STOP_TIMEOUT_S) -> Dict[str, int]:
-    """Stop node processes: SIGINT, then SIGTERM, then SIGKILL; return their exit codes.
-
-    A process still alive ``timeout_s`` after SIGTERM has its stacks written into its log
-    (:func:`dump_stacks`) before it is killed: where it hung is the first thing to know.
-    """
-    procs = [p for p in procs]
-    for p in procs:
-        if p.popen.poll() is None:
-            p.popen.send_signal(signal.SIGINT)
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        deadline = time.monotonic() + timeout_s
-        for p in procs:
+        for name, choices in (('timing', TIMINGS), ('executor', EXECUTORS), ('prefer', PREFER),
+                              ('layout', LAYOUTS), ('recorder', RECORDER_PLACES),
+                              ('gc_mode', GC_MODES), ('rig', RIGS),
+                              ('sim_time', SIM_TIME_MODES)):
+            if getattr(self, name) not in choices:
+                raise bad(name, f'must be one of {", ".join(choices)}')
+        for name in ('progress', 'cpu_by_node', 'intra_process'):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, 'must be True or False')
+        if self.seed is not None and not _is_int(self.seed):
+            raise bad('seed', 'must be an integer or None')
+        if not _is_int(self.max_steps) or self.max_steps < 0:
+            raise bad('max_steps', 'must be an integer >= 0 (0: the whole profile)')
+        if self.rt_priority is not None and not (_is_int(self.rt_priority)
+                                                 and 0 <= self.rt_priority <= 99):
+            raise bad('rt_priority', 'must be an integer in 0..99 or None')
+        if self.live_view_port is not None and not (_is_int(self.live_view_port)
+                                                    and 0 <= self.live_view_port <= 65535):
+            raise bad('live_view_port', 'must be a port in 0..65535 or None')
+        if not isinstance(self.namespace, str) or not _NAMESPACE.fullmatch(
+                self.namespace.strip('/')):
+            raise bad('namespace', 'must be a ROS namespace (names of letters, digits and _ '
+                      'between /)')
+        if self.scenario_path is not None and not isinstance(self.scenario_path, (str, Path)):
+            raise bad('scenario_path', 'must be a path or None')
+        for name in ('env', 'rig_overrides', 'niceness'):
+            value = getattr(self, name)
+            if value is not None:
+                if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+                    raise bad(name, 'must be a mapping with str keys or None')
+                # frozen all the way down: a copy the caller cannot change under the run
+                object.__setattr__(self, name, MappingProxyType(dict(value)))
+        if self.env is not None:
             try:
-                p.popen.wait(max(deadline - time.monotonic(), 0.01))
-            except subprocess.TimeoutExpired:
-                pass
-        alive = [p for p in procs if p.popen.poll() is None]
-        if not alive:
-            break
-        for p in alive:
-            if sig == signal.SIGKILL:
-                dump_stacks(p)
-            p.popen.send_signal(sig)
-    codes = {}
-    for p in procs:
-        try:
-            codes[p.name] = p.popen.wait(timeout_s)
-        except subprocess.TimeoutExpired:  # pragma: no cover - SIGKILL does not fail
-            codes[p.name] = -9
-        if p.log_file is not None:
-            p.log_file.close()
-            p.log_file = None
-    return codes
-
-
-@dataclass
-class _Watcher:
-    """The runner's own rclpy node: graph introspection and the nodes' typed facts.
-
-    It reads ``RIG_STATISTICS`` (:attr:`rig_statistics`, channel name to number), ``RIG_ERROR``
-    (:attr:`rig_error`) and ``RECORDER_MATCHED`` (:attr:`recorder_matched`, resolved topic to
-    matched publishers); all three are latched, so it has their newest values whenever it
-    joins. It does not read ``/diagnostics``: that is for people and monitors.
-    """
-
-    domain_id: int
-    namespace: str
-    context: Any = None
-    node: Any = None
-    executor: Any = None
-    rig_statistics: Dict[str, float] = field(default_factory=dict)
-    rig_error: str = ''
-    recorder_matched: Optional[Dict[str, int]] = None
-
-    def __enter__(self) -> '_Watcher':
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import String
-
-        from hoist_msgs_py.ros_qos import qos_profile
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=self.domain_id,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('graph_runner', namespace=self.namespace,
-                                      context=self.context, start_parameter_services=False)
-        for topic, msg_type, callback in (
-                (contract.RIG_STATISTICS, JointState, self._on_statistics),
-                (contract.RIG_ERROR, String, self._on_error),
-                (contract.RECORDER_MATCHED, JointState, self._on_matched)):
-            self.node.create_subscription(msg_type, topic.name, callback,
-                                          qos_profile(topic.qos))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        import rclpy
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-    def _on_statistics(self, msg: Any) -> None:
-        from hoist_msgs_py.records import RecordError, by_name
-        try:
-            self.rig_statistics = by_name(contract.RIG_STATISTICS, msg)
-        except RecordError as exc:          # another rig's contract: say so, keep the last
-            self.node.get_logger().warning(f'ignored a rig/statistics record: {exc}')
-
-    def _on_error(self, msg: Any) -> None:
-        self.rig_error = str(msg.data)
-
-    def _on_matched(self, msg: Any) -> None:
-        self.recorder_matched = {str(n): int(c) for n, c in zip(msg.name, msg.position)
-                                 if math.isfinite(c)}
-
-    def rig_fact(self, name: str, default: float = math.nan) -> float:
-        """Return the newest ``RIG_STATISTICS`` value ``name`` (``default`` if none or NaN)."""
-        value = self.rig_statistics.get(name, math.nan)
-        return value if math.isfinite(value) else default
-
-    def spin(self, seconds: float) -> None:
-        """Process callbacks for about ``seconds``."""
-        end = time.monotonic() + seconds
-        while True:
-            left = end - time.monotonic()
-            if left <= 0:
-                break
-            self.executor.spin_once(timeout_sec=left)
-
-    def unmatched_by_recorder(self, topics: Sequence[str]) -> List[str]:
-        """Return which of ``topics`` (resolved) the recorder reports no publisher on yet."""
-        matched = self.recorder_matched or {}
-        return [t for t in topics if matched.get(t, 0) < 1]
-
-    def call_trigger(self, service: str, timeout_s: float) -> Tuple[bool, str]:
-        """Call a std_srvs/Trigger service of the graph; (False, why) if it did not answer."""
-        from std_srvs.srv import Trigger
-        client = self.node.create_client(Trigger, service)
-        try:
-            t_end = time.monotonic() + timeout_s
-            while not client.service_is_ready():
-                if time.monotonic() > t_end:
-                    return False, f'service {service} not available within {timeout_s:g} s'
-                self.spin(0.05)
-            future = client.call_async(Trigger.Request())
-            while not future.done():
-                if time.monotonic() > t_end:
-                    return False, f'service {service} did not answer within {timeout_s:g} s'
-                self.executor.spin_once(timeout_sec=0.05)
-            res = future.result()
-            return bool(res.success), str(res.message)
-        finally:
-            self.node.destroy_client(client)
-
-    def missing_links(self, expected: Sequence[Tuple[str, str, str]]) -> List[str]:
-        """Return what of ``expected`` (kind, topic, node) the graph does not show yet."""
-        missing = []
-        for kind, topic, node in expected:
-            if kind == 'pub':
-                infos = self.node.get_publishers_info_by_topic(topic)
-            else:
-                infos = self.node.get_subscriptions_info_by_topic(topic)
-            if not any(i.node_name == node for i in infos):
-                missing.append(f'{node} has no {"publisher" if kind == "pub" else "subscription"}'
-                               f' on {topic}')
-        return missing
-
-
-def expected_links(namespace: str) -> List[Tuple[str, str, str]]:
-    """Return the (kind, topic, node) pairs a connected graph shows, rig excluded."""
-    names = {t: n for n, t in contract.topics_by_name(namespace).items()}
-    r = {t: names[t] for t in contract.ALL_TOPICS}
-    links = [('sub', r[t], 'recorder') for t in contract.ALL_TOPICS]
-    links += [('sub', r[contract.RIG_MEASUREMENT], n) for n in ('tdo', 'cdo', 'controller')]
-    links += [('pub', r[contract.TDO_ESTIMATE], 'tdo'), ('pub', r[contract.CDO_ESTIMATE], 'cdo'),
-              ('pub', r[contract.VALVE_COMMAND], 'controller')]
-    return links
-
-
-def recorded_topics(namespace: str) -> List[str]:
-    """Return the resolved topics the recorder must have matched a publisher on before sample 0.
-
-    Every sample topic (``RECORD_TOPICS``: the graph always runs both observers, so their
-    estimates are recorded whichever controller runs) and ``/clock``; ``/diagnostics`` is the
-    status, not the run.
-    """
-    names = {t: n for n, t in contract.topics_by_name(namespace).items()}
-    return [names[t] for t in contract.RECORD_TOPICS + (contract.CLOCK,)]
-
-
-def _scenario_yaml(scenario: Any, path: Path) -> Path:
-    data = scenario.to_dict()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, 'w', encoding='utf-8') as fh:
-        yaml.safe_dump(data, fh, sort_keys=False)
-    return path
-
-
-#: Seconds the rig waits after its own matches before sample 0 (discovery of the other pairs).
-START_SETTLE_S = 2.0
-#: The recorder's chunk span in a graph run, s of samples (the recorder's default is 0.1 s).
-#: Composed, the recorder closes its chunks on the tick's thread: closing a 0.1 s chunk cost a
-#: median 556 us (max 794 us), a 0.02 s one 80 us (max 280 us), for 0.7 % more file
-#: (docs/timing.md); a command that waits 0.6 ms behind a chunk close misses its 1 ms tick.
-RECORDER_CHUNK_SPAN_S = 0.02
-#: The same when every node is in one process: one DDS participant, no discovery between the
-#: pairs (the recorder's reported matches still gate rig/start).
-START_SETTLE_ONE_PROCESS_S = 0.2
-
-
-def node_parameters(controller: str, scenario: Any, scenario_file: Path, bag_dir: Path,
-                    seed: Optional[int], timing: str, executor: str = 'events',
-                    max_steps: int = 0, gains: Any = None) -> Dict[str, Dict[str, Any]]:
-    """Return the ROS parameters of every node of one graph run, keyed by node name.
-
-    ``gains`` (a :class:`hoist_control.gains.Gains`, default ``Gains()``) is written whole: the
-    observers get their own parameters from ``gains.tdo`` / ``gains.cdo`` and the controller
-    every ``gains.<name>``, so the stability conditions the controller checks at start are
-    checked on exactly what the observers run with.
-    """
-    from hoist_control.gains import Gains, gains_to_parameters, observer_parameters
-
-    gains = Gains() if gains is None else gains
-    own = observer_parameters(gains)
-    design = design_parameters(scenario)
-    lockstep = timing == 'lockstep'
-    rig = {
-        'timing': timing, 'scenario': str(scenario_file), 'seed': -1 if seed is None else seed,
-        'overrides': '', 'exit_at_end': True, 'exit_on_fault': True, 'publish_clock': True,
-        # configure and activate at start, whatever the rig's own default (rig_driver: false)
-        'autostart': True,
-        'command_timeout_s': LOCKSTEP_WATCHDOG_S if lockstep else 0.020,
-        'start.measurement_subscribers': 4, 'start.command_publishers': 1,
-        # Settle after the rig's own matches: the other pairs (recorder <-> controller above
-        # all) may still be discovering on a loaded machine; once a recorder matched the
-        # controller's commands only after 1.6 s of running (0.5 s settle).
-        'start.settle_s': START_SETTLE_S, 'start.timeout_s': CONNECT_TIMEOUT_S,
-        'first_command_timeout_s': 30.0 if lockstep else 0.0,
-        'max_steps': int(max_steps), 'executor': executor,
-        'realtime_warmup_samples': 0 if lockstep else REALTIME_WARMUP_SAMPLES,
-    }
-    observer = dict(design, use_sim_time=True, executor=executor)
-    ctrl = dict(design, use_sim_time=True, executor=executor, controller=controller)
-    ctrl.update({f'gains.{k}': v for k, v in gains_to_parameters(gains).items()})
-    if lockstep:
-        ctrl['estimate_timeout_s'] = LOCKSTEP_ESTIMATE_TIMEOUT_S
-    recorder = {'use_sim_time': True, 'output': str(bag_dir), 'label': controller,
-                'chunk_span_s': RECORDER_CHUNK_SPAN_S,
-                'metadata': [f'controller={controller}', 'mode=graph', f'timing={timing}',
-                             f'seed={"scenario" if seed is None else seed}',
-                             f'{SCENARIO_NAME_METADATA_KEY}={getattr(scenario, "name", "")}',
-                             f'{SCENARIO_METADATA_KEY}={scenario_json(scenario)}']}
-    return {'recorder': recorder, 'tdo': dict(observer, **own['tdo']),
-            'cdo': dict(observer, **own['cdo']), 'controller': ctrl, 'rig': rig}
-
-
-def scenario_json(scenario: Any) -> str:
-    """Return the scenario as the JSON text of the bag's ``hoist.scenario`` custom data.
-
-    ``hoist-analyze`` of the bag writes it back into ``metadata.json`` (see
-    :func:`hoist_experiments.analyze.scenario_of`); floats survive the round trip exactly.
-    """
-    return json.dumps(scenario.to_dict(), sort_keys=True, separators=(',', ':'))
-
-
-def _fail(reason: str, procs: Sequence[NodeProcess], culprit: Optional[NodeProcess]) -> GraphError:
-    text = reason
-    if culprit is not None:
-        text += f'\n--- last lines of {culprit.name} ({culprit.log_path}) ---\n{culprit.tail()}'
-    return GraphError(text)
+                int(self.env['ROS_DOMAIN_ID'])
+            except (KeyError, TypeError, ValueError):
+                raise GraphOptionsError(
+                    'GraphOptions.env must set ROS_DOMAIN_ID to an integer (graph_environment() '
+                    f"makes such an environment), got {self.env.get('ROS_DOMAIN_ID')!r}") from None
+        if self.niceness is not None and not all(_is_int(v) for v in self.niceness.values()):
+            raise bad('niceness', 'must map process names to integers')
 
 
 def start_fake_target(out_dir: Path, env: Mapping[str, str], scenario: Any,
@@ -678,7 +256,7 @@ def start_fake_target(out_dir: Path, env: Mapping[str, str], scenario: Any,
         If it exits or does not report its port within ``timeout_s``.
     """
     out_dir = Path(out_dir)
-    scen = _scenario_yaml(scenario, out_dir / 'target' / 'scenario.yaml')
+    scen = write_scenario_yaml(scenario, out_dir / 'target' / 'scenario.yaml')
     port_file = out_dir / 'target' / 'port'
     argv = [find_executable('hoist_plant', 'fake_rig_target', prefer), '--port', '0',
             '--bind', '127.0.0.1', '--mode', mode, '--scenario', str(scen),
@@ -690,8 +268,8 @@ def start_fake_target(out_dir: Path, env: Mapping[str, str], scenario: Any,
     while not port_file.exists():
         if proc.popen.poll() is not None or time.monotonic() > t_end:
             stop_nodes([proc])
-            raise _fail(f'fake_rig_target did not report its port within {timeout_s:g} s',
-                        [proc], proc)
+            raise failure(f'fake_rig_target did not report its port within {timeout_s:g} s',
+                          proc)
         time.sleep(0.05)
     return proc, int(port_file.read_text(encoding='ascii'))
 
@@ -729,8 +307,6 @@ def process_flags_for(node: str, timing: str, rt_priority: Optional[int]) -> Lis
     no ``timing`` parameter of their own to default on), the recorder none. Lock-step: only the
     rig, and only a priority given (None: its own default, normal scheduling).
     """
-    from hoist_msgs_py.node_runtime import DEFAULT_RT_PRIORITY
-
     if timing == 'realtime' and node in LOOP_NODES:
         return ['--rt-priority', str(int(DEFAULT_RT_PRIORITY if rt_priority is None
                                          else rt_priority))]
@@ -763,35 +339,39 @@ def realtime_summary(statistics: Mapping[str, float]) -> Dict[str, Any]:
     return out
 
 
-def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] = None,
-            timing: str = 'lockstep', progress: bool = True,
-            namespace: str = contract.DEFAULT_NAMESPACE, executor: str = 'events',
-            max_steps: int = 0, prefer: str = 'venv',
-            env: Optional[Mapping[str, str]] = None,
-            rig_overrides: Optional[Mapping[str, Any]] = None,
-            niceness: Optional[Mapping[str, int]] = None, gains: Any = None,
-            layout: str = 'composed', recorder: str = 'container', gc_mode: str = 'freeze',
-            cpu_by_node: bool = False, rig: str = 'rig_sim',
-            rt_priority: Optional[int] = None,
-            sim_time: str = 'shared', live_view_port: Optional[int] = None,
-            intra_process: bool = True) -> Tuple[Any, float, Dict[str, Any]]:
+def _container_cpu_facts(cpu_file: Path, steps: int) -> Dict[str, Any]:
+    """Return the facts of the container's ``--cpu-report`` file after a run of ``steps``."""
+    k_all = max(steps, 1)
+    by_node = json.loads(cpu_file.read_text(encoding='utf-8'))
+    nodes = by_node['nodes']
+    return {
+        # Without each node's longest call: the rig's first tick compiles its model.
+        'cpu_us_per_step_by_node': {n: (v['cpu_s'] - v['max_call_s']) / k_all * 1e6
+                                    for n, v in nodes.items()},
+        'cpu_us_per_step_container': by_node['process_cpu_s'] / k_all * 1e6,
+        'cpu_max_call_ms_by_node': {n: v['max_call_s'] * 1e3 for n, v in nodes.items()},
+        'cpu_max_call_by_node': {n: v.get('max_call', '') for n, v in nodes.items()},
+        'wall_top_by_node': {n: v.get('wall_top', []) for n, v in nodes.items()},
+        'executor_gap_top': by_node.get('gap_top', []),
+        'gc_by_generation': by_node.get('gc', {}),
+        'page_faults': by_node.get('page_faults', {}),
+    }
+
+
+def run_one(controller: str, scenario: Any, out_dir: Path,
+            options: Optional[GraphOptions] = None) -> Tuple[Any, float, Dict[str, Any]]:
     """Run the graph for one controller; return (RunRecord, wall_s, facts).
 
-    ``layout`` (:data:`LAYOUTS`) and ``recorder`` (:data:`RECORDER_PLACES`) say which nodes
-    share a process (:func:`process_units`); ``gc_mode`` is the container's ``--gc`` and
-    ``rt_priority`` the ``--rt-priority`` of the process that holds the rig (the container;
-    None: its own, SCHED_FIFO at 50 in real time and none in lock-step; 0: normal
-    scheduling), and in the processes layout of the loop's processes
-    (:func:`process_flags_for`), and
-    ``sim_time`` its ``--sim-time`` (``'shared'``: one ``/clock`` subscription per container)
-    and ``intra_process`` its ``--intra-process`` (on: no DDS between the nodes it holds);
-    ``live_view_port``: the recorder serves the live view on ``ws://127.0.0.1:PORT`` while it
-    records (its ``live_view.port``; None: no live view);
-    ``cpu_by_node`` has the container account its callbacks' CPU time by node
-    (``facts['cpu_us_per_step_by_node']``). ``niceness`` is keyed by process name. ``rig`` is
-    the rig's executable: ``rig_sim``, or ``rig_driver`` against a real-time target the caller
-    started (``rig_overrides`` gives its ``target_port`` ...; :func:`start_fake_target`); the
-    driver gets no scenario parameters, the target has the scenario.
+    Parameters
+    ----------
+    controller : str
+        The controller the ``controller`` node runs.
+    scenario : Scenario
+        The scenario (written to ``OUT/graph/scenario.yaml`` for the rig).
+    out_dir : path
+        Output directory; the bag lands in ``OUT/bags/<controller>/``.
+    options : GraphOptions, optional
+        How to run it (None: ``GraphOptions()``); ``scenario_path`` is :func:`run_graph`'s.
 
     Raises
     ------
@@ -801,6 +381,7 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     """
     from hoist_bags.bag_reader import read_run
 
+    o = GraphOptions() if options is None else options
     out_dir = Path(out_dir)
     gdir = out_dir / 'graph' / controller
     bag_dir = out_dir / 'bags' / controller
@@ -808,41 +389,39 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
         # Never overwrite a recorded run: that bag may be the only copy of it.
         raise GraphError(f'{bag_dir} exists already: choose another --out directory or move '
                          'the old run away (recorded bags are never overwritten)')
-    env = dict(graph_environment() if env is None else env)
+    env = dict(graph_environment() if o.env is None else o.env)
     domain_id = int(env['ROS_DOMAIN_ID'])
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
-    scen_file = _scenario_yaml(scenario, out_dir / 'graph' / 'scenario.yaml')
-    params = node_parameters(controller, scenario, scen_file, bag_dir, seed, timing, executor,
-                             max_steps, gains)
+    scen_file = write_scenario_yaml(scenario, out_dir / 'graph' / 'scenario.yaml')
+    params = node_parameters(controller, scenario, scen_file, bag_dir, o.seed, o.timing,
+                             o.executor, o.max_steps, o.gains)
     # The rig also waits for rig/start, which this runner calls once the recorder has matched a
     # publisher on every topic it records (the settle time stays as a floor). Not in
     # node_parameters: whoever starts the nodes from those alone has no one to call it.
     params['rig']['start.hold'] = True
-    if live_view_port is not None:
-        params['recorder']['live_view.port'] = int(live_view_port)
-    if rig not in RIGS:
-        raise GraphError(f'rig must be one of {", ".join(RIGS)}, got {rig!r}')
-    if rig != 'rig_sim':
+    if o.live_view_port is not None:
+        params['recorder']['live_view.port'] = o.live_view_port
+    if o.rig != 'rig_sim':
         for key in ('scenario', 'seed', 'overrides'):
             params['rig'].pop(key)
-    units = process_units(layout, recorder)
+    units = process_units(o.layout, o.recorder)
     if len(units) == 1:
         params['rig']['start.settle_s'] = START_SETTLE_ONE_PROCESS_S
-    params['rig'].update(rig_overrides or {})
-    ns = '/' + namespace.strip('/')
-    n_total = max_steps or None
+    params['rig'].update(o.rig_overrides or {})
+    ns = '/' + o.namespace.strip('/')
+    n_total = o.max_steps or None
     pfiles = {name: write_params_file(gdir / f'{name}.yaml', f'{ns}/{name}', params[name])
               for name in params}
     exes = {name: (package, exe) for name, package, exe in NODES}
-    exes['rig'] = ('hoist_plant', rig)
+    exes['rig'] = ('hoist_plant', o.rig)
     cpu_file = gdir / 'cpu_by_node.json'
-    rt_flags = [] if rt_priority is None else ['--rt-priority', str(int(rt_priority))]
-    options = ['--executor', executor, '--gc', gc_mode, '--sim-time', sim_time,
-               '--intra-process', 'on' if intra_process else 'off'] + (
-        ['--cpu-report', str(cpu_file)] if cpu_by_node else []) + rt_flags
+    rt_flags = [] if o.rt_priority is None else ['--rt-priority', str(o.rt_priority)]
+    container_flags = ['--executor', o.executor, '--gc', o.gc_mode, '--sim-time', o.sim_time,
+                       '--intra-process', 'on' if o.intra_process else 'off'] + (
+        ['--cpu-report', str(cpu_file)] if o.cpu_by_node else []) + rt_flags
     procs: List[NodeProcess] = []
-    facts: Dict[str, Any] = {'domain_id': domain_id, 'namespace': ns, 'timing': timing,
-                             'layout': layout, 'processes': {u: m for u, m in units}}
+    facts: Dict[str, Any] = {'domain_id': domain_id, 'namespace': ns, 'timing': o.timing,
+                             'layout': o.layout, 'processes': {u: m for u, m in units}}
     t0 = time.monotonic()
     old_env = {k: os.environ.get(k) for k in DDS_ENV}
     for k in DDS_ENV:                   # this process's watcher joins the graph the same way
@@ -850,28 +429,29 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
             os.environ[k] = env[k]
     bar = None
     try:
-        with _Watcher(domain_id, ns) as watch:
+        with Watcher(domain_id, ns) as watch:
             for unit, members in units:
                 if members == ['rig']:      # a rig of its own starts on a connected graph
-                    _wait_connected(watch, procs, ns)
+                    wait_connected(watch, procs, ns)
                 log = out_dir / 'logs' / controller / f'{unit}.log'
-                nice = (niceness or {}).get(unit, 0)
+                nice = (o.niceness or {}).get(unit, 0)
                 if members == [unit]:
                     package, exe = exes[unit]
-                    procs.append(start_node(unit, find_executable(package, exe, prefer), ns,
+                    flags = process_flags_for(unit, o.timing, o.rt_priority)
+                    procs.append(start_node(unit, find_executable(package, exe, o.prefer), ns,
                                             pfiles[unit], log, env, niceness=nice,
-                                            flags=process_flags_for(unit, timing, rt_priority)))
+                                            flags=flags))
                 else:
                     procs.append(start_container(
-                        unit, find_executable('hoist_msgs_py', 'hoist_container', prefer),
-                        [(exes[m][1], ns, pfiles[m]) for m in members], log, env, options,
-                        niceness=nice))
+                        unit, find_executable('hoist_msgs_py', 'hoist_container', o.prefer),
+                        [(exes[m][1], ns, pfiles[m]) for m in members], log, env,
+                        container_flags, niceness=nice))
             rig = procs[-1]
             if units[-1][1] != ['rig']:     # composed: the rig holds its start (start.hold)
-                _wait_connected(watch, procs, ns)
+                wait_connected(watch, procs, ns)
             if params['rig'].get('start.hold', False):
-                _wait_recorder_then_start(watch, procs, ns)
-            if progress:
+                wait_recorder_then_start(watch, procs, ns)
+            if o.progress:
                 from tqdm import tqdm
                 bar = tqdm(total=n_total, desc=f'graph {controller}', unit='step',
                            leave=False, file=sys.stderr, mininterval=0.5)
@@ -921,8 +501,8 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
                 reasons.append(f'rig: {watch.rig_error}' if watch.rig_error
                                else f'rig exited with code {rc}')
                 if rc != 3 and not dead:            # not a fault: a failure of the rig
-                    raise _fail(f"graph run {controller!r}: node 'rig' exited with code "
-                                f'{rc}', procs, rig)
+                    raise failure(f"graph run {controller!r}: node 'rig' exited with code "
+                                  f'{rc}', rig)
             if reasons:
                 facts['aborted'] = '; '.join(reasons)
     finally:
@@ -942,29 +522,15 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
     fine = (0, -signal.SIGINT) + ((facts.get('rig_exit_code'),) if rec_unit == units[-1][0]
                                   else ())
     if rec_proc is None or codes.get(rec_unit) not in fine:
-        raise _fail(f'graph run {controller!r}: the recorder ({rec_unit}) exited with code '
-                    f'{codes.get(rec_unit)}; the bag may be incomplete', procs, rec_proc)
-    if cpu_by_node and cpu_file.is_file():
-        k_all = max(int(watch.rig_fact('sample_index', 0)), 1)
-        by_node = json.loads(cpu_file.read_text(encoding='utf-8'))
-        # Without each node's longest call: the rig's first tick compiles its model.
-        facts['cpu_us_per_step_by_node'] = {n: (v['cpu_s'] - v['max_call_s']) / k_all * 1e6
-                                            for n, v in by_node['nodes'].items()}
-        facts['cpu_us_per_step_container'] = by_node['process_cpu_s'] / k_all * 1e6
-        facts['cpu_max_call_ms_by_node'] = {n: v['max_call_s'] * 1e3
-                                            for n, v in by_node['nodes'].items()}
-        facts['cpu_max_call_by_node'] = {n: v.get('max_call', '')
-                                         for n, v in by_node['nodes'].items()}
-        facts['wall_top_by_node'] = {n: v.get('wall_top', [])
-                                     for n, v in by_node['nodes'].items()}
-        facts['executor_gap_top'] = by_node.get('gap_top', [])
-        facts['gc_by_generation'] = by_node.get('gc', {})
-        facts['page_faults'] = by_node.get('page_faults', {})
+        raise failure(f'graph run {controller!r}: the recorder ({rec_unit}) exited with code '
+                      f'{codes.get(rec_unit)}; the bag may be incomplete', rec_proc)
+    if o.cpu_by_node and cpu_file.is_file():
+        facts.update(_container_cpu_facts(cpu_file, int(watch.rig_fact('sample_index', 0))))
     try:
         record = read_run(bag_dir, controller, namespace=ns)
     except Exception as exc:  # the reader's own errors say what is wrong with the bag
-        raise _fail(f'graph run {controller!r}: cannot read the bag {bag_dir}: {exc}', procs,
-                    rec_proc) from exc
+        raise failure(f'graph run {controller!r}: cannot read the bag {bag_dir}: {exc}',
+                      rec_proc) from exc
     steps = int(watch.rig_fact('sample_index', 0))
     sps = watch.rig_fact('steps_per_s')
     wall_s = steps / sps if steps and math.isfinite(sps) and sps > 0 else wall_total
@@ -978,78 +544,19 @@ def run_one(controller: str, scenario: Any, out_dir: Path, seed: Optional[int] =
         for w in facts['warnings']:
             sys.stderr.write(f'graph run {controller!r}: {w}\n')
     record.controller = controller
-    extra: Dict[str, Any] = {'layout': layout, 'timing': timing}
-    if timing == 'realtime':
+    extra: Dict[str, Any] = {'layout': o.layout, 'timing': o.timing}
+    if o.timing == 'realtime':
         extra['realtime'] = realtime_summary(statistics)
-    record.meta.update({'mode': 'graph', 'timing': timing, 'layout': layout, 'graph': facts,
+    record.meta.update({'mode': 'graph', 'timing': o.timing, 'layout': o.layout, 'graph': facts,
                         'metrics_extra': extra,
-                        'seed': seed if seed is not None else getattr(scenario, 'seed', None)})
+                        'seed': o.seed if o.seed is not None else getattr(scenario, 'seed', None)})
     if 'aborted' in facts:
         record.meta['aborted'] = facts['aborted']
     return record, wall_s, facts
 
 
-def _wait_for(watch: _Watcher, procs: Sequence[NodeProcess], missing_now: Any,
-              t_end: float) -> List[str]:
-    """Spin until ``missing_now()`` returns nothing or ``t_end``; return what is still missing.
-
-    Raises
-    ------
-    GraphError
-        If a started node dies meanwhile.
-    """
-    missing: List[str] = ['(not checked yet)']
-    while time.monotonic() < t_end:
-        for p in procs:
-            if p.popen.poll() is not None:
-                raise _fail(f'node {p.name!r} exited with code {p.popen.returncode} while the '
-                            'graph was starting', procs, p)
-        missing = missing_now()
-        if not missing:
-            return []
-        watch.spin(0.1)
-    return missing
-
-
-def _wait_connected(watch: _Watcher, procs: Sequence[NodeProcess], ns: str) -> None:
-    """Wait until the started nodes show every expected link; raise on a death or time-out."""
-    links = expected_links(ns)
-    missing = _wait_for(watch, procs, lambda: watch.missing_links(links),
-                        time.monotonic() + CONNECT_TIMEOUT_S)
-    if missing:
-        culprit = next((p for p in procs if any(m.startswith(p.name + ' ') for m in missing)),
-                       None)
-        raise _fail(f'the graph did not connect within {CONNECT_TIMEOUT_S:g} s: '
-                    + '; '.join(missing), procs, culprit)
-
-
-def _wait_recorder_then_start(watch: _Watcher, procs: Sequence[NodeProcess], ns: str) -> None:
-    """Wait until the recorder matched every topic it records, then release the rig.
-
-    Raises
-    ------
-    GraphError
-        If a node dies meanwhile, or the recorder has not matched every topic within
-        ``CONNECT_TIMEOUT_S`` (the message names the unmatched topics), or rig/start fails.
-    """
-    topics = recorded_topics(ns)
-    t_end = time.monotonic() + CONNECT_TIMEOUT_S
-    unmatched = _wait_for(watch, procs, lambda: watch.unmatched_by_recorder(topics), t_end)
-    if unmatched:
-        seen = ('nothing seen on recorder/matched' if watch.recorder_matched is None
-                else 'as recorder/matched reports')
-        raise _fail(f'the recorder did not match a publisher within {CONNECT_TIMEOUT_S:g} s on: '
-                    f'{", ".join(unmatched)} ({seen})', procs,
-                    next((p for p in procs if p.name == 'recorder'), None))
-    ok, message = watch.call_trigger(f'{ns}/{contract.START_SERVICE}',
-                                     max(1.0, t_end - time.monotonic()))
-    if not ok:
-        raise _fail(f'rig/start failed: {message}', procs, procs[-1])
-
-
 def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
-              seed: Optional[int] = None, timing: str = 'lockstep', progress: bool = True,
-              scenario_path: Optional[str] = None, **options: Any
+              options: Optional[GraphOptions] = None
               ) -> Tuple[Dict[str, Any], Dict[str, float]]:
     """Run the graph once per controller; return ``(records, wall_s)`` keyed by controller.
 
@@ -1062,24 +569,8 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
         Controllers, run one after the other.
     out_dir : path
         Output directory; bags land in ``OUT/bags/<controller>/``.
-    seed : int, optional
-        Seed of the rig; None takes the scenario's.
-    timing : str
-        ``'lockstep'`` or ``'realtime'``.
-    progress : bool
-        Show a progress bar per controller.
-    scenario_path : str, optional
-        Where the scenario came from (stored in the records' meta only).
-    **options
-        ``namespace``, ``executor`` ('events' or 'single_threaded'), ``max_steps``,
-        ``prefer`` ('venv' or 'ament'), ``env`` (full environment of the processes),
-        ``rig_overrides`` (rig parameters to set, e.g. ``{'command_timeout_s': 0.05}``),
-        ``gains`` (a :class:`hoist_control.gains.Gains` with the observers' parameters, written
-        to the ``tdo``, ``cdo`` and ``controller`` params files; default ``Gains()``),
-        ``layout`` ('composed' or 'processes'), ``recorder`` ('container' or 'process'),
-        ``gc_mode``, ``cpu_by_node``, ``rig``, ``rt_priority`` (see :func:`run_one`),
-        ``live_view_port`` (the recorder of each run serves the live view on this port: see
-        :func:`run_one`).
+    options : GraphOptions, optional
+        How to run each (None: ``GraphOptions()``); :func:`run_one` takes the same.
 
     Returns
     -------
@@ -1093,18 +584,16 @@ def run_graph(scenario: Any, controller_names: Sequence[str], out_dir: Any,
     GraphError
         If a node dies, the graph never connects or a bag is unusable.
     """
-    if timing not in ('lockstep', 'realtime'):
-        raise GraphError(f"timing must be 'lockstep' or 'realtime', got {timing!r}")
-    live_port = options.get('live_view_port')
+    options = GraphOptions() if options is None else options
     records: Dict[str, Any] = {}
     wall: Dict[str, float] = {}
     for name in controller_names:
-        record, wall_s, _ = run_one(name, scenario, Path(out_dir), seed=seed,
-                                    timing=timing, progress=progress, **options)
-        if scenario_path is not None:
-            record.meta['scenario_path'] = str(scenario_path)
-        if live_port is not None:
-            record.meta['live_view'] = f'served by the recorder on ws://127.0.0.1:{live_port}'
+        record, wall_s, _ = run_one(name, scenario, Path(out_dir), options)
+        if options.scenario_path is not None:
+            record.meta['scenario_path'] = str(options.scenario_path)
+        if options.live_view_port is not None:
+            record.meta['live_view'] = ('served by the recorder on '
+                                        f'ws://127.0.0.1:{options.live_view_port}')
         records[name] = record
         wall[name] = wall_s
     return records, wall

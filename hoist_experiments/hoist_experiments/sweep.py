@@ -500,7 +500,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``hoist-sweep``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from hoist_experiments.graph import stop_on_signals
+    from hoist_experiments.graph_processes import stop_on_signals
     stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
     try:
         priors = load_priors(args.priors)

@@ -426,7 +426,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return compare_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
-    from hoist_experiments.graph import interrupted_exit_code, stop_on_signals
+    from hoist_experiments.graph_processes import interrupted_exit_code, stop_on_signals
     stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
     assert args.controller in CONTROLLERS
     try:

@@ -53,42 +53,39 @@ def test_offline_run_writes_results(tmp_path, capsys, monkeypatch):
     assert 'Table 3' in out and 'MDOBC' in out
 
 
-def _graph_stand_in(run_graph, error):
-    """A stand-in for hoist_experiments.graph: the runner given, its signal handling left out."""
-    import types
+def _fake_graph(monkeypatch, run_graph):
+    """Put ``run_graph`` in the graph runner's place, its signal handling left out; return the
+    GraphError the runner raises."""
+    from hoist_experiments import graph, graph_processes
 
-    from hoist_experiments import graph
-
-    return types.SimpleNamespace(run_graph=run_graph, GraphError=error,
-                                 stop_on_signals=lambda: None,
-                                 interrupted_exit_code=graph.interrupted_exit_code)
+    monkeypatch.setattr(graph, 'run_graph', run_graph)
+    monkeypatch.setattr(graph_processes, 'stop_on_signals', lambda: None)
+    monkeypatch.setitem(sys.modules, 'hoist_experiments.figures', None)
+    return graph_processes.GraphError
 
 
 def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
     scenario = pytest.importorskip('hoist_msgs_py.scenario')
+    from hoist_experiments.graph import GraphOptions
     from hoist_experiments.offline import run_offline
     calls = {}
 
-    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True,
-                  layout='composed', **options):
-        calls.update(names=names, out_dir=out_dir, seed=seed, timing=timing, layout=layout,
-                     **options)
-        records = {n: run_offline(scen, n, seed=seed) for n in names}
+    def run_graph(scen, names, out_dir, options):
+        calls.update(names=names, out_dir=out_dir, options=options)
+        records = {n: run_offline(scen, n, seed=options.seed) for n in names}
         for rec in records.values():         # what graph.run_one puts there
-            rec.meta['metrics_extra'] = {'layout': layout, 'timing': timing,
+            rec.meta['metrics_extra'] = {'layout': options.layout, 'timing': options.timing,
                                          'realtime': {'ticks': 3, 'share_age_ge_1': 0.0}}
         return records, {n: 1.0 for n in names}
 
-    monkeypatch.setitem(sys.modules, 'hoist_experiments.graph',
-                        _graph_stand_in(run_graph, RuntimeError))
-    monkeypatch.setitem(sys.modules, 'hoist_experiments.figures', None)
+    _fake_graph(monkeypatch, run_graph)
     short = scenario.packaged_scenario_path('short.yaml')
     with pytest.warns(RuntimeWarning):
         rc = experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
                               str(short), '--out', str(tmp_path), '--seed', '2'])
     assert rc == 0
-    assert calls == dict(names=['pi'], out_dir=str(tmp_path), seed=2, timing='lockstep',
-                         layout='composed')
+    assert calls == dict(names=['pi'], out_dir=str(tmp_path),
+                         options=GraphOptions(seed=2, timing='lockstep', layout='composed'))
     doc = json.loads((tmp_path / 'metrics.json').read_text())
     assert doc['mode'] == 'graph' and doc['controllers']['pi']['wall_s'] == 1.0
     pi = doc['controllers']['pi']
@@ -99,25 +96,15 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
         assert experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
                                 str(short), '--out', str(tmp_path / 'rt'), '--timing',
                                 'realtime', '--rt-priority', '0']) == 0
-    assert calls['timing'] == 'realtime' and calls['rt_priority'] == 0
-
-
-def _fake_graph(monkeypatch, run_graph):
-    class GraphError(RuntimeError):
-        pass
-
-    monkeypatch.setitem(sys.modules, 'hoist_experiments.graph',
-                        _graph_stand_in(run_graph, GraphError))
-    monkeypatch.setitem(sys.modules, 'hoist_experiments.figures', None)
-    return GraphError
+    assert calls['options'].timing == 'realtime' and calls['options'].rt_priority == 0
 
 
 def test_aborted_graph_run_is_reported_and_its_results_kept(tmp_path, capsys, monkeypatch):
     scenario = pytest.importorskip('hoist_msgs_py.scenario')
     from hoist_experiments.offline import run_offline
 
-    def run_graph(scen, names, out_dir, seed=None, timing='lockstep', progress=True, **kw):
-        records = {n: run_offline(scen, n, seed=seed) for n in names}
+    def run_graph(scen, names, out_dir, options):
+        records = {n: run_offline(scen, n, seed=options.seed) for n in names}
         records['pi'].meta['aborted'] = "node 'controller' exited with code -9 mid-run"
         return records, {n: 1.0 for n in names}
 

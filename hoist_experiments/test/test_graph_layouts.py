@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from hoist_experiments.graph import (CONTAINER, GraphError, process_units, realtime_summary,
-                                     start_container)
+from hoist_experiments.graph import CONTAINER, process_units, realtime_summary
+from hoist_experiments.graph_processes import GraphError, start_container
 
 
 def test_processes_layout_is_one_process_per_node_the_rig_last():
@@ -55,22 +55,22 @@ def test_realtime_summary_takes_the_rigs_typed_statistics():
 
 
 def test_a_node_process_gets_its_process_flags_before_the_ros_args(tmp_path, monkeypatch):
-    import hoist_experiments.graph as graph
+    import hoist_experiments.graph_processes as graph_processes
 
     seen = {}
-    monkeypatch.setattr(graph, 'start_process',
+    monkeypatch.setattr(graph_processes, 'start_process',
                         lambda name, argv, log, env, nice=0: seen.update(argv=argv))
-    graph.start_node('rig', '/bin/rig_sim', '/hoist', tmp_path / 'rig.yaml', tmp_path / 'r.log',
-                     {}, flags=['--rt-priority', '0'])
+    graph_processes.start_node('rig', '/bin/rig_sim', '/hoist', tmp_path / 'rig.yaml',
+                               tmp_path / 'r.log', {}, flags=['--rt-priority', '0'])
     assert seen['argv'] == ['/bin/rig_sim', '--rt-priority', '0', '--ros-args', '-r',
                             '__ns:=/hoist', '--params-file', str(tmp_path / 'rig.yaml')]
 
 
 def test_the_container_gets_each_node_with_its_own_ros_args(tmp_path, monkeypatch):
-    import hoist_experiments.graph as graph
+    import hoist_experiments.graph_processes as graph_processes
 
     seen = {}
-    monkeypatch.setattr(graph, 'start_process',
+    monkeypatch.setattr(graph_processes, 'start_process',
                         lambda name, argv, log, env, nice=0: seen.update(argv=argv))
     start_container('container', '/bin/hoist_container',
                     [('tdo', '/hoist', tmp_path / 'tdo.yaml'),
@@ -88,7 +88,7 @@ def test_a_node_that_ignores_sigint_and_sigterm_has_its_stacks_logged_then_is_ki
     """``stop_nodes``: SIGINT, SIGTERM, then the stacks into the log (py-spy), then SIGKILL."""
     import sys
 
-    from hoist_experiments.graph import start_process, stop_nodes
+    from hoist_experiments.graph_processes import start_process, stop_nodes
 
     script = ('import signal, sys, time\n'
               'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'

@@ -11,7 +11,7 @@ module swaps ``LOCALHOST`` for an equivalent packaged profile (UDP on 127.0.0.1 
 discovery of the local participant ports, no multicast) under ``SYSTEM_DEFAULT``.
 
 :func:`configure` is applied to the environment of every process the project starts
-(:func:`hoist_experiments.graph.graph_environment`) and by every node's ``main`` before
+(:func:`hoist_experiments.graph_processes.graph_environment`) and by every node's ``main`` before
 ``rclpy.init`` (for nodes started by hand). It changes nothing when the user configured Fast DDS
 (a profiles file, ``FASTDDS_BUILTIN_TRANSPORTS``, ``ROS_STATIC_PEERS``) or when
 ``HOIST_DDS_TRANSPORT=middleware`` asks for the middleware's own defaults (shared memory

@@ -9,8 +9,9 @@ directory, :func:`lock_dir`, so two checkouts' test sessions and graph runners n
 id. An id whose discovery port is already bound on this host (a participant that does not take
 the lock) is skipped too.
 
-No rclpy and no test dependency: the graph runner (:func:`hoist_experiments.graph.pick_domain_id`)
-and the test suite (``tests/conftest.py``) both import it.
+No rclpy and no test dependency: the graph runner
+(:func:`hoist_experiments.graph_processes.pick_domain_id`) and the test suite
+(``tests/conftest.py``) both import it.
 """
 
 from __future__ import annotations
