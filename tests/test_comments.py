@@ -33,11 +33,9 @@ HISTORY = re.compile('|'.join([
     r'\b\d+\s+of\s+\d+\s+(runs|kills|teardowns|tries)\b',                # a count of a run
 ]), re.IGNORECASE)
 
-#: TODO(issue 20): files outside this change that still carry history; the lead removes
-#: each entry once the helper editing that file has merged. Do not add files here.
-TODO_ALLOWED = {
-    'hoist_experiments/hoist_experiments/graph.py': 'median/max us of a chunk span',
-}
+#: Package modules that may still carry history (path -> what): none left. Do not add any;
+#: move the history to docs/ instead.
+TODO_ALLOWED: dict = {}
 
 
 def comments_and_docstrings(source: str) -> List[Tuple[int, str]]:
