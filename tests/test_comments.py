@@ -33,10 +33,6 @@ HISTORY = re.compile('|'.join([
     r'\b\d+\s+of\s+\d+\s+(runs|kills|teardowns|tries)\b',                # a count of a run
 ]), re.IGNORECASE)
 
-#: Package modules that may still carry history (path -> what): none left. Do not add any;
-#: move the history to docs/ instead.
-TODO_ALLOWED: dict = {}
-
 
 def comments_and_docstrings(source: str) -> List[Tuple[int, str]]:
     """Return ``(line number, text)`` of every comment and docstring line of ``source``."""
@@ -109,13 +105,6 @@ def test_no_history_in_package_comments():
     found = []
     for path in package_files():
         rel = path.relative_to(ROOT).as_posix()
-        hits = history_in(path.read_text())
-        if hits and rel not in TODO_ALLOWED:
-            found += [f'{rel}:{no}: {text}' for no, text in hits]
+        found += [f'{rel}:{no}: {text}' for no, text in history_in(path.read_text())]
     assert not found, ('history in comments or docstrings (move it to docs/, point there):\n'
                        + '\n'.join(found))
-
-
-def test_todo_allow_list_is_still_needed():
-    clean = [rel for rel in TODO_ALLOWED if not history_in((ROOT / rel).read_text())]
-    assert not clean, f'no history left: drop from TODO_ALLOWED: {clean}'

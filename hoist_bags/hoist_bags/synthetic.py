@@ -7,7 +7,7 @@ import numpy as np
 from hoist_bags.run_record import RunRecord, record_from_arrays
 from hoist_msgs_py import contract as c
 
-__all__ = ['synthetic_run', 'write_incident_bag']
+__all__ = ['synthetic_run', 'write_incident_bag', 'write_ros2_bag_record_like']
 
 
 def synthetic_run(n: int, controller: str = 'synthetic', seed: int = 0) -> RunRecord:
@@ -60,4 +60,33 @@ def write_incident_bag(path: Path) -> Path:
                 w.write(c.VALVE_COMMAND, encode_joint_state((2 ** 31 - 1) * 10 ** 9, names,
                                                             [5.0, 6.0]))
                 w.write(c.VALVE_COMMAND, b'\x00\x01\x00\x00' + bytes(12))
+    return Path(path)
+
+
+def write_ros2_bag_record_like(path: Path, run: RunRecord, storage: str = 'SQLITE3',
+                               namespace: str = '/rig7') -> Path:
+    """Write ``run`` as ``ros2 bag record`` would, at ``path``; return the path.
+
+    Receive-time log times, the topics under ``namespace``, one foreign topic beside;
+    ``storage`` is 'SQLITE3' or 'MCAP'.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from hoist_msgs_py.cdr import encode_joint_state
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    n = len(run.series[c.RIG_MEASUREMENT.name].stamps_ns)
+    with Writer(path, version=8, storage_plugin=getattr(StoragePlugin, storage)) as writer:
+        conns = {t: writer.add_connection(f'{namespace}/{t.name}', t.msg_type, typestore=ts)
+                 for t in c.RECORD_TOPICS}
+        other = writer.add_connection('/rosout_like', 'std_msgs/msg/String', typestore=ts)
+        for k in range(n):
+            recv = 1_700_000_000_000_000_000 + k * 1_000_000 + 3000
+            for topic, conn in conns.items():
+                writer.write(conn, recv, encode_joint_state(
+                    c.stamp_to_ns(k), topic.channel_names,
+                    run.series[topic.name].values[k].tolist()))
+            writer.write(other, recv, bytes(ts.serialize_cdr(
+                ts.types['std_msgs/msg/String'](data='x'), 'std_msgs/msg/String')))
     return Path(path)

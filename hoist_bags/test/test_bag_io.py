@@ -11,7 +11,7 @@ from hoist_bags.bag_reader import BagError, BagTruncatedWarning, read_run
 from hoist_bags.bag_writer import (BagWriteError, BagWriter, WriterParams, check_output_path,
                                    encode_clock, encode_record, header_stamp_ns, write_run)
 
-from hoist_bags.synthetic import synthetic_run, write_incident_bag
+from hoist_bags.synthetic import synthetic_run, write_incident_bag, write_ros2_bag_record_like
 
 
 def _ts():
@@ -177,22 +177,8 @@ def test_no_bag_gets_a_clear_error(tmp_path, kind):
 
 def test_bag_of_another_namespace_and_storage_as_ros2_bag_record_writes_it(tmp_path):
     """A ros2-bag-record-like bag: sqlite3 storage, receive-time log times, /rig7, extras."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    ts = _ts()
     run = synthetic_run(200)
-    path = tmp_path / 'rosbag2_2026_12_14'
-    with Writer(path, version=8, storage_plugin=StoragePlugin.SQLITE3) as writer:
-        conns = {t: writer.add_connection('/rig7/' + t.name, t.msg_type, typestore=ts)
-                 for t in c.RECORD_TOPICS}
-        other = writer.add_connection('/rosout_like', 'std_msgs/msg/String', typestore=ts)
-        for k in range(200):
-            recv = 1_700_000_000_000_000_000 + k * 1_000_000 + 3000
-            for topic, conn in conns.items():
-                writer.write(conn, recv, encode_record(
-                    c.stamp_to_ns(k), topic.channel_names,
-                    run.series[topic.name].values[k].tolist()))
-            writer.write(other, recv, bytes(ts.serialize_cdr(
-                ts.types['std_msgs/msg/String'](data='x'), 'std_msgs/msg/String')))
+    path = write_ros2_bag_record_like(tmp_path / 'rosbag2_2026_12_14', run)
     back = read_run(path)
     assert back.meta['namespace'] == '/rig7' and back.controller == path.name
     np.testing.assert_array_equal(back.series[c.TDO_ESTIMATE.name].values,

@@ -13,7 +13,7 @@ from hoist_bags.bag_writer import write_run
 from hoist_msgs_py.cdr import encode_joint_state as encode_record
 from hoist_bags.mcap_chunks import McapChunks
 
-from hoist_bags.synthetic import synthetic_run, write_incident_bag
+from hoist_bags.synthetic import synthetic_run, write_incident_bag, write_ros2_bag_record_like
 
 FIXTURE = pathlib.Path(__file__).resolve().parents[2] / 'bags' / 'fixtures' / 'tiny'
 
@@ -120,22 +120,7 @@ def test_any_batch_size_gives_the_same_samples(tmp_path, batch_bytes):
 @pytest.mark.parametrize('storage', ['SQLITE3', 'MCAP'])
 def test_a_ros2_bag_record_like_bag_streams_as_read_run_reads_it(tmp_path, storage):
     """Receive-time log times, namespace /rig7, a foreign topic; sqlite3 or MCAP storage."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    run = synthetic_run(300)
-    path = tmp_path / 'rosbag2_2026_12_14'
-    with Writer(path, version=8, storage_plugin=getattr(StoragePlugin, storage)) as writer:
-        conns = {t: writer.add_connection('/rig7/' + t.name, t.msg_type, typestore=ts)
-                 for t in c.RECORD_TOPICS}
-        other = writer.add_connection('/rosout_like', 'std_msgs/msg/String', typestore=ts)
-        for k in range(300):
-            recv = 1_700_000_000_000_000_000 + k * 1_000_000 + 3000
-            for topic, conn in conns.items():
-                writer.write(conn, recv, encode_record(
-                    c.stamp_to_ns(k), topic.channel_names,
-                    run.series[topic.name].values[k].tolist()))
-            writer.write(other, recv, bytes(ts.serialize_cdr(
-                ts.types['std_msgs/msg/String'](data='x'), 'std_msgs/msg/String')))
+    path = write_ros2_bag_record_like(tmp_path / 'rosbag2_2026_12_14', synthetic_run(300),
+                                      storage)
     stream, _, _ = _same_as_read_run(path, 20_000)
     assert stream.info.namespace == '/rig7'

@@ -116,6 +116,15 @@ class World:
         if tick:
             self.loop.tick()
 
+    def run_realtime(self, until_t=200.0):
+        """Start; answer each newest y[k] with 1 V 0.2 ms later, tick every 1 ms, until the
+        loop exits (or the fake clock reaches ``until_t``)."""
+        self.advance(0.0005)
+        while self.loop.exit_code is None and self.t < until_t:
+            self.t += 0.0002
+            self.loop.command([1.0, 1.0], self.y[-1])
+            self.advance(0.0008)
+
     def run_lockstep(self, policy, n_ticks=1000):
         """Tick; answer every new y[k] with policy(k) (None: no answer)."""
         answered = set()
@@ -478,11 +487,7 @@ def test_realtime_follows_a_target_that_ran_on_and_ends_with_its_profile():
     # finished its profile when the loop asked for 3 more (exit 4 at the end of every run).
     w = World(backend=RunningTarget(60, {20: 3}), timing='realtime',
               limits=SafetyLimits(command_timeout_s=0.02))
-    w.advance(0.0005)
-    while w.loop.exit_code is None and w.t < 200.0:
-        w.t += 0.0002
-        w.loop.command([1.0, 1.0], w.y[-1])
-        w.advance(0.0008)
+    w.run_realtime()
     assert w.loop.exit_code == EXIT_OK
     assert w.y == list(range(21)) + list(range(24, 60))   # the measured samples, by index
     assert w.loop.k == 60 and w.backend.k == 60
@@ -553,11 +558,7 @@ def test_state_paths_of_a_realtime_run_with_a_warm_up_and_of_a_backend_error():
     w = World(backend=Backend(30), timing='realtime', realtime_warmup_samples=3,
               exit_linger_s=0.0)
     path = _record(w)
-    w.advance(0.0005)
-    while w.loop.exit_code is None and w.t < 200.0:
-        w.t += 0.0002
-        w.loop.command([1.0, 1.0], w.y[-1])
-        w.advance(0.0008)
+    w.run_realtime()
     assert w.loop.exit_code == EXIT_OK
     assert path == [S.OPEN, S.INACTIVE, S.START, S.LOCKSTEP, S.REALTIME, S.DONE, S.EXIT]
     w = World(backend=Backend(20, fail_at=3))
