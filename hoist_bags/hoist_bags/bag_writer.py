@@ -24,9 +24,9 @@ storage_plugin=StoragePlugin.MCAP)``) with what a recorder of a 1 kHz graph need
 - **Flat memory.** Only the open chunk, the reorder buffer and one small index entry per closed
   chunk are held.
 
-Writing relies on two attributes of rosbags' ``McapWriter`` (``chunk`` and ``close_chunk()``)
-to close chunks earlier than its fixed 1 MiB; :func:`_check_rosbags` fails loudly if a rosbags
-release changes them.
+Messages go into rosbags' open chunk through :class:`hoist_bags.rosbags_append.McapAppend`
+(the same bytes as ``Writer.write``, a fraction of its cost), which also closes chunks earlier
+than rosbags' fixed 1 MiB; it refuses a rosbags release whose writer internals differ.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from hoist_msgs_py.cdr import CdrError, cdr_stamp_ns, encode_clock, encode_joint
 from hoist_msgs_py.contract import (ALL_TOPICS, CLOCK, DEFAULT_NAMESPACE, DIAGNOSTICS,
                                     FUTURE_LIMIT_S, RECORD_TOPICS, QosSpec, Topic,
                                     topics_by_name)
+from hoist_bags.rosbags_append import McapAppend, RosbagsReleaseError
 
 #: ``custom_data`` keys the recorder writes into ``metadata.yaml`` (read back by the reader).
 LABEL_KEY = 'hoist.label'
@@ -158,13 +159,6 @@ def qos_profile(spec: QosSpec):  # -> rosbags.interfaces.Qos
                liveliness_lease_duration=inf, avoid_ros_namespace_conventions=False)
 
 
-def _check_rosbags(storage: object) -> None:
-    if not (hasattr(storage, 'chunk') and hasattr(storage, 'close_chunk')
-            and hasattr(storage, 'bio')):
-        raise BagWriteError('this rosbags release has no McapWriter.chunk/close_chunk/bio; '
-                            'pin rosbags==0.11.9 (requirements.txt)')
-
-
 class BagWriter:
     """A rosbag2 MCAP bag of the contract topics, written from raw CDR.
 
@@ -230,6 +224,9 @@ class BagWriter:
         self._newest_ns = 0
         self._chunk_start_ns: Optional[int] = None
         self._span_ns = int(round(self.params.chunk_span_s * 1e9))
+        self._chunk_bytes = int(self.params.chunk_bytes)
+        self._mcap: Optional[McapAppend] = None
+        self._cids: Dict[str, int] = {}
         self._horizon_ns = int(round(self.params.reorder_horizon_s * 1e9))
         self._closed = False
 
@@ -248,12 +245,17 @@ class BagWriter:
             writer.open()
         except WriterError as err:
             raise BagWriteError(f'cannot create bag {str(self.path)!r}: {err}') from err
-        _check_rosbags(writer.storage)
+        try:
+            self._mcap = McapAppend(writer)
+        except RosbagsReleaseError as err:
+            writer.abort()
+            raise BagWriteError(str(err)) from None
         self._writer = writer
         for topic in self.topics:
             self._conns[topic.name] = writer.add_connection(
                 self.resolved[topic], topic.msg_type, typestore=typestore,
                 serialization_format='cdr', offered_qos_profiles=[qos_profile(topic.qos)])
+        self._cids = {name: conn.id for name, conn in self._conns.items()}
         return self
 
     def __enter__(self) -> 'BagWriter':
@@ -285,8 +287,7 @@ class BagWriter:
         data : bytes
             The CDR message exactly as received.
         """
-        self._queue(topic, data)
-        self._release()
+        self.write_many(((topic, data),))
 
     def write_many(self, items: Iterable[Tuple[Topic, bytes]]) -> None:
         """Queue ``(topic, data)`` pairs as :meth:`write` does, then release once.
@@ -294,67 +295,69 @@ class BagWriter:
         The bag is the same as from one :meth:`write` per pair: the reorder buffer writes in
         ``(stamp, topic order, arrival)`` order either way.
         """
-        queue = self._queue
-        for topic, data in items:
-            queue(topic, data)
-        self._release()
-
-    def _queue(self, topic: Topic, data: bytes) -> None:
         if self._writer is None or self._closed:
             raise BagWriteError(f'bag {str(self.path)!r} is not open')
+        now = self._clock()
+        queue = self._queue
+        for topic, data in items:
+            queue(topic, data, now)
+        self._release(now)
+
+    def _queue(self, topic: Topic, data: bytes, now: float) -> None:
         name = topic.name
         if name not in self._conns:
             raise BagWriteError(f'topic {name!r} is not recorded in this bag')
         self.received[name] += 1
         # Too short for a stamp: recorded as it came (-1: at the newest sample time).
         stamp = cdr_stamp_ns(data) if len(data) >= 12 else -1
+        newest = self._newest_ns
         if topic is DIAGNOSTICS:
-            if not 0 <= stamp <= self._newest_ns + 1_000_000_000:
-                stamp = self._newest_ns
-        elif stamp < 0 or (self._newest_ns > 0 and stamp > self._newest_ns + FUTURE_SLACK_NS):
+            if not 0 <= stamp <= newest + 1_000_000_000:
+                stamp = newest
+        elif stamp < 0 or (newest > 0 and stamp > newest + FUTURE_SLACK_NS):
             # A rogue stamp (a faulty client's sec = -1, or hours ahead) cannot be a log time
             # (MCAP's is unsigned) nor move the bag's clock: the message is still recorded.
             self.relogged[name] += 1
-            stamp = self._newest_ns
+            stamp = newest
         else:
-            if stamp > self._newest_ns:
+            if stamp > newest:
                 self._newest_ns = stamp
             if name in self._expected:
                 self._watermark[name] = stamp
-                self._arrival[name] = self._clock()
+                self._arrival[name] = now
         self._seq += 1
         heapq.heappush(self._heap, (stamp, self._order[name], self._seq, name, data))
 
-    def _release(self) -> None:
+    def _release(self, now: float) -> None:
         heap = self._heap
         if len(self._watermark) == len(self._expected):
-            oldest = self._clock() - self.params.stall_timeout_s
+            oldest = now - self.params.stall_timeout_s
             arrival = self._arrival
             bound = min((w for n, w in self._watermark.items() if arrival[n] > oldest),
                         default=self._newest_ns)
         else:
             bound = self._newest_ns - self._horizon_ns
-        while heap and (heap[0][0] <= bound or len(heap) > self.params.max_buffered):
-            stamp, _, _, name, data = heapq.heappop(heap)
-            self._write_now(name, stamp, data)
+        cap = self.params.max_buffered
+        write = self._write_now
+        pop = heapq.heappop
+        while heap and (heap[0][0] <= bound or len(heap) > cap):
+            stamp, _, _, name, data = pop(heap)
+            write(name, stamp, data)
 
     def _write_now(self, name: str, stamp: int, data: bytes) -> None:
-        writer = self._writer
-        if self._chunk_start_ns is None:
+        start = self._chunk_start_ns
+        if start is None:
             self._chunk_start_ns = stamp
-        elif stamp - self._chunk_start_ns >= self._span_ns:
+        elif stamp - start >= self._span_ns:
             self._close_chunk()        # chunks hold whole samples [start, start + span)
             self._chunk_start_ns = stamp
-        writer.write(self._conns[name], stamp, data)
+        size = self._mcap.append(self._cids[name], stamp, data)
         self.written[name] += 1
-        if writer.storage.chunk.bio.tell() >= self.params.chunk_bytes:
+        if size >= self._chunk_bytes:
             self._close_chunk()
 
     def _close_chunk(self) -> None:
-        storage = self._writer.storage
-        if storage.chunk.bio.tell() and storage.chunk.msgs:
-            storage.close_chunk()
-            storage.bio.flush()
+        if self._mcap.close_chunk():
             self.chunks_closed += 1
         self._chunk_start_ns = None
 

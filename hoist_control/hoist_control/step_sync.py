@@ -32,6 +32,7 @@ object when it runs in Python and is proved equal to it in its compiled form.
 from __future__ import annotations
 
 import collections
+import math
 import time
 from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
@@ -300,7 +301,7 @@ class StepSync:
         return tuple(marked)
 
     def _emit(self, k: int, stamp: Any, u: np.ndarray) -> None:
-        if not np.all(np.isfinite(u)):
+        if not all(map(math.isfinite, u.tolist())):     # two values: no numpy call
             self.nonfinite += 1
             self._log.error(f'controller core returned {u} at sample {k}: not published (the '
                             'rig watchdog takes over)', throttle_duration_sec=self._throttle_s)

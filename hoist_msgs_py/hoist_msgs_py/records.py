@@ -136,6 +136,9 @@ def check_record(topic: Topic, names: Tuple[str, ...], values: np.ndarray,
 
 _STAMP = struct.Struct('<iI')
 _NS = 1_000_000_000
+#: The last record decoded per topic, ``[data, stamp_ns, values]``: the composed graph hands
+#: one bytes object to every local subscriber, and each gets a copy of one decode.
+_LAST_DECODED: Dict[str, list] = {}
 
 
 def stamp_text(data: bytes) -> str:
@@ -160,7 +163,7 @@ class RecordCodec:
         A channel-record topic of :mod:`hoist_msgs_py.contract`.
     """
 
-    __slots__ = ('topic', 'n', 'offset', 'end', '_block', '_tail')
+    __slots__ = ('topic', 'n', 'offset', 'end', '_block', '_tail', '_zeros', '_last')
 
     def __init__(self, topic: Topic) -> None:
         self.topic = topic
@@ -171,6 +174,8 @@ class RecordCodec:
         self.end = self.offset + 8 * self.n
         self._block = template[12:self.offset]        # frame_id, names, count, padding
         self._tail = template[self.end:]              # velocity [], effort []
+        self._zeros = np.zeros(self.n)
+        self._last = _LAST_DECODED.setdefault(topic.name, [None, 0, self._zeros])
 
     def encode(self, stamp_ns: int, values: Any) -> bytes:
         """Return the CDR of the record stamped ``stamp_ns`` with ``values`` (contract order).
@@ -200,14 +205,23 @@ class RecordCodec:
             If ``data`` is not a JointState, its names or number of values differ from the
             contract, or (with ``require_finite``) a value is not finite.
         """
-        end = self.end
-        if data[12:self.offset] == self._block and data[:2] == b'\x00\x01' \
-                and len(data) >= end:
+        if type(data) is not bytes:
+            data = bytes(data)
+        last = self._last
+        if data is last[0]:                 # decoded (and found finite) already
+            return last[1], last[2].copy()
+        if data.startswith(self._block, 12) and data.startswith(b'\x00\x01') \
+                and len(data) >= self.end:
             sec, nsec = _STAMP.unpack_from(data, 4)
             values = np.frombuffer(data, dtype='<f8', count=self.n, offset=self.offset).copy()
-            if require_finite and not np.isfinite(values).all():
-                check_record(self.topic, self.topic.channel_names, values, True)
-            return sec * _NS + nsec, values
+            # x * 0 is 0 for every finite x and NaN for inf and NaN: one call, no overflow.
+            if not math.isfinite(values.dot(self._zeros)):
+                if require_finite:
+                    check_record(self.topic, self.topic.channel_names, values, True)
+                return sec * _NS + nsec, values
+            stamp_ns = sec * _NS + nsec
+            last[0], last[1], last[2] = data, stamp_ns, values.copy()
+            return stamp_ns, values
         try:
             stamp_ns, names, values, _ = decode_joint_state(bytes(data))
         except CdrError as exc:

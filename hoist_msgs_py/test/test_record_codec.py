@@ -100,3 +100,29 @@ def test_an_unordered_intake_of_bytes():
     intake = SampleIntake(TDO_ESTIMATE, 1e-3, ordered=False)
     assert [intake.take(codec.encode(k * 1_000_000, [1.0, 2.0]))[0] for k in (3, 1, 1)] == \
         [3, 1, 1]
+
+
+def test_one_bytes_object_decoded_by_many_codecs_gives_each_its_own_copy():
+    first, second = RecordCodec(RIG_MEASUREMENT), RecordCodec(RIG_MEASUREMENT)
+    v = _values(RIG_MEASUREMENT, 3)
+    data = first.encode(STAMP_NS, v)
+    stamp_a, a = first.decode(data, require_finite=True)
+    a[:] = 7.0                                  # a consumer writing into its values
+    stamp_b, b = second.decode(data, require_finite=True)
+    assert stamp_a == stamp_b == STAMP_NS
+    assert b.tobytes() == v.tobytes() and b.flags.writeable and b is not a
+    # An equal record in another bytes object is decoded afresh, the same.
+    assert second.decode(bytes(bytearray(data)))[1].tobytes() == v.tobytes()
+
+
+@pytest.mark.parametrize('bad', [math.nan, math.inf, -math.inf])
+def test_a_non_finite_value_is_refused_each_time_and_a_huge_one_taken(bad):
+    codec = RecordCodec(TDO_ESTIMATE)
+    v = np.array([1e308, -1e308])
+    assert codec.decode(codec.encode(STAMP_NS, v), require_finite=True)[1].tolist() == v.tolist()
+    v[1] = bad
+    data = codec.encode(STAMP_NS, v)
+    for _ in range(2):
+        with pytest.raises(RecordError):
+            codec.decode(data, require_finite=True)
+    assert math.isnan(codec.decode(data)[1][1]) or math.isinf(codec.decode(data)[1][1])
