@@ -62,6 +62,7 @@ def host_check(seconds: float, rt_priority: int) -> list:
     if seconds <= 0:
         return ['host check: skipped (--host-check-s 0)']
     lines = hiccup.report(hiccup.probe(seconds, rt_priority))
+    lines.append(hiccup.wake_report(hiccup.wake_cost(rt_priority=rt_priority)))
     return [f'host check before the run: {line}' for line in lines]
 
 
