@@ -1,9 +1,9 @@
-"""The lock-step graph computes what the offline runner computes, in both layouts.
+"""The lock-step graph computes what the offline runner computes, on a 750-sample profile.
 
 The six controllers run composed (tdo, cdo, controller, rig and recorder in one
-``hoist_container`` process on one executor: the default layout, and fast enough for CI); one
-controller runs again as five node processes, and its bag must hold the same messages (topic,
-log time, bytes) as the composed one, /diagnostics aside.
+``hoist_container`` process on one executor, the default layout). The same over the paper's
+whole profile, with intra-process delivery off and as node processes too, bag against bag, is
+``tests/test_full_length.py``.
 """
 
 import time
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from hoist_msgs_py import contract
-from hoist_msgs_py.contract import RIG_APPLIED, RECORD_TOPICS
+from hoist_msgs_py.contract import RECORD_TOPICS
 
 
 @pytest.fixture(scope='module')
@@ -87,7 +87,7 @@ def resolved_name(topic):
     return '/hoist/' + topic.name
 
 
-def _messages(bag):
+def bag_messages(bag):
     """Return ``{topic: [(log time, bytes), ...]}`` in the bag's order."""
     from rosbags.highlevel import AnyReader
 
@@ -96,44 +96,6 @@ def _messages(bag):
         for conn, t, raw in reader.messages():
             out.setdefault(conn.topic, []).append((t, bytes(raw)))
     return out
-
-
-def test_processes_layout_gives_the_composed_bag_and_equals_offline(graph_run, tmp_path_factory,
-                                                                    new_domain_id):
-    """A second lock-step run as five node processes: its bag holds the composed run's
-    messages (topic, log time, bytes) on every channel record and /clock, and it equals the
-    offline run.
-
-    /diagnostics carries wall-clock facts (latency statistics, steps/s) and is the one
-    recorded topic that differs (docs/timing.md, docs/bags.md).
-    """
-    import os
-
-    from hoist_experiments.graph import GraphOptions, run_graph
-    from hoist_experiments.offline import run_offline
-
-    scenario, out1, _, _ = graph_run
-    out2 = tmp_path_factory.mktemp('graph_processes')
-    env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    records, _ = run_graph(scenario, ['mdobc'], out2,
-                           GraphOptions(progress=False, env=env, layout='processes'))
-    record = records['mdobc']
-    assert 'aborted' not in record.meta
-    assert record.meta['layout'] == 'processes'
-    assert sorted(record.meta['graph']['exit_codes']) == ['cdo', 'controller', 'recorder',
-                                                          'rig', 'tdo']
-    assert_equal_offline(record, run_offline(scenario, 'mdobc'))
-    a, b = _messages(out1 / 'bags' / 'mdobc'), _messages(out2 / 'bags' / 'mdobc')
-    compared = [resolved_name(t) for t in RECORD_TOPICS] + [contract.CLOCK.name]
-    for name in compared:
-        assert len(a[name]) == len(b[name]) > 0, name
-        same = [x == y for x, y in zip(a[name], b[name])]
-        assert all(same), f'{name}: message {same.index(False)} differs'
-    assert resolved_name(RIG_APPLIED) in compared
-    # Across topics too: the writer's order (stamp, contract topic order) is the same.
-    order = [(t, name) for name in compared for t, _ in a[name]]
-    assert sorted(order) == sorted((t, name) for name in compared for t, _ in b[name])
 
 
 def test_graph_bag_carries_the_scenario_for_hoist_analyze(graph_run):
@@ -163,30 +125,6 @@ def test_the_rig_starts_only_once_the_recorder_matched_every_recorded_topic(grap
         log = (out / 'logs' / name / 'container.log').read_text()
         assert 'rig/start: released' in log, log[-2000:]
         assert log.index('rig/start: released') < log.index('running lockstep'), log[-2000:]
-
-
-def test_intra_process_off_gives_the_same_bags_for_every_controller(graph_run, tmp_path_factory,
-                                                                    new_domain_id):
-    """The composed run again with ``--intra-process off`` (every message through Fast DDS):
-    the six bags hold the same messages (topic, log time, bytes), /diagnostics aside."""
-    import os
-
-    from hoist_experiments.graph import GraphOptions, run_graph
-    from hoist_control.registry import CONTROLLERS
-
-    scenario, out_on, _, _ = graph_run
-    out_off = tmp_path_factory.mktemp('graph_intra_off')
-    env = dict(os.environ, ROS_DOMAIN_ID=str(new_domain_id()),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    run_graph(scenario, list(CONTROLLERS), out_off,
-              GraphOptions(progress=False, env=env, layout='composed', intra_process=False))
-    for controller in CONTROLLERS:
-        a = _messages(out_on / 'bags' / controller)
-        b = _messages(out_off / 'bags' / controller)
-        assert sorted(a) == sorted(b), controller
-        for name in a:
-            if name != contract.DIAGNOSTICS.name:
-                assert a[name] == b[name], (controller, name)
 
 
 class _TopicCounter:
@@ -259,7 +197,7 @@ def test_a_reader_in_another_process_gets_every_message_with_intra_process_on(
             rig_overrides={'start.measurement_subscribers': 5, 'start.settle_s': 1.0}))
     finally:
         counter.close()
-    bag = _messages(tmp_path / 'bags' / 'mdobc')
+    bag = bag_messages(tmp_path / 'bags' / 'mdobc')
     clock, diagnostics = contract.CLOCK.name, contract.DIAGNOSTICS.name
     for name, msgs in bag.items():
         if name not in (clock, diagnostics):

@@ -117,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--layout', choices=('composed', 'processes'), default='composed',
                         help='graph mode only: the nodes in one process (composed, default) '
                         'or one process per node')
+    parser.add_argument('--intra-process', choices=('on', 'off'), default=None,
+                        help='graph mode, composed only: hand messages between the nodes of '
+                        'the container without DDS (on, default) or send every one through '
+                        'DDS (off); readers elsewhere get every message either way')
     parser.add_argument('--rt-priority', type=_rt_priority, default=None, metavar='N',
                         help='graph mode, real time only: SCHED_FIFO priority of the process '
                         'that holds the rig (default 50; 0: normal scheduling)')
@@ -172,6 +176,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.rt_priority is not None and (args.mode, args.timing) != ('graph', 'realtime'):
         parser.error('--rt-priority: only with --mode graph --timing realtime (lock-step and '
                      'offline runs keep normal scheduling)')
+    if args.intra_process is not None and (args.mode, args.layout) != ('graph', 'composed'):
+        parser.error('--intra-process: only with --mode graph --layout composed (node '
+                     'processes always talk through DDS)')
     if args.mode == 'offline':
         records, wall = run_offline_all(scenario, args.controllers, args.seed)
     else:
@@ -181,7 +188,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         try:
             options = GraphOptions(seed=args.seed, timing=args.timing, progress=True,
                                    layout=args.layout, rt_priority=args.rt_priority,
-                                   live_view_port=args.live_view)
+                                   live_view_port=args.live_view,
+                                   intra_process=args.intra_process != 'off')
             records, wall = run_graph(scenario, list(args.controllers), args.out, options)
         except GraphError as exc:
             print(f'hoist-experiment: the graph failed: {exc}', file=sys.stderr)

@@ -20,6 +20,10 @@ def test_controller_lists():
     (['--mode', 'graph', '--rt-priority', '100', '--out', 'x'], 'priority must be an integer'),
     (['--mode', 'graph', '--rt-priority', '50', '--out', 'x'], 'only with --mode graph --timing'),
     (['--rt-priority', '50', '--timing', 'realtime', '--out', 'x'], 'only with --mode graph'),
+    (['--intra-process', 'off', '--out', 'x'], '--intra-process: only with --mode graph'),
+    (['--mode', 'graph', '--layout', 'processes', '--intra-process', 'on', '--out', 'x'],
+     '--intra-process: only with --mode graph --layout composed'),
+    (['--mode', 'graph', '--intra-process', 'maybe', '--out', 'x'], "'maybe'"),
 ])
 def test_bad_flags_get_an_argparse_error_naming_them(argv, words, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -97,6 +101,12 @@ def test_graph_mode_calls_run_graph(tmp_path, monkeypatch):
                                 str(short), '--out', str(tmp_path / 'rt'), '--timing',
                                 'realtime', '--rt-priority', '0']) == 0
     assert calls['options'].timing == 'realtime' and calls['options'].rt_priority == 0
+    assert calls['options'].intra_process is True
+    with pytest.warns(RuntimeWarning):
+        assert experiment.main(['--mode', 'graph', '--controllers', 'pi', '--scenario',
+                                str(short), '--out', str(tmp_path / 'off'),
+                                '--intra-process', 'off']) == 0
+    assert calls['options'].intra_process is False
 
 
 def test_aborted_graph_run_is_reported_and_its_results_kept(tmp_path, capsys, monkeypatch):
