@@ -47,7 +47,7 @@ def paper_runs(tmp_path_factory, new_domain_id):
             with open(out[way] / 'hoist-experiment.log', 'wb') as fh:
                 lanes[way] = subprocess.Popen(
                     [sys.executable, '-m', 'hoist_experiments.experiment', '--mode', 'graph',
-                     '--controllers', 'all', '--out', str(out[way])] + extra,
+                     '--controllers', 'all', '--no-figures', '--out', str(out[way])] + extra,
                     env=env(), stdout=fh, stderr=subprocess.STDOUT)
         records, _ = run_graph(scenario, list(CONTROLLERS), out['on'],
                                GraphOptions(progress=False, env=env(), layout='composed'))

@@ -124,6 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--rt-priority', type=_rt_priority, default=None, metavar='N',
                         help='graph mode, real time only: SCHED_FIFO priority of the process '
                         'that holds the rig (default 50; 0: normal scheduling)')
+    parser.add_argument('--no-figures', action='store_true',
+                        help='write metrics.json and table3.md only (as hoist-sweep)')
     parser.add_argument('--live-view', type=_port, default=None, metavar='PORT',
                         help='graph mode only: serve every topic live to Foxglove on '
                         'ws://127.0.0.1:PORT (served by the recorder; docs/live-view.md)')
@@ -200,7 +202,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return interrupted_exit_code(exc)
     from hoist_experiments.results import aborted_runs, table3_markdown, write_results
 
-    metrics = write_results(args.out, args.mode, scenario.to_dict(), records, wall)
+    metrics = write_results(args.out, args.mode, scenario.to_dict(), records, wall,
+                            figures=not args.no_figures)
     aborted = aborted_runs(records)
     print(table3_markdown(metrics, args.mode, scenario.name, aborted))
     print(f'results written to {args.out}')

@@ -57,6 +57,17 @@ def test_offline_run_writes_results(tmp_path, capsys, monkeypatch):
     assert 'Table 3' in out and 'MDOBC' in out
 
 
+def test_no_figures_writes_the_tables_only(tmp_path, recwarn):
+    from hoist_msgs_py.scenario import packaged_scenario_path
+
+    assert experiment.main(['--controllers', 'none', '--scenario',
+                            str(packaged_scenario_path('short.yaml')), '--no-figures',
+                            '--out', str(tmp_path)]) == 0
+    assert (tmp_path / 'metrics.json').exists() and (tmp_path / 'table3.md').exists()
+    assert not (tmp_path / 'figures').exists()
+    assert not [w for w in recwarn if 'figures' in str(w.message)]
+
+
 def _fake_graph(monkeypatch, run_graph):
     """Put ``run_graph`` in the graph runner's place, its signal handling left out; return the
     GraphError the runner raises."""

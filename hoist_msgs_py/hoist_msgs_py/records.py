@@ -163,7 +163,7 @@ class RecordCodec:
         A channel-record topic of :mod:`hoist_msgs_py.contract`.
     """
 
-    __slots__ = ('topic', 'n', 'offset', 'end', '_block', '_tail', '_zeros', '_last')
+    __slots__ = ('topic', 'n', 'offset', 'end', '_block', '_tail', '_last')
 
     def __init__(self, topic: Topic) -> None:
         self.topic = topic
@@ -174,8 +174,7 @@ class RecordCodec:
         self.end = self.offset + 8 * self.n
         self._block = template[12:self.offset]        # frame_id, names, count, padding
         self._tail = template[self.end:]              # velocity [], effort []
-        self._zeros = np.zeros(self.n)
-        self._last = _LAST_DECODED.setdefault(topic.name, [None, 0, self._zeros])
+        self._last = _LAST_DECODED.setdefault(topic.name, [None, 0, None])
 
     def encode(self, stamp_ns: int, values: Any) -> bytes:
         """Return the CDR of the record stamped ``stamp_ns`` with ``values`` (contract order).
@@ -214,8 +213,9 @@ class RecordCodec:
                 and len(data) >= self.end:
             sec, nsec = _STAMP.unpack_from(data, 4)
             values = np.frombuffer(data, dtype='<f8', count=self.n, offset=self.offset).copy()
-            # x * 0 is 0 for every finite x and NaN for inf and NaN: one call, no overflow.
-            if not math.isfinite(values.dot(self._zeros)):
+            # A sum of Python floats is finite unless a value is not (or they overflow,
+            # then the exact check below passes them): no numpy call, no numpy warning.
+            if not math.isfinite(sum(values.tolist())):
                 if require_finite:
                     check_record(self.topic, self.topic.channel_names, values, True)
                 return sec * _NS + nsec, values
