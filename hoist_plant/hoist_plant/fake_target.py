@@ -160,6 +160,26 @@ class FakeTarget:
                                        'nonfinite_command': 0, 'clamped_command': 0,
                                        'injected': 0, 'target_safe_ticks': 0}
         self._n_logged = 0
+        #: Per step: sample k stepped, wall time, applied voltages, stamp of the command, its
+        #: age, s; filled only if :meth:`start_record` was called (``--record``).
+        self.record: Optional[List[Tuple[float, ...]]] = None
+        #: Per command received: wall time, stamp, flags; with :attr:`record`.
+        self.record_rx: Optional[List[Tuple[float, ...]]] = None
+
+    def start_record(self) -> None:
+        """Keep a per-step and per-command record (see :meth:`save_record`)."""
+        self.record, self.record_rx = [], []
+
+    def save_record(self, path: str) -> None:
+        """Write the record to ``path`` (``.npz``: arrays ``steps`` and ``commands``).
+
+        ``steps`` columns: sample k stepped (y[k+1] answered), wall time (``time.monotonic``),
+        u1, u2 (V, as applied), stamp of the applied command (-1: none yet), its age (s).
+        ``commands`` columns: wall time received, stamp, flags.
+        """
+        steps = np.array(self.record or [], dtype=np.float64).reshape(-1, 6)
+        cmds = np.array(self.record_rx or [], dtype=np.float64).reshape(-1, 3)
+        np.savez(path, steps=steps, commands=cmds)
 
     # ---- sending
     def _send(self, data: bytes) -> None:
@@ -234,6 +254,8 @@ class FakeTarget:
 
     def _on_command(self, pkt: up.Packet) -> None:
         self.counts['commands'] += 1
+        if self.record_rx is not None:
+            self.record_rx.append((time.monotonic(), pkt.sample, pkt.flags))
         u = np.array(pkt.values, dtype=np.float64)
         if not np.all(np.isfinite(u)):
             self.counts['nonfinite_command'] += 1
@@ -249,7 +271,7 @@ class FakeTarget:
                 self._u, self._u_sample, self._u_wall = u, pkt.sample, time.monotonic()
             return
         if pkt.sample == self._k and not self._done():
-            self._u = u
+            self._u, self._u_sample, self._u_wall = u, pkt.sample, time.monotonic()
             self._step()
         elif pkt.sample == self._k - 1 or (pkt.sample == self._k and self._done()):
             self.counts['resent'] += 1          # the host did not get y[k]: send it again
@@ -261,6 +283,10 @@ class FakeTarget:
         return self._n_steps is not None and self._k >= self._n_steps
 
     def _step(self, flags: int = 0) -> None:
+        if self.record is not None:
+            now = time.monotonic()
+            self.record.append((self._k, now, self._u[0], self._u[1], self._u_sample,
+                                now - self._u_wall))
         self._y = np.asarray(self._backend.step(self._u), dtype=np.float64)
         self._k += 1
         self.counts['steps'] += 1
@@ -402,6 +428,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='realtime: target-side watchdog to 0 V, s (0 disables)')
     p.add_argument('--inject-every', type=int, default=0,
                    help='tests: a malformed datagram before every N-th measurement')
+    p.add_argument('--record', default=None, metavar='PATH',
+                   help='write a per-step record (what was applied, when) to PATH (.npz)')
     p.add_argument('--port-file', default=None,
                    help='write the bound port to this file once listening')
     p.add_argument('--log-level', default='INFO', help='logging level')
@@ -426,6 +454,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         warm_up(factory)
         target = FakeTarget(factory, args.bind, args.port, args.mode, args.inject_every,
                             args.target_timeout_s)
+        if args.record:
+            target.start_record()
     except (TargetError, OSError, ValueError) as exc:   # ScenarioError is a ValueError
         print(f'fake_rig_target: error: {exc}', file=sys.stderr)
         return 2
@@ -449,6 +479,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     finally:
         diag = target.diagnostics()
         target.close()
+        if args.record:
+            target.save_record(args.record)
         LOG.info('stopped: %s', ', '.join(f'{k}={v}' for k, v in diag.items() if v))
     return 0
 
