@@ -9,8 +9,8 @@ speaks the protocol of :mod:`hoist_plant.udp_protocol` (``docs/udp-protocol.md``
   until ``open_timeout_s`` has passed.
 - :meth:`UdpBackend.step` sends the ``COMMAND`` for the current sample k and waits for the
   measurement of a later sample (k + 1 from a lock-step target; a real-time target may have
-  moved on, and the skipped samples are counted). The command is resent every
-  ``resend_after_s``; after ``timeout_s`` without an answer it raises
+  moved on: the newest measurement queued is taken, and the skipped samples are counted).
+  The command is resent every ``resend_after_s``; after ``timeout_s`` without an answer it raises
   :class:`~hoist_plant.backend.RigBackendError`, and the rig node goes to its safe state.
 - Malformed or stale datagrams are dropped and counted by reason; :meth:`diagnostics` returns
   the counters for the rig node's ``/diagnostics``.
@@ -230,6 +230,36 @@ class UdpBackend(RigBackend):
         if pkt.flags & up.Flag.TARGET_SAFE:
             self.counts['target_safe'] += 1
 
+    def _newest(self, pkt: up.Packet) -> up.Packet:
+        """Return the newest measurement queued behind ``pkt`` (``pkt`` if none is).
+
+        A target on its own clock sends one measurement per sample whether the host reads it
+        or not; what queued in the socket while the host was not reading (before sample 0, or
+        during a late step) is older than the target's state, so only the newest one is used
+        and the ones before it count as skipped samples.
+        """
+        assert self._sock is not None
+        self._sock.setblocking(False)
+        try:
+            while True:
+                try:
+                    data = self._sock.recv(2048)
+                except (BlockingIOError, InterruptedError):
+                    return pkt
+                except OSError as exc:
+                    raise RigBackendError(f'UDP receive from {self._target()} failed: '
+                                          f'{exc}') from exc
+                self.counts['rx_packets'] += 1
+                _, newer = self.validator.check(data)
+                if newer is None:
+                    continue
+                if newer.kind == up.Kind.MEASUREMENT and newer.sample > pkt.sample:
+                    pkt = newer
+                else:
+                    self.counts['stale_samples'] += 1
+        finally:
+            self._sock.setblocking(True)
+
     def step(self, u_v: Union[np.ndarray, list]) -> np.ndarray:
         """Send the command for sample k and return the measurement of the next sample.
 
@@ -258,6 +288,7 @@ class UdpBackend(RigBackend):
                 if pkt.kind != up.Kind.MEASUREMENT or pkt.sample <= k:
                     self.counts['stale_samples'] += 1     # an old answer (e.g. to a resend)
                     continue
+                pkt = self._newest(pkt)
                 rtt = time.monotonic() - t0
                 self.rtt_last_s = rtt
                 self.rtt_max_s = max(self.rtt_max_s, rtt)

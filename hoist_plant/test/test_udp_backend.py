@@ -201,6 +201,42 @@ def test_realtime_target_steps_on_its_own_clock(target_factory):
     b.close()
 
 
+def test_target_record_says_what_was_applied_at_each_step_and_when(target_factory, tmp_path):
+    target, _ = target_factory(n_steps=10)
+    target.start_record()
+    b = _backend(target)
+    b.open()
+    for k in range(5):
+        b.step(np.array([0.5 * k, -1.0]))
+    b.close()
+    target.save_record(str(tmp_path / 'r.npz'))
+    r = np.load(tmp_path / 'r.npz')
+    steps, cmds = r['steps'], r['commands']
+    assert steps[:, 0].tolist() == list(range(5)) and steps[:, 4].tolist() == list(range(5))
+    assert steps[:, 2].tolist() == [0.0, 0.5, 1.0, 1.5, 2.0] and np.all(steps[:, 3] == -1.0)
+    assert np.all(np.diff(steps[:, 1]) >= 0) and np.all(steps[:, 5] >= 0)
+    assert cmds[:, 1].tolist() == list(range(5))
+
+
+def test_realtime_step_takes_the_newest_measurement_not_the_oldest_queued(target_factory):
+    # The target ticks from RESET on; what it sent before the first step waits in the socket.
+    target, _ = target_factory(mode='realtime', n_steps=None)
+    b = _backend(target)
+    b.open()
+    deadline = time.monotonic() + 10.0
+    while target.diagnostics()['sample'] < 100 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    queued = target.diagnostics()['sample']
+    assert queued >= 100
+    y = b.step(np.array([1.0, 2.0]))
+    assert y[I_K] >= queued               # not y[1], the oldest one queued
+    assert b.sample == y[I_K]
+    assert b.diagnostics()['skipped_samples'] == y[I_K] - 1
+    y2 = b.step(np.array([1.0, 2.0]))
+    assert y2[I_K] > y[I_K]
+    b.close()
+
+
 @pytest.mark.parametrize('kw, match', [
     (dict(target_port=0), 'target_port'),
     (dict(target_port=70000), 'target_port'),
