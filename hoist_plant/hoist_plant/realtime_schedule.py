@@ -41,8 +41,13 @@ class RealtimeSchedule:
         self.t_next = self._wall() + dt_s
 
     def skip(self, n: int) -> None:
-        """Move the schedule on ``n`` samples the backend ran by itself (never stepped here)."""
-        self.t_next += n * self.dt_s
+        """Move the schedule on ``n`` samples the backend ran by itself (never stepped here).
+
+        Never past the present: a target's samples also jump when measurements were lost or
+        dropped before the host read them, and that is no lateness of this host's; moving the
+        schedule by such a jump would stop the steps (and the commands) for n periods.
+        """
+        self.t_next = max(self.t_next, min(self.t_next + n * self.dt_s, self._wall()))
 
     def run(self, step: Callable[[], bool]) -> None:
         """Step the samples whose time has come, at most :data:`CATCH_UP_STEPS`.

@@ -536,7 +536,15 @@ class RigLoop(RigStateMachine):
         self._stepped_since_activate = True
         t3 = perf()
         prof[3] += t3 - t2
-        k += 1
+        k_backend = self.backend.sample
+        if k_backend is not None and k_backend > k + 1:
+            # A target on its own clock (a real-time warm-up) answered with a later sample:
+            # label y by it; the warm-up still takes its number of steps.
+            if self._k_stop is not None:
+                self._k_stop += k_backend - k - 1
+            k = k_backend
+        else:
+            k += 1
         self.k = k
         self._y = y
         done = self._stop_at(k)

@@ -69,6 +69,25 @@ def test_a_slow_step_ends_the_call_and_a_step_that_leaves_real_time_too():
 
 def test_skipped_samples_move_the_schedule_on():
     w = World()
+    w.t = 10.004                                # the step due at 10.001 is 3 periods late
     w.sched.skip(3)
     assert w.sched.t_next == pytest.approx(10.004)
-    assert w.call_at(10.003) == 0 and w.call_at(10.0036) == 1
+    assert w.call_at(10.0034) == 0 and w.call_at(10.0036) == 1
+
+
+def test_a_jump_of_the_target_s_samples_never_moves_the_schedule_past_now():
+    """A step on time that finds the target 2100 samples on (measurements dropped before the
+    host read them): the schedule used to move 2.1 s ahead, and no step, no measurement and
+    no command followed for 2.1 s (a watchdog fault)."""
+    w = World()
+
+    def step_that_finds_a_jump():
+        w.sched.skip(2100)
+        return w.step()
+
+    w.t = 10.001
+    w.sched.run(step_that_finds_a_jump)
+    assert w.sched.t_next == pytest.approx(10.002)
+    assert w.call_at(10.002) == 1
+    w.sched.skip(-5)                            # never backwards either
+    assert w.sched.t_next == pytest.approx(10.003)

@@ -493,6 +493,19 @@ def test_realtime_follows_a_target_that_ran_on_and_ends_with_its_profile():
     assert w.loop.k == 60 and w.backend.k == 60
 
 
+def test_a_target_ahead_of_the_host_labels_the_samples_and_never_stops_the_steps():
+    # A real-time target ticks from RESET on: the first warm-up step finds it 100 samples
+    # on, and at sample 300 a jump of 1000 (measurements dropped before the host read them)
+    # comes in a step that is on time. Before: the warm-up published y[k] under the host's
+    # own count, and the jump moved the schedule 1 s ahead: no step for 1 s, watchdog fault.
+    w = World(backend=RunningTarget(2000, {0: 100, 300: 1000}), timing='realtime',
+              realtime_warmup_samples=10, limits=SafetyLimits(command_timeout_s=0.02))
+    w.run_realtime()
+    assert w.loop.exit_code == EXIT_OK and not w.loop.safety.faulted
+    assert w.y[:12] == [0] + list(range(101, 112))        # 10 warm-up steps, by the target
+    assert w.y[-1] == 1999 and 300 in w.y and 1301 in w.y and 1000 not in w.y
+
+
 @pytest.mark.parametrize('phase', [0.05, 0.3, 0.49, 0.51, 0.7, 0.95])
 def test_realtime_schedule_takes_the_timer_s_phase_whatever_the_warm_up_left(phase):
     """The warm-up ends in a command callback, at any phase of the node's 1 kHz timer. The
