@@ -10,7 +10,9 @@ graph the measurement and the estimates arrive in any order; :class:`StepSync` i
 machine that makes the graph compute exactly what the offline loop computes:
 
 - **matching**: y[k] is buffered until every used observer's estimate of k-1 is there; then
-  the command is computed and handed to ``publish(k, stamp, u)``;
+  the command is computed and handed to ``publish(k, stamp, u)``. After a gap (a real-time
+  target ran on: y[j] then y[k], j < k - 1, and no sample between was measured, so none was
+  estimated) the estimate of j, the previous measured sample, stands for that of k-1;
 - **fallback**: an observer that stays silent for ``estimate_timeout_s`` (the caller's timer
   calls :meth:`StepSync.wait_timeout`) is marked silent and zero estimates are used for it
   (plain BC for that part), never stale ones, with a warning; the first fresh estimate brings
@@ -194,12 +196,15 @@ class StepSync:
             self._log.info(f'first sample is {k}: joining a run in progress, bumpless start '
                            'from 0 V')
             self.start_ramp()
+        last = self.last_measurement
         self.last_measurement = k
         if len(self.pending) >= MAX_PENDING:
             self.pending.popleft()
             self.dropped += 1
-        # (k, stamp, y, first): 'first' = no estimate of k-1 can be expected for this sample.
-        self.pending.append((k, stamp, y, verdict in ('first', 'restart')))
+        # (k, stamp, y, first, j): 'first' = no estimate of k-1 can be expected for this
+        # sample; j = the previous measured sample (k - 1 but after a gap).
+        j = last if last is not None and last < k - 1 else k - 1
+        self.pending.append((k, stamp, y, verdict in ('first', 'restart'), j))
         self.process()
 
     def estimate(self, name: str, k: int, values: np.ndarray) -> None:
@@ -218,7 +223,7 @@ class StepSync:
             link.silent = False
             self._log.info(f'{link.name} is back (estimate of sample {k}): using its '
                            'estimates again', throttle_duration_sec=self._throttle_s)
-        if self.waiting and self.pending and self.pending[0][0] == k + 1:
+        if self.waiting and self.pending and self.pending[0][4] <= k < self.pending[0][0]:
             self.process()
 
     # ------------------------------------------------------------------ the step
@@ -227,10 +232,10 @@ class StepSync:
         pending = self.pending
         while pending:
             t0 = time.perf_counter_ns()
-            k, stamp, y, first = pending[0]
+            k, stamp, y, first, j = pending[0]
             prev = (self._zeros, self._zeros)
             if self.used and not first:
-                prev = self._previous_estimates(k)
+                prev = self._previous_estimates(k, j)
                 if prev is None:
                     if not self.waiting:
                         self.waiting = True
@@ -252,18 +257,37 @@ class StepSync:
             if cost > self.cost_ns_max:
                 self.cost_ns_max = cost
 
-    def _previous_estimates(self, k: int) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    @staticmethod
+    def _stamp_for(ln: ObserverLink, k: int, j: int) -> Optional[int]:
+        """Return the stamp of ``ln``'s estimate to use for y[k], None if none has arrived.
+
+        k-1, else the newest in [j, k-1] (j: the previous measured sample).
+        """
+        est = ln.estimates
+        if (k - 1) in est:
+            return k - 1
+        for i in range(k - 2, j - 1, -1):
+            if i in est:
+                return i
+        return None
+
+    def _previous_estimates(self, k: int, j: int) -> Optional[Tuple[np.ndarray, np.ndarray]]:
         """Return (delta_hat[k-1], d_hat[k-1]), zeros for unused or silent observers.
 
-        None if a live observer's estimate of k-1 has not arrived yet (nothing is consumed).
+        After a gap (``j`` < k-1, the previous measured sample) the newest estimate stamped in
+        [j, k-1] stands for that of k-1. None if a live observer's has not arrived yet
+        (nothing is consumed).
         """
         used = self.used
+        stamps = []
         for ln in used:
-            if not ln.silent and (k - 1) not in ln.estimates:
+            i = self._stamp_for(ln, k, j)
+            if i is None and not ln.silent:
                 return None                     # keep waiting (the caller starts the timeout)
+            stamps.append(i)
         out = [self._zeros, self._zeros]
-        for ln in used:
-            e = ln.estimates.pop(k - 1, None)
+        for ln, i in zip(used, stamps):
+            e = None if i is None else ln.estimates.pop(i, None)
             if e is not None:
                 out[OBSERVERS.index(ln.name)] = e
                 if ln.silent:
@@ -283,11 +307,11 @@ class StepSync:
         self.timer.cancel()
         if not (self.waiting and self.pending):
             return ()
-        k = self.pending[0][0]
+        k, j = self.pending[0][0], self.pending[0][4]
         waited = self._clock() - self._wait_t0
         marked = []
         for ln in self.used:
-            if not ln.silent and (k - 1) not in ln.estimates:
+            if not ln.silent and self._stamp_for(ln, k, j) is None:
                 ln.silent = True
                 ln.fallbacks += 1
                 marked.append(ln.name)

@@ -104,6 +104,49 @@ def test_commands_wait_for_estimates_of_k_minus_1_and_equal_the_core(name):
     assert r.sync.diagnostic_values()['commands_published'] == n
 
 
+def test_after_a_gap_the_estimates_of_the_previous_measured_sample_are_used_at_once():
+    # A real-time target ran on: y[5] then y[9]; nothing was measured (or estimated) between.
+    # Before: the command of y[9] waited for estimates of 8 that never come, until the
+    # observers were given up as silent (estimate_timeout_s, 50 ms: the rig's 20 ms watchdog
+    # had tripped by then).
+    n = 14
+    ys = measurements(n)
+    tdo, cdo = estimates(n)
+    r = Rig('mdobc')
+    ref = make_controller('mdobc', r.design, Gains(), DT)
+    z = np.zeros(2)
+    measured = [0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13]
+    for i, k in enumerate(measured):
+        if k:
+            j = measured[i - 1]
+            r.sync.estimate('tdo', j, tdo[j])
+            r.sync.estimate('cdo', j, cdo[j])
+        r.y(k, ys[k], 'gap' if k == 9 else None)
+        assert k in r.commands and not r.sync.waiting and not r.timer.starts, k
+        j = measured[i - 1] if k else None
+        expected = ref.update(ys[k], tdo[j] if k else z, cdo[j] if k else z,
+                              samples=k - j if k else 1)
+        assert np.array_equal(r.commands[k], expected), k
+    assert r.sync.silent == () and r.sync.diagnostic_values()['tdo.fallbacks'] == 0
+
+
+def test_after_a_gap_a_later_estimate_is_waited_for_until_one_comes():
+    ys = measurements(12)
+    tdo, cdo = estimates(12)
+    r = Rig('mdobc')
+    for k in range(6):
+        if k:
+            r.sync.estimate('tdo', k - 1, tdo[k - 1])
+            r.sync.estimate('cdo', k - 1, cdo[k - 1])
+        r.y(k, ys[k])
+    r.y(9, ys[9], 'gap')                    # the observers have not answered y[5] yet
+    assert 9 not in r.commands and r.sync.waiting
+    r.sync.estimate('tdo', 5, tdo[5])
+    assert 9 not in r.commands
+    r.sync.estimate('cdo', 5, cdo[5])
+    assert 9 in r.commands and not r.sync.waiting
+
+
 def test_silent_observer_falls_back_to_zero_estimates_then_resumes():
     n = 12
     ys = measurements(n)
