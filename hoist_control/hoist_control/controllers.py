@@ -97,6 +97,27 @@ def _clamp(u: float, u_max: float) -> float:
     return u
 
 
+@nb.njit(cache=True, inline='always')
+def _model_rates(d: np.ndarray, y: np.ndarray, state: np.ndarray, delta_hat: np.ndarray,
+                 d_hat: np.ndarray, use_tdo: bool, use_cdo: bool, i: int) -> tuple:
+    """Cylinder ``i``'s measurement and the model rates (8) with the observers' estimates.
+
+    Returns ``(F, v, p_L, theta, dtheta/dt, x_pf, a_pf, Delta_hat, d_hat, dF/dt, dv/dt)``.
+    """
+    f = y[Y_F1] if i == 0 else y[Y_F2]
+    v = y[Y_V1] if i == 0 else y[Y_V2]
+    p_l = y[Y_PL1] if i == 0 else y[Y_PL2]
+    th = theta_i(d, y, i)
+    th_d = theta_rate_i(d, y, i)
+    x_pf = state[S_XPF1 + i]
+    a_pf = state[S_APF1 + i]
+    dl = delta_hat[i] if use_tdo else 0.0
+    dh = d_hat[i] if use_cdo else 0.0
+    g = th * (v - x_pf) + dl                                       # (8) row 1: model dF/dt
+    a = d[D_TH1] * p_l - d[D_TH2] * v - d[D_TH3] * f + dh          # (8) row 2: model dv/dt
+    return f, v, p_l, th, th_d, x_pf, a_pf, dl, dh, g, a
+
+
 @nb.njit(cache=True)
 def controller_step_kernel(mode: int, state: np.ndarray, params: np.ndarray, y: np.ndarray,
                            delta_hat: np.ndarray, d_hat: np.ndarray, u_out: np.ndarray) -> None:
@@ -167,37 +188,19 @@ def controller_step_kernel(mode: int, state: np.ndarray, params: np.ndarray, y: 
     xr_d = 0.0
     xr_dd = 0.0
     for i in range(2):
-        f = f1 if i == 0 else f2
-        v = y[Y_V1] if i == 0 else y[Y_V2]
-        p_l = y[Y_PL1] if i == 0 else y[Y_PL2]
-        th = theta_i(d, y, i)
-        th_d = theta_rate_i(d, y, i)
-        x_pf = state[S_XPF1 + i]
-        a_pf = state[S_APF1 + i]
-        dl = delta_hat[i] if use_tdo else 0.0
-        dh = d_hat[i] if use_cdo else 0.0
-        g = th * (v - x_pf) + dl                           # (8) row 1: model dF/dt
-        a = th1 * p_l - th2 * v - th3 * f + dh             # (8) row 2: model dv/dt
+        f, v, p_l, th, th_d, x_pf, a_pf, dl, dh, g, a = _model_rates(
+            d, y, state, delta_hat, d_hat, use_tdo, use_cdo, i)
         xr_d += 0.5 * g
         xr_dd += 0.5 * (th * (a - a_pf) + th_d * (v - x_pf))
     q_mean = 0.0
     q0 = 0.0
     q1 = 0.0
     for i in range(2):
-        f = f1 if i == 0 else f2
-        v = y[Y_V1] if i == 0 else y[Y_V2]
-        p_l = y[Y_PL1] if i == 0 else y[Y_PL2]
         k1 = params[P_K1 + i]
         k2 = params[P_K2 + i]
         k3 = params[P_K3 + i]
-        th = theta_i(d, y, i)
-        th_d = theta_rate_i(d, y, i)
-        x_pf = state[S_XPF1 + i]
-        a_pf = state[S_APF1 + i]
-        dl = delta_hat[i] if use_tdo else 0.0
-        dh = d_hat[i] if use_cdo else 0.0
-        g = th * (v - x_pf) + dl
-        a = th1 * p_l - th2 * v - th3 * f + dh
+        f, v, p_l, th, th_d, x_pf, a_pf, dl, dh, g, a = _model_rates(
+            d, y, state, delta_hat, d_hat, use_tdo, use_cdo, i)
         e1 = f - x_r                                                    # (17)
         e1_d = g - xr_d
         e1_dd = th * (a - a_pf) + th_d * (v - x_pf) - xr_dd

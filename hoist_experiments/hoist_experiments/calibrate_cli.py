@@ -46,7 +46,8 @@ from hoist_experiments.calibrate import (BURN_IN_S, HOLDOUT_EVERY, OUT_CHANNELS,
                                          classify_parameters, fit_restart, interval_quantile,
                                          load_session,
                                          noise_levels, prior_interval, prior_median, to_value)
-from hoist_experiments.priors import Priors, PriorsError, load_priors
+from hoist_experiments.cli_types import int_in, parse_with_priors
+from hoist_experiments.priors import Priors
 
 __all__ = ['calibrate', 'restart_task', 'main', 'build_parser', 'fit_warning',
            'EXIT_USAGE', 'POOR_FIT_MEAN_SQUARE']
@@ -570,7 +571,7 @@ def report_markdown(report: Mapping[str, Any]) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of ``hoist-calibrate``."""
-    from hoist_experiments.sweep import _positive_int, add_common_arguments
+    from hoist_experiments.sweep import add_common_arguments
 
     parser = argparse.ArgumentParser(
         prog='hoist-calibrate',
@@ -586,7 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
                              'bag can inform)')
     add_common_arguments(parser, seed_help='seed of the drawn starts of the restarts '
                          '(default 0)')
-    parser.add_argument('--restarts', type=_positive_int('--restarts'), default=2,
+    parser.add_argument('--restarts', type=int_in('--restarts', 1), default=2,
                         help='starts per discrete value (the prior median, then drawn ones)')
     parser.add_argument('--design-ea', type=float, default=None, metavar='N',
                         help="rope EA of the deployed controllers' design model, N (default: "
@@ -617,13 +618,7 @@ def _run(args: Any, work: Callable[[], Any]) -> Tuple[Any, int]:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``hoist-calibrate``."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    from hoist_experiments.graph_processes import stop_on_signals
-    stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
-    try:
-        priors = load_priors(args.priors)
-    except PriorsError as exc:
-        parser.error(f'--priors: {exc}')
+    args, priors = parse_with_priors(parser, argv)
     if args.table3 is not None:
         if args.bags:
             parser.error('--table3 fits a table, not bags: give one or the other')

@@ -32,6 +32,7 @@ import time
 from typing import Dict, List, Optional, Sequence
 
 from hoist_control.registry import CONTROLLERS
+from hoist_experiments.cli_types import int_in
 
 MODES = ('offline', 'graph')
 
@@ -65,36 +66,9 @@ def parse_controllers(text: str) -> List[str]:
     return names
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'seed must be a non-negative integer (got {text!r})') \
-            from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f'seed must be a non-negative integer (got {value})')
-    return value
-
-
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'port must be an integer in 1..65535 (got {text!r})') \
-            from None
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f'port must be an integer in 1..65535 (got {value})')
-    return value
-
-
-def _rt_priority(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 0 <= value <= 99:
-        raise argparse.ArgumentTypeError(f'priority must be an integer in 0..99 (got {text!r})')
-    return value
+_seed = int_in('seed', 0)
+_port = int_in('port', 1, 65535)
+_rt_priority = int_in('priority', 0, 99)
 
 
 def build_parser() -> argparse.ArgumentParser:

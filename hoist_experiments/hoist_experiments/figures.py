@@ -97,6 +97,17 @@ def _missing(ax, topic: Topic) -> None:
             va='center', color='0.4')
 
 
+def _estimates(ax, record: RunRecord, topic: Topic, labels: Tuple[str, str], **axes) -> None:
+    """Plot an observer's two estimates (black, red), or say that its topic is not recorded."""
+    first, second = topic.channel_names
+    if _plot(ax, record, topic, first, color='k', label=labels[0]):
+        _plot(ax, record, topic, second, color='r', label=labels[1])
+        ax.legend(loc='lower right', fontsize=8)
+    else:
+        _missing(ax, topic)
+    ax.set(**axes)
+
+
 def _phase_legend(fig, spans: Phases) -> None:
     from matplotlib.patches import Patch
     present = sorted({p for _, _, p in spans if p in PHASE_COLOURS})
@@ -154,18 +165,10 @@ def run_figure(path: Path, name: str, record: RunRecord, spans: Phases) -> Path:
         _missing(b, RIG_MEASUREMENT)
     a.set(title='(a) rope tensions', ylabel='tension [N]')
     b.set(title='(b) tension difference $F_{z1} - F_{z2}$', ylabel='difference [N]')
-    if _plot(c, record, TDO_ESTIMATE, 'delta_hat_1', color='k', label=r'$\hat\Delta_1$'):
-        _plot(c, record, TDO_ESTIMATE, 'delta_hat_2', color='r', label=r'$\hat\Delta_2$')
-        c.legend(loc='lower right', fontsize=8)
-    else:
-        _missing(c, TDO_ESTIMATE)
-    c.set(title=r'(c) TDO estimates $\hat\Delta_i$', ylabel=r'$\hat\Delta$ [N/s]')
-    if _plot(d, record, CDO_ESTIMATE, 'd_hat_h1', color='k', label=r'$\hat d_{h1}$'):
-        _plot(d, record, CDO_ESTIMATE, 'd_hat_h2', color='r', label=r'$\hat d_{h2}$')
-        d.legend(loc='lower right', fontsize=8)
-    else:
-        _missing(d, CDO_ESTIMATE)
-    d.set(title=r'(d) CDO estimates $\hat d_{hi}$', ylabel=r'$\hat d_h$ [m/s$^2$]')
+    _estimates(c, record, TDO_ESTIMATE, (r'$\hat\Delta_1$', r'$\hat\Delta_2$'),
+               title=r'(c) TDO estimates $\hat\Delta_i$', ylabel=r'$\hat\Delta$ [N/s]')
+    _estimates(d, record, CDO_ESTIMATE, (r'$\hat d_{h1}$', r'$\hat d_{h2}$'),
+               title=r'(d) CDO estimates $\hat d_{hi}$', ylabel=r'$\hat d_h$ [m/s$^2$]')
     wide = dict(lw=3.0, alpha=0.35)
     drew = _plot(e, record, VALVE_COMMAND, 'valve_voltage_1', color='0.5',
                  label='$u_{L1}$ commanded (wide)', **wide)

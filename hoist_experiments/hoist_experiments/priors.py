@@ -29,7 +29,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
-import yaml
+
+from hoist_msgs_py.scenario import load_yaml_file
 
 __all__ = ['PriorsError', 'Prior', 'Priors', 'load_priors', 'default_priors_path',
            'rig_seed_sequence', 'DISTRIBUTIONS']
@@ -261,13 +262,7 @@ def load_priors(path: Optional[Union[str, os.PathLike]] = None) -> Priors:
         Naming the file, the parameter and what is wrong.
     """
     p = default_priors_path() if path is None else os.fspath(path)
-    try:
-        with open(p, encoding='utf-8') as fh:
-            data = yaml.safe_load(fh)
-    except OSError as exc:
-        raise PriorsError(f'cannot read priors file {p!r}: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        raise PriorsError(f'priors file {p!r} is not valid YAML: {exc}') from None
+    data = load_yaml_file(p, 'priors', PriorsError)
     if not isinstance(data, Mapping):
         raise PriorsError(f'priors file {p!r} must hold a mapping with base_scenario and '
                           f'parameters')

@@ -42,7 +42,8 @@ from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from hoist_control.controllers import CONTROLLERS
-from hoist_experiments.priors import Priors, PriorsError, load_priors
+from hoist_experiments.cli_types import int_in, parse_with_priors
+from hoist_experiments.priors import Priors
 from hoist_experiments.stats import CLAIMS, METRICS, claim_table, spearman
 
 __all__ = ['sweep_task', 'run_sweep', 'summarise', 'cluster', 'main', 'SweepError',
@@ -428,30 +429,6 @@ def claims_markdown(summary: Mapping[str, Any]) -> str:
     return '\n'.join(lines) + '\n'
 
 
-def _positive_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f'{name} must be a positive integer '
-                                             f'(got {text!r})') from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f'{name} must be a positive integer (got {v})')
-        return v
-    return parse
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'seed must be a non-negative integer '
-                                         f'(got {text!r})') from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f'seed must be a non-negative integer (got {v})')
-    return v
-
-
 def _scheduler(text: str) -> str:
     if not re.match(r'^((tcp|tls|inproc|ucx)://)?[^\s:/]+(:\d+)?$', text.strip()):
         raise argparse.ArgumentTypeError(f'scheduler must be an address such as '
@@ -465,11 +442,11 @@ def add_common_arguments(parser: argparse.ArgumentParser,
     parser.add_argument('--priors', default=None,
                         help='priors YAML (default: the packaged hoist_control/config/'
                              'priors.yaml)')
-    parser.add_argument('--seed', type=_seed, default=0, help=seed_help)
+    parser.add_argument('--seed', type=int_in('seed', 0), default=0, help=seed_help)
     parser.add_argument('--scheduler', type=_scheduler, default=None,
                         help='address of a running dask scheduler (default: an embedded '
                              'LocalCluster)')
-    parser.add_argument('--workers', type=_positive_int('--workers'), default=None,
+    parser.add_argument('--workers', type=int_in('--workers', 1), default=None,
                         help='LocalCluster worker processes (default: the CPU count)')
 
 
@@ -481,13 +458,13 @@ def build_parser() -> argparse.ArgumentParser:
         prog='hoist-sweep',
         description='Run the controllers with their fixed gains over rigs drawn from the '
                     'priors, on dask; write results.parquet, summary.json and figures.')
-    parser.add_argument('--rigs', type=_positive_int('--rigs'), required=True,
+    parser.add_argument('--rigs', type=int_in('--rigs', 1), required=True,
                         help='number of rigs N (rig i is drawn from seed S and i only)')
     parser.add_argument('--controllers', type=parse_controllers, default=list(CONTROLLERS),
                         help=f'all, or a comma list of {", ".join(CONTROLLERS)} (default all)')
     parser.add_argument('--out', required=True, help='output directory')
     add_common_arguments(parser)
-    parser.add_argument('--batch', type=_positive_int('--batch'), default=DEFAULT_BATCH,
+    parser.add_argument('--batch', type=int_in('--batch', 1), default=DEFAULT_BATCH,
                         help=f'rigs per dask task (default {DEFAULT_BATCH})')
     parser.add_argument('--resume', action='store_true',
                         help='continue a sweep in DIR (the default when DIR holds one with '
@@ -499,13 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of ``hoist-sweep``."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    from hoist_experiments.graph_processes import stop_on_signals
-    stop_on_signals()           # SIGTERM / SIGHUP: the clean stop of Ctrl-C (workers closed)
-    try:
-        priors = load_priors(args.priors)
-    except PriorsError as exc:
-        parser.error(f'--priors: {exc}')
+    args, priors = parse_with_priors(parser, argv)
     if args.resume and not (Path(args.out) / 'sweep.json').exists():
         parser.error(f'--resume: {args.out} holds no sweep to resume')
     try:

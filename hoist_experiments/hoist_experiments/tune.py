@@ -396,7 +396,8 @@ def compare_main(dirs: Sequence[str]) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser of ``hoist-tune``."""
-    from hoist_experiments.sweep import _positive_int, add_common_arguments
+    from hoist_experiments.cli_types import int_in
+    from hoist_experiments.sweep import add_common_arguments
 
     parser = argparse.ArgumentParser(
         prog='hoist-tune',
@@ -404,12 +405,12 @@ def build_parser() -> argparse.ArgumentParser:
                     'the priors; compare fixed and tuned gains on held-out rigs.')
     parser.add_argument('--controller', required=True, choices=sorted(SEARCH_SPACE),
                         help='controller to tune')
-    parser.add_argument('--train-rigs', type=_positive_int('--train-rigs'), required=True)
-    parser.add_argument('--test-rigs', type=_positive_int('--test-rigs'), required=True)
-    parser.add_argument('--trials', type=_positive_int('--trials'), required=True)
+    parser.add_argument('--train-rigs', type=int_in('--train-rigs', 1), required=True)
+    parser.add_argument('--test-rigs', type=int_in('--test-rigs', 1), required=True)
+    parser.add_argument('--trials', type=int_in('--trials', 1), required=True)
     parser.add_argument('--out', required=True, help='output directory')
     add_common_arguments(parser)
-    parser.add_argument('--batch', type=_positive_int('--batch'), default=2,
+    parser.add_argument('--batch', type=int_in('--batch', 1), default=2,
                         help='rigs per dask task (default 2)')
     parser.add_argument('--no-margin', action='store_true',
                         help="drop the project's margin rule (a labelled sensitivity run; "

@@ -21,14 +21,15 @@ import os
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Dict, Mapping, Optional, Tuple, Union
+from typing import Any, Dict, Mapping, Optional, Tuple, Type, Union
 
 import yaml
 
 __all__ = [
     'ScenarioError', 'Hydraulics', 'Valve', 'Cylinders', 'Ropes', 'Drums', 'Conveyance',
     'Structure', 'Disturbances', 'Sensors', 'ProfileParams', 'Sim', 'Scenario', 'load_scenario',
-    'load_named_scenario', 'NAMED_SCENARIOS', 'DEFAULT_SCENARIO', 'MAX_INPUT_DELAY',
+    'load_named_scenario', 'load_yaml_file', 'NAMED_SCENARIOS', 'DEFAULT_SCENARIO',
+    'MAX_INPUT_DELAY',
 ]
 
 #: File name of the packaged default scenario (the paper's rig).
@@ -422,17 +423,30 @@ def _deep_merge(base: Dict[str, Any], top: Mapping[str, Any]) -> Dict[str, Any]:
     return out
 
 
+def load_yaml_file(path: Union[str, os.PathLike], what: str,
+                   error: Type[Exception] = ValueError) -> Any:
+    """Return the content of the YAML file ``path``, a ``what`` file (``'scenario'``).
+
+    Raises
+    ------
+    error
+        ``cannot read <what> file '<path>': <why>`` or ``<what> file '<path>' is not valid
+        YAML: <where>``.
+    """
+    p = os.fspath(path)
+    try:
+        with open(p, encoding='utf-8') as fh:
+            return yaml.safe_load(fh)
+    except OSError as exc:
+        raise error(f'cannot read {what} file {p!r}: {exc.strerror or exc}') from None
+    except yaml.YAMLError as exc:
+        raise error(f'{what} file {p!r} is not valid YAML: {exc}') from None
+
+
 def _read_yaml(path: Union[str, os.PathLike], depth: int = 0) -> Dict[str, Any]:
     if depth > 8:
         raise ScenarioError(f'{path}: base files nest too deeply')
-    try:
-        with open(path, encoding='utf-8') as fh:
-            data = yaml.safe_load(fh)
-    except OSError as exc:
-        raise ScenarioError(f'cannot read scenario file {os.fspath(path)!r}: {exc}') from None
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f'scenario file {os.fspath(path)!r} is not valid YAML: {exc}') \
-            from None
+    data = load_yaml_file(path, 'scenario', ScenarioError)
     if data is None:
         data = {}
     if not isinstance(data, dict):

@@ -44,8 +44,9 @@ import numba as nb
 import numpy as np
 from scipy.linalg import expm
 
-from hoist_msgs_py.channels import N_Y, Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2
+from hoist_msgs_py.channels import Y_F1, Y_F2, Y_PL1, Y_PL2, Y_V1, Y_V2
 from hoist_observers.design_model import D_TH1, D_TH2, D_TH3, DesignModel, N_DESIGN
+from hoist_observers.sample_observer import SampleObserver
 
 # state vector of cdo_step_kernel
 S_XHAT1, S_XHAT2, S_DHAT1, S_DHAT2, S_F1, S_F2, S_STARTED = range(7)
@@ -178,8 +179,10 @@ def cdo_step_kernel(state: np.ndarray, params: np.ndarray, y: np.ndarray,
     state[S_STARTED] = 1.0
 
 
-class Cdo:
-    """The CDO (13)-(15) for both cylinders, one sample at a time.
+class Cdo(SampleObserver):
+    r"""The CDO (13)-(15) for both cylinders, one sample at a time.
+
+    :meth:`update` returns :math:`\hat d_h` (2,), m/s^2.
 
     Parameters
     ----------
@@ -191,31 +194,11 @@ class Cdo:
         Sample period, s.
     """
 
+    label = 'CDO'
+    n_state = N_STATE
+    kernel = staticmethod(cdo_step_kernel)
+    params_array = staticmethod(cdo_params_array)
+
     def __init__(self, design: DesignModel, params: CdoParams = CdoParams(),
                  dt_s: float = 1e-3) -> None:
-        self.design = design
-        self.params = params
-        self.dt_s = float(dt_s)
-        self.kernel_params = cdo_params_array(design, params, self.dt_s)
-        self.state = np.zeros(N_STATE)
-        self._out = np.zeros(2)
-
-    def reset(self) -> None:
-        """Forget the past: the next sample starts the observer again at zero."""
-        self.state[:] = 0.0
-
-    def warm_up(self) -> None:
-        """Compile (or load from numba's cache) the kernel :meth:`update` calls.
-
-        One call on scratch arrays of the types :meth:`update` passes (a measurement of
-        zeros); the observer's state is left as it was.
-        """
-        cdo_step_kernel(np.zeros_like(self.state), self.kernel_params, np.zeros(N_Y), np.zeros(2))
-
-    def update(self, y: np.ndarray) -> np.ndarray:
-        r"""Feed measurement ``y`` of the next sample; return :math:`\hat d_h` (2,), m/s^2."""
-        y = np.asarray(y, dtype=np.float64)
-        if y.shape != (N_Y,):
-            raise ValueError(f'CDO: measurement must have shape ({N_Y},), got {y.shape}')
-        cdo_step_kernel(self.state, self.kernel_params, y, self._out)
-        return self._out.copy()
+        super().__init__(design, params, dt_s)

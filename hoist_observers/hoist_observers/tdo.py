@@ -42,8 +42,9 @@ from typing import Tuple
 import numba as nb
 import numpy as np
 
-from hoist_msgs_py.channels import N_Y, Y_F1, Y_F2, Y_V1, Y_V2
+from hoist_msgs_py.channels import Y_F1, Y_F2, Y_V1, Y_V2
 from hoist_observers.design_model import DesignModel, N_DESIGN, sheave_velocity_i, theta_i
+from hoist_observers.sample_observer import SampleObserver
 
 # state vector of tdo_step_kernel
 S_ZETA1, S_ZETA2, S_F1, S_F2, S_G1, S_G2, S_STARTED = range(7)
@@ -126,8 +127,10 @@ def tdo_step_kernel(state: np.ndarray, params: np.ndarray, y: np.ndarray,
     state[S_STARTED] = 1.0
 
 
-class Tdo:
-    """The TDO (12) for both ropes, one sample at a time.
+class Tdo(SampleObserver):
+    r"""The TDO (12) for both ropes, one sample at a time.
+
+    :meth:`update` returns :math:`\hat\Delta` (2,), N/s.
 
     Parameters
     ----------
@@ -139,31 +142,11 @@ class Tdo:
         Sample period, s.
     """
 
+    label = 'TDO'
+    n_state = N_STATE
+    kernel = staticmethod(tdo_step_kernel)
+    params_array = staticmethod(tdo_params_array)
+
     def __init__(self, design: DesignModel, params: TdoParams = TdoParams(),
                  dt_s: float = 1e-3) -> None:
-        self.design = design
-        self.params = params
-        self.dt_s = float(dt_s)
-        self.kernel_params = tdo_params_array(design, params, self.dt_s)
-        self.state = np.zeros(N_STATE)
-        self._out = np.zeros(2)
-
-    def reset(self) -> None:
-        """Forget the past: the next sample starts the observer again at zero."""
-        self.state[:] = 0.0
-
-    def warm_up(self) -> None:
-        """Compile (or load from numba's cache) the kernel :meth:`update` calls.
-
-        One call on scratch arrays of the types :meth:`update` passes (a measurement of
-        zeros); the observer's state is left as it was.
-        """
-        tdo_step_kernel(np.zeros_like(self.state), self.kernel_params, np.zeros(N_Y), np.zeros(2))
-
-    def update(self, y: np.ndarray) -> np.ndarray:
-        r"""Feed measurement ``y`` of the next sample; return :math:`\hat\Delta` (2,), N/s."""
-        y = np.asarray(y, dtype=np.float64)
-        if y.shape != (N_Y,):
-            raise ValueError(f'TDO: measurement must have shape ({N_Y},), got {y.shape}')
-        tdo_step_kernel(self.state, self.kernel_params, y, self._out)
-        return self._out.copy()
+        super().__init__(design, params, dt_s)

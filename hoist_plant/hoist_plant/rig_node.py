@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -445,20 +445,22 @@ class RigNode(ManagedNode):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
-        if self.lifecycle_state in ('unconfigured', 'shuttingdown', 'finalized'):
-            response.success = False
-            response.message = f'{self.lifecycle_state}: nothing to reset'
-            return response
-        response.success, response.message = self.loop.reset_fault()
-        return response
+        return self._answer(response, self.loop.reset_fault,
+                            ('unconfigured', 'shuttingdown', 'finalized'), 'nothing to reset')
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
-        if self.lifecycle_state in ('shuttingdown', 'finalized'):
-            response.success = False
-            response.message = f'{self.lifecycle_state}: the rig runs no more samples'
-            return response
-        response.success, response.message = self.loop.release_start()
+        return self._answer(response, self.loop.release_start, ('shuttingdown', 'finalized'),
+                            'the rig runs no more samples')
+
+    def _answer(self, response: Trigger.Response, action: Any, refused_in: Tuple[str, ...],
+                why: str) -> Trigger.Response:
+        """Answer a Trigger: ``why`` in the states ``refused_in``, else what ``action()`` says."""
+        state = self.lifecycle_state
+        if state in refused_in:
+            response.success, response.message = False, f'{state}: {why}'
+        else:
+            response.success, response.message = action()
         return response
 
     def _on_estop(self, request: Trigger.Request, response: Trigger.Response
