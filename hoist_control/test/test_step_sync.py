@@ -76,6 +76,11 @@ class Rig:
     def y(self, k, y, verdict=None):
         self.sync.measurement(k, ('stamp', k), y, verdict or ('first' if k == 0 else 'ok'))
 
+    def both(self, j, tdo, cdo):
+        """Hand over both observers' estimates of sample j."""
+        self.sync.estimate('tdo', j, tdo[j])
+        self.sync.estimate('cdo', j, cdo[j])
+
 
 @pytest.mark.parametrize('name', CONTROLLERS)
 def test_commands_wait_for_estimates_of_k_minus_1_and_equal_the_core(name):
@@ -87,13 +92,11 @@ def test_commands_wait_for_estimates_of_k_minus_1_and_equal_the_core(name):
     for k in range(n):
         late = k % 2 == 1 and uses
         if k and not late:
-            r.sync.estimate('tdo', k - 1, tdo[k - 1])
-            r.sync.estimate('cdo', k - 1, cdo[k - 1])
+            r.both(k - 1, tdo, cdo)
         r.y(k, ys[k])
         if late:
             assert k not in r.commands and r.sync.waiting and r.timer.running
-            r.sync.estimate('tdo', k - 1, tdo[k - 1])
-            r.sync.estimate('cdo', k - 1, cdo[k - 1])
+            r.both(k - 1, tdo, cdo)
         assert k in r.commands and not r.sync.waiting
     core = make_controller(name, r.design, Gains(), DT)
     z = np.zeros(2)
@@ -106,9 +109,9 @@ def test_commands_wait_for_estimates_of_k_minus_1_and_equal_the_core(name):
 
 def test_after_a_gap_the_estimates_of_the_previous_measured_sample_are_used_at_once():
     # A real-time target ran on: y[5] then y[9]; nothing was measured (or estimated) between.
-    # Before: the command of y[9] waited for estimates of 8 that never come, until the
-    # observers were given up as silent (estimate_timeout_s, 50 ms: the rig's 20 ms watchdog
-    # had tripped by then).
+    # Waiting for estimates of 8, which never come, would hold the command until the
+    # observers were given up as silent (estimate_timeout_s, 50 ms), past the rig's 20 ms
+    # watchdog.
     n = 14
     ys = measurements(n)
     tdo, cdo = estimates(n)
@@ -119,8 +122,7 @@ def test_after_a_gap_the_estimates_of_the_previous_measured_sample_are_used_at_o
     for i, k in enumerate(measured):
         if k:
             j = measured[i - 1]
-            r.sync.estimate('tdo', j, tdo[j])
-            r.sync.estimate('cdo', j, cdo[j])
+            r.both(j, tdo, cdo)
         r.y(k, ys[k], 'gap' if k == 9 else None)
         assert k in r.commands and not r.sync.waiting and not r.timer.starts, k
         j = measured[i - 1] if k else None
@@ -136,8 +138,7 @@ def test_after_a_gap_a_later_estimate_is_waited_for_until_one_comes():
     r = Rig('mdobc')
     for k in range(6):
         if k:
-            r.sync.estimate('tdo', k - 1, tdo[k - 1])
-            r.sync.estimate('cdo', k - 1, cdo[k - 1])
+            r.both(k - 1, tdo, cdo)
         r.y(k, ys[k])
     r.y(9, ys[9], 'gap')                    # the observers have not answered y[5] yet
     assert 9 not in r.commands and r.sync.waiting
