@@ -215,7 +215,6 @@ class BagWriter:
         self.relogged: Dict[str, int] = {t.name: 0 for t in self.topics}
         self.chunks_closed = 0
         self._writer = None
-        self._conns: Dict[str, object] = {}
         self._heap: List[Tuple[int, int, int, str, bytes]] = []
         self._seq = 0
         self._watermark: Dict[str, int] = {}
@@ -226,6 +225,7 @@ class BagWriter:
         self._span_ns = int(round(self.params.chunk_span_s * 1e9))
         self._chunk_bytes = int(self.params.chunk_bytes)
         self._mcap: Optional[McapAppend] = None
+        #: Topic name -> the bag's channel id (its rosbags connection).
         self._cids: Dict[str, int] = {}
         self._horizon_ns = int(round(self.params.reorder_horizon_s * 1e9))
         self._closed = False
@@ -252,10 +252,9 @@ class BagWriter:
             raise BagWriteError(str(err)) from None
         self._writer = writer
         for topic in self.topics:
-            self._conns[topic.name] = writer.add_connection(
+            self._cids[topic.name] = writer.add_connection(
                 self.resolved[topic], topic.msg_type, typestore=typestore,
-                serialization_format='cdr', offered_qos_profiles=[qos_profile(topic.qos)])
-        self._cids = {name: conn.id for name, conn in self._conns.items()}
+                serialization_format='cdr', offered_qos_profiles=[qos_profile(topic.qos)]).id
         return self
 
     def __enter__(self) -> 'BagWriter':
@@ -305,7 +304,7 @@ class BagWriter:
 
     def _queue(self, topic: Topic, data: bytes, now: float) -> None:
         name = topic.name
-        if name not in self._conns:
+        if name not in self._cids:
             raise BagWriteError(f'topic {name!r} is not recorded in this bag')
         self.received[name] += 1
         # Too short for a stamp: recorded as it came (-1: at the newest sample time).

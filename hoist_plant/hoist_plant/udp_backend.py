@@ -143,17 +143,20 @@ class UdpBackend(RigBackend):
         return f'{self.config.target_host}:{self.config.target_port}'
 
     def _recv(self, timeout_s: float) -> Optional[up.Packet]:
-        """Return the next valid packet within ``timeout_s``, or None."""
+        """Return the next valid packet within ``timeout_s``, or None.
+
+        ``timeout_s`` 0: only what is queued already, without waiting.
+        """
         assert self._sock is not None
         deadline = time.monotonic() + timeout_s
         while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            remaining = max(0.0, deadline - time.monotonic())
+            if remaining == 0.0 and timeout_s != 0:
                 return None
-            self._sock.settimeout(remaining)
+            self._sock.settimeout(remaining)        # 0: non-blocking
             try:
                 data = self._sock.recv(2048)
-            except socket.timeout:
+            except (socket.timeout, BlockingIOError):
                 return None
             except ConnectionRefusedError as exc:
                 raise RigBackendError(f'target {self._target()} refused the connection '
@@ -238,27 +241,14 @@ class UdpBackend(RigBackend):
         during a late step) is older than the target's state, so only the newest one is used
         and the ones before it count as skipped samples.
         """
-        assert self._sock is not None
-        self._sock.setblocking(False)
-        try:
-            while True:
-                try:
-                    data = self._sock.recv(2048)
-                except (BlockingIOError, InterruptedError):
-                    return pkt
-                except OSError as exc:
-                    raise RigBackendError(f'UDP receive from {self._target()} failed: '
-                                          f'{exc}') from exc
-                self.counts['rx_packets'] += 1
-                _, newer = self.validator.check(data)
-                if newer is None:
-                    continue
-                if newer.kind == up.Kind.MEASUREMENT and newer.sample > pkt.sample:
-                    pkt = newer
-                else:
-                    self.counts['stale_samples'] += 1
-        finally:
-            self._sock.setblocking(True)
+        while True:
+            newer = self._recv(0.0)
+            if newer is None:
+                return pkt
+            if newer.kind == up.Kind.MEASUREMENT and newer.sample > pkt.sample:
+                pkt = newer
+            else:
+                self.counts['stale_samples'] += 1
 
     def step(self, u_v: Union[np.ndarray, list]) -> np.ndarray:
         """Send the command for sample k and return the measurement of the next sample.
